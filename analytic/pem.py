@@ -2,35 +2,57 @@
 moving (time-varying) coupling and uniformly modulated profiles.
 
 For each wavenumber node ``W`` the deterministic linear system is driven from rest by the
-pseudo-excitations ``e(x) cos(W x)`` and ``e(x) sin(W x)`` felt along ``x_c(t)`` (with their exact
-slopes for the tyre damper); for a real linear system ``|Y(W, t)|^2 = Y_cos^2 + Y_sin^2`` and
+pseudo-excitation ``e(x) exp(i W x)`` felt along ``x_c(t)`` (with its exact slope for the tyre
+damper); for a real linear system ``|Y(W, t)|^2 = Y_cos^2 + Y_sin^2`` and
 
     Var y(t) = int_{-inf}^{inf} Phi(W) |Y(W, t)|^2 dW = 2 int_0^{W_max} Phi(W) |Y(W, t)|^2 dW.
 
-The responses are integrated by the engine's own kernel with Butcher's sixth-order method at the
-case's step (time-discretisation error some 3e-6 of the variances on taxi-60; RK4 would need a
-quarter of the step for the same, at 1.7 times the cost) on nested trapezoid levels in W:
-the node spacing halves, reusing every earlier node, until no channel's variance history changes
-by more than ``rtol`` of its peak (the transient terms oscillate in W with a frequency that grows
-like the distance travelled, so the node count grows with ``V t``). The mean is the deterministic
-response to the mean profile, the loads and the initial state, integrated the same way.
+**Nodes.** The trapezoid rule on ``[0, W_max]``. ``Y(W, t)`` is the Fourier transform of a
+function of position supported on the stretch ``D`` the contact has travelled, so
+``Phi |Y|^2`` transforms to a function supported within ``D + L`` (``L``: the reach of the
+roughness correlation) and, by Poisson's summation formula, the trapezoid rule is exact to the
+correlation's tail once the spacing is below ``2 pi / (D + L)``. The first level takes that
+spacing; nested levels then halve it, reusing every earlier node, until no channel's variance
+history changes by more than ``rtol`` of its peak (normally one halving, which confirms it).
+
+**Integration.** The responses are the engine's Runge-Kutta solution (Butcher's sixth-order
+method at the case's step by default: some 3e-6 of the variances on taxi-60). Two equivalent
+ways, chosen by the state size:
+
+* ``"maps"`` (up to :data:`MAPS_MAX_STATE` states): the tableau's step maps composed over each
+  output interval (:mod:`mcsim.step_maps`) propagate every node at once by matrix products,
+  and the state second moments ``sum_j w_j Re(Z_j Z_j^H)`` give all channel variances and
+  covariances. Inputs are evaluated exactly at the stage times.
+* ``"runs"``: each node is two runs of the engine's kernel (cos and sin traces on a fine grid,
+  read by its Hermite interpolation), O(n_p) per step, for large runway-mode counts.
+
+The mean is the deterministic response to the mean profile, the loads and the initial state,
+integrated by the engine's kernel with the same tableau.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from mcsim.channels import output_map
 from mcsim.config import Case
 from mcsim.engine import default_channels, integrate, make_plan, worker_inputs
 from mcsim.errors import MCSimError
 from mcsim.model import build_model
 from mcsim.psd import Envelope, psd_model
+from mcsim.step_maps import pseudo_inputs, segment_maps, segment_points
+from mcsim.tableaus import FIXED_METHODS
 
-__all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation"]
+__all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX_STATE", "PROPAGATIONS"]
+
+MAPS_MAX_STATE = 160     # beyond, the dense maps cost more than O(n_p) runs
+PROPAGATIONS = ("auto", "maps", "runs")
+_NODE_BLOCK = 1024       # nodes propagated together by "maps" (memory ~ 40 kB per node)
 
 
 class PseudoExcitation:
@@ -61,31 +83,6 @@ def _runs(case: Case, channels, n_real: int, dt: float, method: str = "rk4"):
     return make_plan(c, n=max(2, n_real), seed=0, block=64, channels=channels, method=method)
 
 
-def _weighted_power(plan, inputs, weights, workers, pairs=(), pairs2=(), coarse=()):
-    """Weighted sums over the nodes, block by block (memory: one block per thread whatever the
-    node count): ``sum_j w_j (Y_cos^2 + Y_sin^2)`` (n_ch, n_out); the same for the products of
-    channel ``pairs`` (n_pairs, n_out); and for ``pairs2`` at every pair of ``coarse`` output
-    indices (n_pairs2, n_c, n_c)."""
-    n_real = 2 * len(weights)
-    blocks = [np.arange(a, min(n_real, a + plan.block)) for a in range(0, n_real, plan.block)]
-    pairs, pairs2, coarse = list(pairs), list(pairs2), np.asarray(coarse, dtype=np.int64)
-
-    def reduce(idx):
-        Y = integrate(plan, idx, inputs)[0]
-        c, s = Y[:, :, 0::2], Y[:, :, 1::2]                  # blocks hold whole (cos, sin) pairs
-        w = weights[idx[0] // 2: idx[0] // 2 + c.shape[2]]
-        power = np.einsum("ocj,j->co", c * c + s * s, w)
-        cross = np.array([np.einsum("oj,j->o", c[:, a] * c[:, b] + s[:, a] * s[:, b], w) for a, b in pairs])
-        two = np.array([np.einsum("ij,kj,j->ik", c[coarse, a], c[coarse, b], w)
-                        + np.einsum("ij,kj,j->ik", s[coarse, a], s[coarse, b], w) for a, b in pairs2])
-        return power, cross.reshape(len(pairs), Y.shape[0]), two.reshape(len(pairs2), coarse.size, coarse.size)
-
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        parts = list(pool.map(reduce, blocks))
-    # fixed order: deterministic
-    return tuple(np.sum([p[i] for p in parts], axis=0) for i in range(3))
-
-
 def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int = 1,
                        integrator: str = "rk6") -> np.ndarray:
     """The mean response for any motion and coupling: the full deterministic model (mean profile,
@@ -102,29 +99,217 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
     return integrate(plan, np.arange(2), worker_inputs(plan))[0][:, :, 0].T.copy()
 
 
+# ------------------------------------------------------------------------------------------
+# two ways of integrating a batch of nodes; each returns, for node weights w_j (psd and
+# quadrature weight included), sum_j w_j Re(y_a conj y_b) as
+# (variances (n_ch, n_out), pair covariances (n_pairs, n_out), two-time (n_pairs2, n_c, n_c))
+
+
+class _RunsNodes:
+    """Each node as two runs (cos, sin) of the engine's kernel."""
+
+    def __init__(self, lin_case, names, dt, integrator, output_dt, envelope, W_max, workers,
+                 pairs, pairs2, coarse):
+        self.args = (lin_case, names, dt, integrator, output_dt)
+        base = worker_inputs(_runs(lin_case, names, 2, dt, integrator))
+        self.sampler = base.sampler
+        self.dx = min(self.sampler.dx, math.pi / (8.0 * W_max))
+        self.envelope, self.workers = envelope, workers
+        self.pairs, self.pairs2, self.coarse = pairs, pairs2, coarse
+
+    def __call__(self, W, w):
+        lin_case, names, dt, integrator, output_dt = self.args
+        plan = _runs(lin_case, names, 2 * len(W), dt, integrator)
+        if output_dt is not None:
+            plan = dataclasses.replace(plan, output_dt=float(output_dt))
+        inp = worker_inputs(plan)
+        exc = PseudoExcitation(W, self.envelope, self.sampler.x[0], self.sampler.x[-1], self.dx)
+        inp = dataclasses.replace(inp, sampler=exc, q0=np.zeros_like(inp.q0), qd0=np.zeros_like(inp.qd0))
+        n_real = 2 * len(W)
+        blocks = [np.arange(a, min(n_real, a + plan.block)) for a in range(0, n_real, plan.block)]
+        pairs, pairs2, coarse = self.pairs, self.pairs2, self.coarse
+
+        def reduce(idx):   # memory: one block per thread whatever the node count
+            Y = integrate(plan, idx, inp)[0]
+            c, s = Y[:, :, 0::2], Y[:, :, 1::2]                  # blocks hold whole (cos, sin) pairs
+            wb = w[idx[0] // 2: idx[0] // 2 + c.shape[2]]
+            power = np.einsum("ocj,j->co", c * c + s * s, wb)
+            cross = np.array([np.einsum("oj,j->o", c[:, a] * c[:, b] + s[:, a] * s[:, b], wb) for a, b in pairs])
+            two = np.array([np.einsum("ij,kj,j->ik", c[coarse, a], c[coarse, b], wb)
+                            + np.einsum("ij,kj,j->ik", s[coarse, a], s[coarse, b], wb) for a, b in pairs2])
+            return power, cross.reshape(len(pairs), Y.shape[0]), two.reshape(len(pairs2), coarse.size, coarse.size)
+
+        with ThreadPoolExecutor(max_workers=self.workers) as pool:
+            parts = list(pool.map(reduce, blocks))
+        return tuple(np.sum([p[i] for p in parts], axis=0) for i in range(3))   # fixed order
+
+
+class _MapsNodes:
+    """All nodes of a batch through the composed step maps (:mod:`mcsim.step_maps`), in blocks
+    of nodes on parallel threads (single-threaded BLAS each: the products are small)."""
+
+    def __init__(self, model, names, tab, inputs, envelope, pairs, pairs2, coarse, workers):
+        case = model.case
+        n, N = model.n, 2 * model.n
+        dt, stride, n_steps = inputs.dt, inputs.stride, inputs.n_steps
+        n_seg = n_steps // stride
+        offs, point = segment_points(tab.c, stride)
+        P = offs.size
+        start = np.arange(n_seg) * stride
+        # stage times (n_seg, stride, s) and interval points (n_seg, P), in steps -> s
+        stage_t = (start[:, None, None] + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
+        point_t = (start[:, None] + offs[None, :]) * dt
+        mats = model.matrices(0.0)
+        Minv = np.linalg.inv(mats.M)
+        b0, db0 = model.contact_vector(0.0)
+        kt, ct = model.tyre_stiffness, model.tyre_damping
+        K0 = mats.K - kt * np.outer(b0, b0) - ct * np.outer(b0, db0)
+        C0 = mats.C - ct * np.outer(b0, b0)
+
+        def contact_vectors(t):
+            psi, dpsi = model.contact(t.ravel())
+            b = np.zeros((t.size, n))
+            db = np.zeros((t.size, n))
+            b[:, model.Z2] = 1.0
+            b[:, model.runway_slice] = -psi.T
+            db[:, model.runway_slice] = -dpsi.T
+            return b.reshape(t.shape + (n,)), db.reshape(t.shape + (n,))
+
+        b, db = contact_vectors(stage_t)
+        mb = np.ascontiguousarray(b @ Minv.T)
+        MK0, MC0 = np.ascontiguousarray(Minv @ K0), np.ascontiguousarray(Minv @ C0)
+        db = np.ascontiguousarray(db)
+        cuts = np.linspace(0, n_seg, workers + 1).astype(int)
+        with ThreadPoolExecutor(workers) as pool:   # nogil kernel: intervals split across threads
+            parts = list(pool.map(lambda a, z: segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct,
+                                                            mb[a:z], b[a:z], db[a:z]), cuts[:-1], cuts[1:]))
+        R = np.concatenate([p[0] for p in parts])
+        G = np.concatenate([p[1] for p in parts])
+        # input u = K_us h + C_us h' with h = e E, h' = V (e' + i W e) E, E = exp(i W x_c):
+        # one product per interval, [y; E_0; iW E_0; E_1; ...] -> y at its end
+        x = case.contact_position(point_t)
+        V = case.forward_speed(point_t)
+        e, de = envelope(x)
+        M = np.zeros((n_seg, N, N + 2 * P))
+        M[:, :, :N] = R
+        M[:, :, N::2] = G * (kt * e + ct * V * de)[:, None, :]
+        M[:, :, N + 1::2] = G * (ct * V * e)[:, None, :]
+        self.M, self.x, self.x_end = M, np.ascontiguousarray(x), np.array([x[-1, -1]])
+        # outputs y = L [y; E; i W E] at each output time (t = 0 and the interval ends)
+        t_out = np.arange(n_seg + 1) * stride * dt
+        x_o, V_o = case.contact_position(t_out), case.forward_speed(t_out)
+        e_o, de_o = envelope(x_o)
+        L = np.zeros((t_out.size, len(names), N + 2))
+        bo, dbo = contact_vectors(t_out)
+        for k, t in enumerate(t_out):
+            om = output_map(model, float(t), names)
+            MK = Minv @ (K0 + kt * np.outer(bo[k], bo[k]) + ct * np.outer(bo[k], dbo[k]))
+            MC = Minv @ (C0 + ct * np.outer(bo[k], bo[k]))
+            mbk = Minv @ bo[k]
+            L[k, :, :n] = om.disp - om.acc @ MK
+            L[k, :, n:N] = om.vel - om.acc @ MC
+            ch_h = kt * (om.acc @ mbk) + om.road
+            ch_hd = ct * (om.acc @ mbk) + om.road_rate
+            L[k, :, N] = ch_h * e_o[k] + ch_hd * V_o[k] * de_o[k]
+            L[k, :, N + 1] = ch_hd * V_o[k] * e_o[k]
+        self.L, self.N, self.P = L, N, P
+        self.pairs, self.pairs2, self.coarse, self.workers = pairs, pairs2, coarse, workers
+        self.sel = sorted({c for p in pairs2 for c in p})
+
+    def _block(self, W0, dW, root):
+        """Second moments ``sum_j Z_j Z_j^H`` (real part) at every output time, for nodes
+        ``W0 + j dW`` whose inputs carry the factor ``root_j`` (the square root of their weight)."""
+        N, P, M = self.N, self.P, self.M
+        n_out, J = self.L.shape[0], root.size
+        S = np.zeros((n_out, N + 2, N + 2))
+        X = [np.zeros((N + 2 * P, J), dtype=complex) for _ in range(2)]
+        coarse = {int(k): i for i, k in enumerate(self.coarse)}
+        Yc = np.zeros((self.coarse.size, len(self.sel), 2 * J))
+
+        def record(k, Z):
+            Zv = Z.view(np.float64)
+            S[k] += Zv @ Zv.T
+            if k in coarse:
+                Yc[coarse[k]] = self.L[k, self.sel] @ Zv
+
+        pseudo_inputs(self.x[0], W0, dW, root, X[0][N:])
+        record(0, X[0][:N + 2])
+        for k in range(n_out - 1):
+            src, dst = X[k % 2], X[(k + 1) % 2]
+            np.matmul(M[k], src.view(np.float64), out=dst[:N].view(np.float64))
+            if k + 2 < n_out:
+                pseudo_inputs(self.x[k + 1], W0, dW, root, dst[N:])
+            else:
+                pseudo_inputs(self.x_end, W0, dW, root, dst[N:N + 2])
+            record(k + 1, dst[:N + 2])
+        two = np.array([Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T for a, b in self.pairs2])
+        return S, two.reshape(len(self.pairs2), self.coarse.size, self.coarse.size)
+
+    def __call__(self, W0, dW, count, w):
+        from threadpoolctl import threadpool_limits
+
+        size = max(64, min(_NODE_BLOCK, -(-count // self.workers)))
+        starts = range(0, count, size)
+        root = np.sqrt(w)
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(self.workers) as pool:
+            parts = list(pool.map(lambda j0: self._block(W0 + j0 * dW, dW, root[j0:j0 + size]), starts))
+        S = np.sum([p[0] for p in parts], axis=0)       # fixed order: deterministic
+        two = np.sum([p[1] for p in parts], axis=0)
+        var = np.einsum("kca,kab,kcb->ck", self.L, S, self.L, optimize=True)
+        cross = np.array([np.einsum("ka,kab,kb->k", self.L[:, a], S, self.L[:, b]) for a, b in self.pairs])
+        return var, cross.reshape(len(self.pairs), S.shape[0]), two
+
+
 def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1e-4,
                    max_nodes: int = 16384, workers: int | None = None, step_divisor: int = 1,
-                   integrator: str = "rk6", cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1):
+                   integrator: str = "rk6", cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1,
+                   propagation: str = "auto"):
     """Mean and variance of ``channels`` by the pseudo-excitation method.
 
-    Returns an :class:`~analytic.api.AnalyticResult` with ``method = "pem"``, the number of
-    wavenumber nodes used, the equal-time covariances of ``cov_pairs`` (``"a:b"`` or tuples), and
-    the two-time covariances ``K(t1, t2)`` of ``cov2_pairs`` on a grid of step ``cov2_dt``. Raises :class:`~mcsim.errors.MCSimError` when ``max_nodes`` do not
-    reach ``rtol``.
+    Parameters
+    ----------
+    case : Case
+        Any linear case with a Gaussian PSD.
+    channels : list of str, optional
+        Default: the simulator's default channels.
+    output_dt : float, optional
+        Output spacing (s), the engine's default otherwise.
+    rtol : float
+        Accept a node level when no channel's variance history changes by more than ``rtol`` of
+        its peak on halving the spacing.
+    max_nodes : int
+        Refuse (with :class:`~mcsim.errors.MCSimError`) rather than exceed this many nodes.
+    workers : int, optional
+        Threads for ``propagation = "runs"`` (default: the CPU count).
+    step_divisor, integrator :
+        The Runge-Kutta tableau (a fixed-step method) and ``dt = case.dt / step_divisor``.
+    cov_pairs, cov2_pairs : sequences of ``"a:b"`` or ``(a, b)``
+        Equal-time covariances, and two-time covariances ``K(t1, t2)`` on a grid of step ``cov2_dt``.
+    propagation : {"auto", "maps", "runs"}
+        How the nodes are integrated (module docstring); "auto" takes "maps" up to
+        :data:`MAPS_MAX_STATE` states.
+
+    Returns
+    -------
+    AnalyticResult
+        ``method = "pem"``; attrs record the node count, ``W_max``, ``rtol``, the step, the
+        tableau, the propagation and the quadrature's last change.
     """
-    import os
-
-    from mcsim.io import provenance
     from mcsim.config import case_to_toml
+    from mcsim.io import provenance
 
-    from .api import AnalyticResult, SCHEMA
+    from .api import SCHEMA, AnalyticResult
 
     workers = workers or os.cpu_count() or 1
+    if propagation not in PROPAGATIONS:
+        raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")
+    if integrator not in FIXED_METHODS:
+        raise MCSimError(f"integrator = {integrator!r}: accepted one of {', '.join(FIXED_METHODS)}")
+    if case.profile.psd.kind != "gaussian":
+        raise MCSimError('method = "pem" supports the Gaussian PSD for now (profile.psd.kind = "gaussian")')
     model = build_model(case)
     names = list(channels) if channels else default_channels(model)
     dt = case.dt / step_divisor
-    if case.profile.psd.kind != "gaussian":
-        raise MCSimError('method = "pem" supports the Gaussian PSD for now (profile.psd.kind = "gaussian")')
     mean = deterministic_mean(case, names, output_dt=output_dt, step_divisor=step_divisor,
                               integrator=integrator)
     # the random part: input-linear model (no loads, flat mean) from rest
@@ -135,23 +320,11 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
             case.profile.mean, slope=0.0, amplitude=0.0, polynomial=())))
     psd = psd_model(case.profile.psd)
     W_max = psd.band(1.0 - 1e-10)  # the tail beyond carries 1e-10 of the variance
-    base_inputs = worker_inputs(_runs(lin_case, names, 2, dt, integrator))
-    sampler = base_inputs.sampler
-    dx = min(sampler.dx, math.pi / (8.0 * W_max))
+    base_plan = _runs(lin_case, names, 2, dt, integrator)
+    if output_dt is not None:
+        base_plan = dataclasses.replace(base_plan, output_dt=float(output_dt))
+    base_inputs = worker_inputs(base_plan)
     envelope = Envelope(case.profile.modulation)
-    n_out = base_inputs.t.size
-
-    def var_of(nodes_W, weights):
-        nodes = len(nodes_W)
-        plan = _runs(lin_case, names, 2 * nodes, dt, integrator)
-        if output_dt is not None:
-            plan = dataclasses.replace(plan, output_dt=float(output_dt))
-        inp = worker_inputs(plan)
-        exc = PseudoExcitation(nodes_W, envelope, sampler.x[0], sampler.x[-1], dx)
-        inp = dataclasses.replace(inp, sampler=exc, q0=np.zeros_like(inp.q0), qd0=np.zeros_like(inp.qd0))
-        power, cross, two = _weighted_power(plan, inp, weights * psd(nodes_W), workers, pair_idx,
-                                            pair2_idx, coarse)
-        return 2.0 * power, 2.0 * cross, 2.0 * two
 
     def parse(raw):
         out = [tuple(p.split(":")) if isinstance(p, str) else tuple(p) for p in raw]
@@ -166,36 +339,60 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     t_out = base_inputs.t
     every = max(1, int(round(cov2_dt / (t_out[1] - t_out[0])))) if pairs2 else 1
     coarse = np.arange(0, t_out.size, every) if pairs2 else np.zeros(0, dtype=np.int64)
-    level = 64
+
+    lin_model = build_model(lin_case)
+    if propagation == "auto":
+        propagation = "maps" if 2 * lin_model.n <= MAPS_MAX_STATE else "runs"
+    if propagation == "maps":
+        nodes = _MapsNodes(lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope,
+                           pair_idx, pair2_idx, coarse, workers)
+
+        def batch(W0, dW, count, w):
+            return nodes(W0, dW, count, w * psd(W0 + dW * np.arange(count)))
+    else:
+        nodes = _RunsNodes(lin_case, names, dt, integrator, output_dt, envelope, W_max, workers,
+                           pair_idx, pair2_idx, coarse)
+
+        def batch(W0, dW, count, w):
+            W = W0 + dW * np.arange(count)
+            return nodes(W, w * psd(W))
+
+    # first level at the spacing the travelled stretch needs (module docstring)
+    ts = np.linspace(0.0, case.duration, 4001)
+    xs = case.contact_position(ts)
+    travelled = float(xs.max() - xs.min())
+    reach = psd.correlation_reach(1e-16)
+    level = max(64, int(math.ceil(W_max * (travelled + reach) / (2.0 * math.pi))))
+    if 2 * level + 1 > max_nodes:
+        raise MCSimError(f"method = \"pem\": the {travelled:.6g} m travelled need {2 * level + 1} wavenumber "
+                         f"nodes, beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run")
     dW = W_max / level
-    W = dW * np.arange(level + 1)
-    wts = np.full(W.size, dW)
-    wts[0] = wts[-1] = dW / 2
-    # keep per-node sums so a refinement only integrates the new (odd) nodes
-    contrib, ccontrib, kcontrib = var_of(W, wts / dW)  # weight-1 sums (ends halved); times dW below
-    total_nodes = W.size
-    var = contrib * dW
+    wts = np.ones(level + 1)
+    wts[0] = wts[-1] = 0.5
+    # weight-1 sums (ends halved); times 2 dW below. A refinement integrates only the new nodes.
+    sums = batch(0.0, dW, level + 1, wts)
+    total_nodes = level + 1
+    var = 2.0 * dW * sums[0]
     while True:
         if 2 * total_nodes - 1 > max_nodes:
             raise MCSimError(f"method = \"pem\": {total_nodes} wavenumber nodes did not reach rtol = {rtol:g}; "
                              "raise max_nodes or shorten the run")
-        Wn = W[:-1] + dW / 2
-        more, cmore, kmore = var_of(Wn, np.ones(Wn.size))
-        contrib, ccontrib, kcontrib = contrib + more, ccontrib + cmore, kcontrib + kmore
+        more = batch(dW / 2, dW, total_nodes - 1, np.ones(total_nodes - 1))
+        sums = tuple(a + b for a, b in zip(sums, more))
         dW /= 2
-        W = np.sort(np.concatenate([W, Wn]))
-        total_nodes = W.size
-        new = contrib * dW
+        total_nodes = 2 * total_nodes - 1
+        new = 2.0 * dW * sums[0]
         peak = np.maximum(np.abs(new).max(axis=1, keepdims=True), 1e-300)
-        change = np.max(np.abs(new - var) / peak)
+        change = float(np.max(np.abs(new - var) / peak))
         var = new
         if change <= rtol:
             break
-    t = np.linspace(0.0, case.duration, n_out)
+    t = np.linspace(0.0, case.duration, t_out.size)
     attrs = {"schema": SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
              "wavenumber_nodes": int(total_nodes), "W_max": W_max, "rtol": rtol,
-             "time_step": dt, **provenance()}
-    cov = {f"{a}|{b}": ccontrib[k] * dW for k, (a, b) in enumerate(pairs)}
-    cov2 = {f"{a}|{b}": kcontrib[k] * dW for k, (a, b) in enumerate(pairs2)}
+             "quadrature_change": change, "time_step": dt, "integrator": integrator,
+             "propagation": propagation, **provenance()}
+    cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(pairs)}
+    cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}
     return AnalyticResult(t=t, channels=names, mean=mean, var=var, cov=cov, cov2=cov2,
                           cov2_t=t[coarse] if pairs2 else None, attrs=attrs)

@@ -124,6 +124,10 @@ class GaussianRoughness(RoughnessPSD):
     def band(self, fraction: float = 0.999) -> float:
         return float(erfinv(fraction) / math.sqrt(self.k_r))
 
+    def correlation_reach(self, eps: float) -> float:
+        """The lag beyond which ``R(xi) < eps R(0)`` (m)."""
+        return math.sqrt(4.0 * self.k_r * math.log(1.0 / eps))
+
     def correlation(self, xi):
         xi = np.asarray(xi, dtype=float)
         return self.variance * np.exp(-xi**2 / (4.0 * self.k_r))

@@ -1,0 +1,186 @@
+"""Runge-Kutta step maps of the input-linear model, for propagating many inputs at once.
+
+An explicit Runge-Kutta step applied to a linear system ``y' = A(t) y + beta(t) u(t)`` is a
+linear map of the state and of the input values at the stage times:
+
+    y_{m+1} = R_m y_m + sum_i g_{m,i} u(t_m + c_i dt).
+
+The pseudo-excitation method integrates the same system for thousands of inputs that differ only
+in ``u`` (one per wavenumber node). Composing the step maps over each output interval once,
+
+    y(t_{k+1}) = R_k y(t_k) + sum_p G_k[:, p] u(tau_p),
+
+turns every node's integration into two matrix products per output interval, evaluated for all
+nodes together by BLAS. Nothing is approximated beyond the tableau itself: the result is the
+tableau's solution, to rounding, whatever the number of inputs.
+
+State ``y = [q; q']`` (length ``N = 2 n``) with ``q'' = -M^-1 (C(t) q' + K(t) q) + M^-1 b(t) u``,
+``K(t) = K_0 + K_us b b^T + C_us b db^T``, ``C(t) = C_0 + C_us b b^T`` (the rank-one tyre
+contact, :meth:`mcsim.model.AircraftRunwayModel.matrices`), and ``u = K_us h + C_us h'``.
+
+Kernels are pure array functions (``cache=True``, ``fastmath`` off).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["segment_points", "segment_maps", "pseudo_inputs"]
+
+
+def segment_points(c: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct input times of one output interval of ``stride`` steps, in steps from its
+    start (sorted, both ends included), and the point each ``(step, stage)`` reads.
+
+    Stages with equal times share a point (Butcher's RK6 has 7 stages but 4 new times per step;
+    a step's ``c = 1`` is the next step's ``c = 0``)."""
+    c = np.asarray(c, dtype=float)
+    when = np.arange(stride)[:, None] + c[None, :]
+    key = np.round(when * 2 ** 20).astype(np.int64)   # exact for the tableaux' rational nodes
+    uniq, inverse = np.unique(key, return_inverse=True)
+    return uniq / 2.0 ** 20, inverse.reshape(stride, c.size).astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _apply_A(MK, MC, X, out):
+    """``out = A X`` for ``A = [[0, I], [-MK, -MC]]`` and ``X`` of shape ``(2n, cols)``."""
+    n = MK.shape[0]
+    cols = X.shape[1]
+    for i in range(n):
+        for j in range(cols):
+            out[i, j] = X[n + i, j]
+    for i in range(n):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(n):
+                acc -= MK[i, k] * X[k, j] + MC[i, k] * X[n + k, j]
+            out[n + i, j] = acc
+
+
+@njit(cache=True, nogil=True)
+def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, MK, MC):
+    n = MK0.shape[0]
+    for i in range(n):
+        for k in range(n):
+            MK[i, k] = MK0[i, k] + mb[i] * (kt * b[k] + ct * db[k])
+            MC[i, k] = MC0[i, k] + ct * mb[i] * b[k]
+
+
+@njit(cache=True, nogil=True)
+def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
+    """The composed step maps of every output interval.
+
+    Parameters
+    ----------
+    A, bw : tableau matrix (s, s) and weights (s,)
+    dt : step (s)
+    point : (stride, s) int, the interval point each stage reads (:func:`segment_points`)
+    n_points : number of distinct points per interval
+    MK0, MC0 : ``M^-1 K_0``, ``M^-1 C_0`` (n, n), the contact-free parts
+    kt, ct : tyre stiffness and damping
+    mb, b, db : (n_seg, stride, s, n): ``M^-1 b``, ``b`` and ``db/dt`` at every stage time
+
+    Returns
+    -------
+    R : (n_seg, 2n, 2n), G : (n_seg, 2n, n_points) with
+    ``y(t_{k+1}) = R[k] y(t_k) + G[k] @ u(points of interval k)``.
+    """
+    n_seg, stride, s, n = mb.shape
+    N = 2 * n
+    R = np.zeros((n_seg, N, N))
+    G = np.zeros((n_seg, N, n_points))
+    for k in range(n_seg):
+        MK = np.empty((n, n))
+        MC = np.empty((n, n))
+        KY = np.zeros((s, N, N))       # stage derivative maps of the state
+        KU = np.zeros((s, s, N))       # ... of the stage inputs: KU[i, l]
+        P = np.empty((N, N))
+        Q = np.empty((N, 1))
+        Qo = np.empty((N, 1))
+        T = np.eye(N)                  # maps from the end of step m to the interval's end
+        T2 = np.empty((N, N))
+        Rm = np.empty((N, N))
+        for m in range(stride - 1, -1, -1):
+            for i in range(s):
+                _stage_matrices(MK0, MC0, kt, ct, mb[k, m, i], b[k, m, i], db[k, m, i], MK, MC)
+                # stage state Y_i = P y + sum_l Q_l u_l
+                for r in range(N):
+                    for cc in range(N):
+                        P[r, cc] = 1.0 if r == cc else 0.0
+                for j in range(i):
+                    a = dt * A[i, j]
+                    if a != 0.0:
+                        for r in range(N):
+                            for cc in range(N):
+                                P[r, cc] += a * KY[j, r, cc]
+                _apply_A(MK, MC, P, KY[i])
+                for l in range(i):
+                    for r in range(N):
+                        acc = 0.0
+                        for j in range(l, i):
+                            acc += dt * A[i, j] * KU[j, l, r]
+                        Q[r, 0] = acc
+                    _apply_A(MK, MC, Q, Qo)
+                    for r in range(N):
+                        KU[i, l, r] = Qo[r, 0]
+                for r in range(N):
+                    KU[i, i, r] = 0.0
+                for r in range(n):
+                    KU[i, i, n + r] = mb[k, m, i, r]
+                for l in range(i + 1, s):
+                    for r in range(N):
+                        KU[i, l, r] = 0.0
+            # the step: R_m = I + dt sum_i b_i KY_i ; g_l = dt sum_i b_i KU[i, l]
+            for r in range(N):
+                for cc in range(N):
+                    acc = 1.0 if r == cc else 0.0
+                    for i in range(s):
+                        acc += dt * bw[i] * KY[i, r, cc]
+                    Rm[r, cc] = acc
+            for l in range(s):
+                p = point[m, l]
+                for r in range(N):
+                    acc = 0.0
+                    for i in range(l, s):
+                        acc += dt * bw[i] * KU[i, l, r]
+                    Q[r, 0] = acc
+                for r in range(N):
+                    acc = 0.0
+                    for j in range(N):
+                        acc += T[r, j] * Q[j, 0]
+                    G[k, r, p] += acc
+            for r in range(N):
+                for cc in range(N):
+                    acc = 0.0
+                    for j in range(N):
+                        acc += T[r, j] * Rm[j, cc]
+                    T2[r, cc] = acc
+            T[:, :] = T2
+        R[k] = T
+    return R, G
+
+
+@njit(cache=True, nogil=True)
+def pseudo_inputs(x, W0, dW, root, out):
+    """Rows ``2p`` and ``2p + 1`` of ``out`` (2P, J) complex: ``r_j exp(i W_j x_p)`` and
+    ``i W_j r_j exp(i W_j x_p)`` for the nodes ``W_j = W0 + j dW`` and weights ``r_j``.
+
+    Each run of 64 nodes starts from a direct ``exp`` and multiplies it by the powers
+    ``exp(i m dW x_p)``, ``m < 64`` (independent products, so they vectorise; error some 64 ulp)."""
+    J = root.size
+    run = 64
+    powers = np.empty(run, dtype=np.complex128)
+    for p in range(x.size):
+        xp = x[p]
+        step = np.exp(1j * dW * xp)
+        powers[0] = 1.0
+        for m in range(1, run):
+            powers[m] = powers[m - 1] * step
+        for j0 in range(0, J, run):
+            base = np.exp(1j * (W0 + j0 * dW) * xp)
+            for m in range(min(run, J - j0)):
+                j = j0 + m
+                v = root[j] * (base * powers[m])
+                out[2 * p, j] = v
+                out[2 * p + 1, j] = (1j * (W0 + j * dW)) * v
