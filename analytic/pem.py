@@ -263,7 +263,7 @@ class _MapsNodes:
 def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1e-4,
                    max_nodes: int = 16384, workers: int | None = None, step_divisor: int = 1,
                    integrator: str = "rk6", cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1,
-                   propagation: str = "auto"):
+                   propagation: str = "auto", first_level: int | None = None):
     """Mean and variance of ``channels`` by the pseudo-excitation method.
 
     Parameters
@@ -288,12 +288,15 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     propagation : {"auto", "maps", "runs"}
         How the nodes are integrated (module docstring); "auto" takes "maps" up to
         :data:`MAPS_MAX_STATE` states.
+    first_level : int, optional
+        Intervals of the first trapezoid level on ``[0, W_max]`` (default: the spacing
+        ``2 pi / (D + L)`` of the module docstring, at least 64).
 
     Returns
     -------
     AnalyticResult
         ``method = "pem"``; attrs record the node count, ``W_max``, ``rtol``, the step, the
-        tableau, the propagation and the quadrature's last change.
+        tableau, the propagation and the quadrature's change at each halving.
     """
     from mcsim.config import case_to_toml
     from mcsim.io import provenance
@@ -363,6 +366,10 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     travelled = float(xs.max() - xs.min())
     reach = psd.correlation_reach(1e-16)
     level = max(64, int(math.ceil(W_max * (travelled + reach) / (2.0 * math.pi))))
+    if first_level is not None:
+        if int(first_level) != first_level or first_level < 1:
+            raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
+        level = int(first_level)
     if 2 * level + 1 > max_nodes:
         raise MCSimError(f"method = \"pem\": the {travelled:.6g} m travelled need {2 * level + 1} wavenumber "
                          f"nodes, beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run")
@@ -373,6 +380,7 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     sums = batch(0.0, dW, level + 1, wts)
     total_nodes = level + 1
     var = 2.0 * dW * sums[0]
+    changes = []
     while True:
         if 2 * total_nodes - 1 > max_nodes:
             raise MCSimError(f"method = \"pem\": {total_nodes} wavenumber nodes did not reach rtol = {rtol:g}; "
@@ -383,14 +391,14 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         total_nodes = 2 * total_nodes - 1
         new = 2.0 * dW * sums[0]
         peak = np.maximum(np.abs(new).max(axis=1, keepdims=True), 1e-300)
-        change = float(np.max(np.abs(new - var) / peak))
+        changes.append(float(np.max(np.abs(new - var) / peak)))
         var = new
-        if change <= rtol:
+        if changes[-1] <= rtol:
             break
     t = np.linspace(0.0, case.duration, t_out.size)
     attrs = {"schema": SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
              "wavenumber_nodes": int(total_nodes), "W_max": W_max, "rtol": rtol,
-             "quadrature_change": change, "time_step": dt, "integrator": integrator,
+             "quadrature_changes": np.array(changes), "time_step": dt, "integrator": integrator,
              "propagation": propagation, **provenance()}
     cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(pairs)}
     cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}

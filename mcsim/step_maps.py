@@ -37,9 +37,9 @@ def segment_points(c: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
     a step's ``c = 1`` is the next step's ``c = 0``)."""
     c = np.asarray(c, dtype=float)
     when = np.arange(stride)[:, None] + c[None, :]
-    key = np.round(when * 2 ** 20).astype(np.int64)   # exact for the tableaux' rational nodes
-    uniq, inverse = np.unique(key, return_inverse=True)
-    return uniq / 2.0 ** 20, inverse.reshape(stride, c.size).astype(np.int64)
+    key = np.round(when * 2 ** 20).astype(np.int64)   # equal times, whatever their last bits
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return when.ravel()[first], inverse.reshape(stride, c.size).astype(np.int64)
 
 
 @njit(cache=True, nogil=True)

@@ -1,0 +1,133 @@
+"""The composed Runge-Kutta step maps and the batched pseudo-excitation method (issue 5's speed)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from analytic import analytic_statistics
+from analytic.pem import pem_statistics
+from mcsim import MCSimError, load_case
+from mcsim.psd import psd_model
+from mcsim.step_maps import pseudo_inputs, segment_maps, segment_points
+from mcsim.tableaus import RK4, RK6
+
+
+def test_segment_points_share_equal_stage_times():
+    offs, point = segment_points(RK6.c, 16)
+    assert offs.size == 65 and offs[0] == 0.0 and offs[-1] == 16.0   # 4 new times per step
+    assert np.allclose(offs[point], np.arange(16)[:, None] + RK6.c[None, :], atol=1e-12)
+    offs4, point4 = segment_points(RK4.c, 2)
+    assert np.allclose(offs4, [0.0, 0.5, 1.0, 1.5, 2.0]) and point4.tolist() == [[0, 1, 1, 2], [2, 3, 3, 4]]
+
+
+@pytest.mark.parametrize("tab", [RK4, RK6])
+def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
+    """A small system with a moving rank-one contact, integrated stage by stage in NumPy."""
+    rng = np.random.default_rng(3)
+    n, stride, n_seg, dt = 3, 5, 4, 0.01
+    Minv = np.diag([1.0, 0.5, 2.0])
+    K0 = np.array([[40.0, -10, 0], [-10, 30, -5], [0, -5, 20]])
+    C0 = 0.1 * K0 / 10
+    kt, ct = 25.0, 0.7
+    MK0, MC0 = Minv @ K0, Minv @ C0
+
+    def bvec(t):            # a contact vector that changes with time, and its rate
+        return np.array([1.0, -np.sin(2 + 3 * t), 0.5 * np.cos(t)]), np.array([0.0, -3 * np.cos(2 + 3 * t), -0.5 * np.sin(t)])
+
+    def u(t):
+        return np.sin(17 * t) + 0.3 * np.cos(5 * t)
+
+    def f(t, y):
+        b, db = bvec(t)
+        MK = MK0 + np.outer(Minv @ b, kt * b + ct * db)
+        MC = MC0 + ct * np.outer(Minv @ b, b)
+        return np.concatenate([y[n:], -MK @ y[:n] - MC @ y[n:] + Minv @ b * u(t)])
+
+    offs, point = segment_points(tab.c, stride)
+    st = (np.arange(n_seg)[:, None, None] * stride + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
+    bs = np.array([[[bvec(t)[0] for t in row] for row in seg] for seg in st])
+    dbs = np.array([[[bvec(t)[1] for t in row] for row in seg] for seg in st])
+    mb = bs @ Minv.T
+    R, G = segment_maps(tab.A, tab.b, dt, point, offs.size, MK0, MC0, kt, ct, mb, bs, dbs)
+    y0 = rng.standard_normal(2 * n)
+    y, ym = y0.copy(), y0.copy()
+    for k in range(n_seg):
+        for m in range(stride):          # the tableau, stage by stage
+            t = (k * stride + m) * dt
+            ks = []
+            for i in range(tab.stages):
+                ks.append(f(t + tab.c[i] * dt, y + dt * sum(tab.A[i, j] * ks[j] for j in range(i))))
+            y = y + dt * sum(tab.b[i] * ks[i] for i in range(tab.stages))
+        ym = R[k] @ ym + G[k] @ u((k * stride + offs) * dt)
+        assert np.allclose(ym, y, rtol=1e-12, atol=1e-13 * np.abs(y).max())
+
+
+def test_pseudo_inputs_against_direct_exponentials():
+    x = np.array([100.0, 100.37, 777.7, 1188.0])
+    W0, dW, J = 0.0021, 0.0047, 3000
+    root = np.random.default_rng(0).random(J)
+    out = np.empty((2 * x.size, J), dtype=complex)
+    pseudo_inputs(x, W0, dW, root, out)
+    W = W0 + dW * np.arange(J)
+    ref = root * np.exp(1j * np.outer(x, W))
+    # the phase W x itself carries ~ |W x| ulp in any evaluation
+    assert np.abs(out[0::2] - ref).max() < 64 * np.finfo(float).eps * (W.max() * x.max())
+    assert np.allclose(out[1::2], 1j * W * ref, rtol=0, atol=1e-10 * W.max())
+
+
+CASE = {"duration": 3.0, "motion": {"speed_kmh": 50.0},
+        "profile": {"modulation": {"shape": "patch", "start": 110.0, "end": 125.0, "factor": 2.0, "taper": 5.0}}}
+
+
+def test_batched_maps_equal_per_node_runs():
+    """Moving coupling, accelerating, a rough patch: the two integrations of the same tableau
+    agree to the per-node runs' trace interpolation (cubic Hermite on a grid of pi / (8 W_max))."""
+    case = load_case("takeoff-2.0", CASE)
+    kw = dict(cov_pairs=[("z1.disp", "tyre.force")], cov2_pairs=[("wingL.1.disp", "z2.acc")], cov2_dt=0.5)
+    maps = pem_statistics(case, propagation="maps", **kw)
+    runs = pem_statistics(case, propagation="runs", **kw)
+    assert maps.attrs["propagation"] == "maps" and runs.attrs["propagation"] == "runs"
+    assert maps.attrs["wavenumber_nodes"] == runs.attrs["wavenumber_nodes"]
+    rel = np.abs(maps.var - runs.var).max(axis=1) / np.abs(runs.var).max(axis=1)
+    assert rel.max() < 1e-5, dict(zip(maps.channels, rel))
+    for k in runs.cov:
+        assert np.abs(maps.cov[k] - runs.cov[k]).max() < 1e-5 * np.abs(runs.cov[k]).max()
+    for k in runs.cov2:
+        assert np.abs(maps.cov2[k] - runs.cov2[k]).max() < 1e-5 * np.abs(runs.cov2[k]).max()
+    assert np.array_equal(maps.mean, runs.mean)
+
+
+def test_first_node_level_is_the_travelled_stretch_and_one_halving_confirms_it():
+    case = load_case("taxi-60", {"duration": 6.0})
+    chans = ["z1.disp", "tyre.force", "wingL.3.acc"]
+    res = pem_statistics(case, channels=chans)
+    psd = psd_model(case.profile.psd)
+    W_max = psd.band(1.0 - 1e-10)
+    D = case.contact_position(case.duration) - case.contact_position(0.0)
+    level = max(64, math.ceil(W_max * (D + psd.correlation_reach(1e-16)) / (2 * math.pi)))
+    assert res.attrs["wavenumber_nodes"] == 2 * level + 1
+    assert len(res.attrs["quadrature_changes"]) == 1 and res.attrs["quadrature_changes"][0] < 1e-8
+    # from twice that spacing the trapezoid aliases (Poisson summation): the driver must refine
+    coarse = pem_statistics(case, channels=chans, first_level=-(-level // 2))
+    first, *_, last = coarse.attrs["quadrature_changes"]
+    assert first > 1e-3 and last < 1e-8
+    assert np.allclose(coarse.var, res.var, rtol=1e-6, atol=0)
+
+
+def test_node_budget_and_tolerance_are_enforced():
+    case = load_case("taxi-60", {"duration": 1.0})
+    with pytest.raises(MCSimError, match="max_nodes"):
+        pem_statistics(case, channels=["z1.disp"], max_nodes=100)
+    with pytest.raises(MCSimError, match="did not reach rtol"):
+        pem_statistics(case, channels=["z1.disp"], rtol=1e-300, max_nodes=600)
+    with pytest.raises(MCSimError, match="propagation"):
+        pem_statistics(case, channels=["z1.disp"], propagation="fast")
+    with pytest.raises(MCSimError, match="integrator"):
+        pem_statistics(case, channels=["z1.disp"], integrator="euler")
+
+
+def test_large_runway_mode_counts_take_the_per_node_runs():
+    case = load_case("taxi-60", {"duration": 0.5, "runway": {"n_modes": 90}})
+    res = analytic_statistics(case, "pem", channels=["z1.disp"])
+    assert res.attrs["propagation"] == "runs"
