@@ -248,7 +248,8 @@ class _MapsNodes:
     def __call__(self, W0, dW, count, w):
         from threadpoolctl import threadpool_limits
 
-        size = max(64, min(_NODE_BLOCK, -(-count // self.workers)))
+        n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))   # equal shares per thread
+        size = -(-count // n_blocks)
         starts = range(0, count, size)
         root = np.sqrt(w)
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(self.workers) as pool:
@@ -395,6 +396,11 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         var = new
         if changes[-1] <= rtol:
             break
+    for what, arr in (("mean", mean), ("variance", var)):
+        if not np.all(np.isfinite(arr)):
+            bad = names[int(np.argmax(~np.all(np.isfinite(arr), axis=1)))]
+            raise MCSimError(f"method = \"pem\": the {what} of channel '{bad}' is not finite; "
+                             "the case's integration diverged (check dt against its eigenvalues)")
     t = np.linspace(0.0, case.duration, t_out.size)
     attrs = {"schema": SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
              "wavenumber_nodes": int(total_nodes), "W_max": W_max, "rtol": rtol,

@@ -1,4 +1,4 @@
-"""Run `mcsim bench --memory` and keep its JSON in benchmarks/results/ with the machine's name."""
+"""Run `mcsim bench --memory --pem` and keep its JSON in benchmarks/results/ with the machine's name."""
 
 import datetime
 import json
@@ -9,7 +9,7 @@ import sys
 from mcsim.bench import format_table, run_bench
 
 if __name__ == "__main__":
-    res = run_bench(memory="--no-memory" not in sys.argv)
+    res = run_bench(memory="--no-memory" not in sys.argv, pem="--no-pem" not in sys.argv)
     res["machine"] = {"processor": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                       "python": platform.python_version()}
     res["date"] = datetime.date.today().isoformat()

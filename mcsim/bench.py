@@ -7,6 +7,9 @@
 * **(b) numpy RK4**: the same fixed-step RK4 written with NumPy array operations over a whole
   block (the structured NumPy right-hand side of :class:`~mcsim.model.AircraftRunwayModel`).
 * **n_p scaling**: the engine's cost per realisation as the runway modes go 3, 30, 300, 1000.
+* **pem** (``--pem``): wall time of ``method = "pem"`` (default channels) on every built-in case,
+  and the batched step-map propagation against per-node kernel runs of the same tableau and
+  nodes (:mod:`analytic.pem`) on taxi-60, in the same process.
 
 The baselines are slow, so they integrate a shortened run (``--baseline-duration``) and their
 rate is converted to full-length realisations (cost grows linearly with the simulated time);
@@ -127,7 +130,34 @@ def memory_study(base="taxi-60", counts=(1000, 100000), duration=1.0):
     return out
 
 
-def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memory=False) -> dict:
+def pem_study(cases=None, baseline_duration=20.0) -> dict:
+    """Seconds and wavenumber nodes of ``method = "pem"`` per built-in case, and the speed of
+    the batched maps over per-node runs (same nodes, same tableau) on taxi-60 cut to
+    ``baseline_duration`` seconds."""
+    from analytic.pem import pem_statistics
+
+    from .builtin_cases import builtin_case_names
+
+    pem_statistics(load_case("taxi-60", {"duration": 0.2}))        # compile the kernels first
+    out = {"pem_seconds": {}, "pem_nodes": {}}
+    for name in cases or builtin_case_names():
+        t0 = time.perf_counter()
+        res = pem_statistics(load_case(name))
+        out["pem_seconds"][name] = time.perf_counter() - t0
+        out["pem_nodes"][name] = res.attrs["wavenumber_nodes"]
+    short = load_case("taxi-60", {"duration": baseline_duration})
+    seconds = {}
+    for how in ("maps", "runs"):
+        t0 = time.perf_counter()
+        pem_statistics(short, propagation=how)
+        seconds[how] = time.perf_counter() - t0
+    out["pem_baseline_duration"] = baseline_duration
+    out["pem_maps_speedup_vs_runs"] = seconds["runs"] / seconds["maps"]
+    return out
+
+
+def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memory=False,
+              pem=False) -> dict:
     """All benchmark figures as a dictionary (see the module docstring)."""
     full = load_case("taxi-60")
     short = load_case("taxi-60", {"duration": baseline_duration})
@@ -147,6 +177,8 @@ def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memo
     if memory:
         mem = memory_study()
         res["peak_rss_mib"] = {str(k): v for k, v in mem.items()}
+    if pem:
+        res.update(pem_study())
     return res
 
 
@@ -166,6 +198,12 @@ def format_table(res: dict) -> str:
     if "peak_rss_mib" in res:
         lines.append("  peak memory of `mcsim run` (1 s runs): " +
                      ", ".join(f"N = {k}: {v:.0f} MiB" for k, v in res["peak_rss_mib"].items()))
+    if "pem_seconds" in res:
+        lines.append("  method = \"pem\" (default channels), wall time and wavenumber nodes:")
+        for k, v in res["pem_seconds"].items():
+            lines.append(f"    {k:<12} {v:7.1f} s   {res['pem_nodes'][k]:6d} nodes")
+        lines.append(f"  pem step maps vs per-node runs ({res['pem_baseline_duration']:g} s taxi-60): "
+                     f"{res['pem_maps_speedup_vs_runs']:.1f} x faster")
     return "\n".join(lines)
 
 

@@ -280,8 +280,8 @@ def converge_cmd(case, output, max_n, replications, workers):
 @click.option("-o", "--output", default="paper", show_default=True, help="output folder")
 @click.option("--n", "n", type=int, default=500, show_default=True, help="realisations per case")
 @click.option("--seed", "-s", type=int, default=0, show_default=True)
-@click.option("--analytic", type=str, default="taxi", show_default=True,
-              help="pseudo-excitation lines for: taxi, all (take-off and landing take minutes each), none")
+@click.option("--analytic", type=str, default="all", show_default=True,
+              help="pseudo-excitation lines for: all cases (about 70 s), taxi, none")
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
 def paper_cmd(output, n, seed, analytic, workers):
     """The paper's Figures 2-7 with Monte Carlo bands, and its section 3 checked."""
@@ -304,14 +304,15 @@ def paper_cmd(output, n, seed, analytic, workers):
               help="simulated seconds for the slow baselines (rates are scaled to full runs)")
 @click.option("--no-scaling", is_flag=True, help="skip the n_p = 3 ... 1000 study")
 @click.option("--memory", is_flag=True, help="also measure peak memory at N = 1e3 and 1e5")
-def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory):
+@click.option("--pem", is_flag=True, help="also time method=pem on every built-in case (about 2 min)")
+def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem):
     """Engine speed on taxi-60 against solve_ivp and a NumPy RK4, and its cost against n_p."""
     from .bench import format_table, main_json, run_bench
 
     if n < 16:
         raise MCSimError(f"n = {n}: accepted an integer >= 16")
     res = run_bench(n=n, baseline_duration=baseline_duration, workers=workers,
-                    scaling=not no_scaling, memory=memory)
+                    scaling=not no_scaling, memory=memory, pem=pem)
     click.echo(main_json(res) if as_json else format_table(res))
 
 

@@ -131,3 +131,12 @@ def test_large_runway_mode_counts_take_the_per_node_runs():
     case = load_case("taxi-60", {"duration": 0.5, "runway": {"n_modes": 90}})
     res = analytic_statistics(case, "pem", channels=["z1.disp"])
     assert res.attrs["propagation"] == "runs"
+
+
+def test_non_finite_statistics_are_refused(monkeypatch):
+    import analytic.pem as pem
+
+    real = pem.deterministic_mean
+    monkeypatch.setattr(pem, "deterministic_mean", lambda *a, **k: real(*a, **k) * np.nan)
+    with pytest.raises(MCSimError, match="not finite"):
+        pem.pem_statistics(load_case("taxi-60", {"duration": 0.3}), channels=["z1.disp"])

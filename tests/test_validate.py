@@ -97,3 +97,29 @@ def test_paper_statements_on_small_ensembles(tmp_path):
     assert not sink["holds"] and (max(vals) - min(vals)) <= 1e-6 * max(vals)
     files = sorted(os.listdir(tmp_path / "p"))
     assert "paper.md" in files and sum(f.startswith("figure") for f in files) == 6
+
+
+def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishes():
+    """Early in a take-off the switch-on ringing of wing mode 3 (216 rad/s, zeta 3e-4) makes its
+    acceleration variance nearly vanish at some output times; there the engine's RK4 differs from
+    the sixth-order reference by far more than the sampling error. With its measured bias b(t)
+    subtracted, Monte Carlo and pem agree; without it, the test flags the integrator."""
+    from analytic import analytic_statistics
+    from mcsim.engine import make_plan, run_ensemble
+    from validation.validate import compare, integrator_bias
+
+    case = load_case("takeoff-2.0", {"duration": 2.0})
+    chans = ["wingL.3.acc", "z1.disp", "tyre.force"]
+    pem = analytic_statistics(case, "pem", channels=chans)
+    mc = run_ensemble(make_plan(case, n=2000, seed=4, channels=chans), workers=2, progress=False)
+    bias, rows = integrator_bias(case, "rk4", chans, pem, n=2000)
+    n_compared = 2 * len(chans) * mc.t.size
+    raw = {(r["channel"], r["statistic"]): r for r in compare(mc, pem, "pem", n_compared)}
+    fixed = {(r["channel"], r["statistic"]): r for r in compare(mc, pem, "pem", n_compared, bias)}
+    assert not raw[("wingL.3.acc", "var")]["agrees"]
+    assert all(r["agrees"] for r in fixed.values()), [r for r in fixed.values() if not r["agrees"]]
+    # the bias is an integrator effect: tiny against each channel's peak, nil for the same tableau
+    assert all(r["negligible"] and r["var_bias_of_peak"] < 5e-3 for r in rows)
+    same, _ = integrator_bias(case, "rk6", chans, pem, n=2000)
+    assert np.all(same[0] == 0) and np.all(same[1] == 0)
+    assert integrator_bias(case, "dopri54", chans, pem) == (None, [])

@@ -4,8 +4,8 @@ of its section 3 that the figures can decide.
 Figures: mean (2, 4, 6) and variance (3, 5, 7) of the displacement, velocity and acceleration of
 z1, z2, the left wing's and the runway's first three modes, for the three taxi speeds, take-off
 accelerations and landing sink velocities; Monte Carlo means with their 95 % bands, and the
-pseudo-excitation method's lines for the taxi cases (``analytic="all"`` adds take-off and
-landing, which take minutes each).
+pseudo-excitation method's lines for every case (``analytic="taxi"``: the taxi cases only,
+``"none"``: no lines; the nine pem runs take about 70 s on 2 cores).
 
 Each checked statement is quoted, tested on the Monte Carlo statistics with a stated criterion,
 and reported as holding or not, with the numbers.
@@ -33,7 +33,7 @@ COORDS = ["z1", "z2", "wingL.1", "wingL.2", "wingL.3", "runway.1", "runway.2", "
 CHANNELS = [f"{c}.{s}" for c in COORDS for s in ("disp", "vel", "acc")]
 
 
-def run_cases(n=500, seed=0, analytic="taxi", workers=None):
+def run_cases(n=500, seed=0, analytic="all", workers=None):
     """Monte Carlo (and pseudo-excitation) statistics of the nine cases."""
     from analytic import analytic_statistics
 
@@ -162,7 +162,7 @@ def check_statements(mc) -> list[dict]:
     return out
 
 
-def paper(out_dir: str, *, n: int = 500, seed: int = 0, analytic: str = "taxi", workers=None) -> dict:
+def paper(out_dir: str, *, n: int = 500, seed: int = 0, analytic: str = "all", workers=None) -> dict:
     """Figures 2-7, ``statements.json`` and ``paper.md`` into ``out_dir``."""
     mc, an = run_cases(n=n, seed=seed, analytic=analytic, workers=workers)
     checks = check_statements(mc)

@@ -2,11 +2,19 @@
 applies to the case.
 
 For each channel, method and statistic (mean, variance) the standardised error
-``z(t) = (MC - analytic) / SE(t)`` uses the analytic variance for the standard error
+``z(t) = (MC - analytic - b(t)) / SE(t)`` uses the analytic variance for the standard error
 (``SE_mean = sqrt(var / N)``, ``SE_var = var sqrt(2 / (N - 1))`` for Gaussian response). The
 verdict ``agrees`` holds when ``max |z|`` stays below the Bonferroni threshold for a family
 false-alarm rate of 1 % over every (channel, statistic, time) compared; ``coverage`` is the
-fraction of output times where the analytic value lies inside the Monte Carlo 95 % interval.
+fraction of output times where ``analytic + b`` lies inside the Monte Carlo 95 % interval.
+
+``b(t)`` is the Monte Carlo engine's own time-discretisation bias, measured rather than assumed:
+the pseudo-excitation statistics with the engine's tableau and step minus those with the
+sixth-order reference (both deterministic; formulation errors cancel in the difference). The
+ensemble estimates the discretised system's statistics, so without ``b`` a sampling test at
+large N, or at an instant where an oscillating variance nearly vanishes, would flag the
+integrator instead of the closed form. The bias is reported on its own, per channel, and judged
+against one standard error of the ensemble at the channel's peak (``integrator`` rows).
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
 from mcsim.io import atomic_directory
 
-__all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "validate"]
+__all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "validate"]
 
 DEFAULT_CHANNELS = [f"{c}.{s}" for c in ("z1", "z2", "wingL.1", "wingL.2", "wingL.3", "runway.1",
                                           "runway.2", "runway.3") for s in ("disp", "vel", "acc")] + \
@@ -46,8 +54,9 @@ def applicable_methods(case: Case) -> list[str]:
     return methods
 
 
-def compare(mc, an, method: str, n_compared: int) -> list[dict]:
-    """Per channel and statistic: coverage, max |z|, rms z, verdict (see module docstring)."""
+def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
+    """Per channel and statistic: coverage, max |z|, rms z, verdict (see module docstring).
+    ``bias``: ``(mean, var)`` arrays of the engine's discretisation bias on ``mc``'s channels."""
     N = mc.n_realizations
     threshold = norm.isf(FAMILY_ALPHA / (2 * n_compared))
     out = []
@@ -55,14 +64,16 @@ def compare(mc, an, method: str, n_compared: int) -> list[dict]:
         j = an.channel(ch)
         var = an.var[j]
         live = var > 1e-12 * max(var.max(), 1e-300)
-        for stat, mc_val, an_val, lo, hi, se in (
-                ("mean", mc.mean[i], an.mean[j], mc.mean_lo[i], mc.mean_hi[i], np.sqrt(np.abs(var) / N)),
-                ("var", mc.var[i], var, mc.var_lo[i], mc.var_hi[i], np.abs(var) * math.sqrt(2.0 / (N - 1)))):
+        b_mean, b_var = (bias[0][i], bias[1][i]) if bias is not None else (0.0, 0.0)
+        for stat, mc_val, an_val, b, lo, hi, se in (
+                ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], np.sqrt(np.abs(var) / N)),
+                ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], np.abs(var) * math.sqrt(2.0 / (N - 1)))):
             sel = live & np.isfinite(an_val)
             if not np.any(sel):
                 continue
-            z = (mc_val[sel] - an_val[sel]) / se[sel]
-            inside = (lo[sel] <= an_val[sel]) & (an_val[sel] <= hi[sel])
+            target = (an_val + b)[sel]          # what the discretised ensemble estimates
+            z = (mc_val[sel] - target) / se[sel]
+            inside = (lo[sel] <= target) & (target <= hi[sel])
             # a variance must be finite and not negative beyond rounding
             finite_ok = bool(np.all(np.isfinite(an_val)) and
                              (stat == "mean" or np.all(an_val >= -1e-9 * np.max(np.abs(an_val)))))
@@ -74,7 +85,7 @@ def compare(mc, an, method: str, n_compared: int) -> list[dict]:
     return out
 
 
-def _figure(path, ch, mc, analytics):
+def _figure(path, ch, mc, analytics, bias=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -99,8 +110,9 @@ def _figure(path, ch, mc, analytics):
         j = an.channel(ch)
         var = an.var[j]
         live = var > 1e-12 * max(var.max(), 1e-300)
+        b = bias[1][i] if bias is not None else 0.0
         z = np.full(mc.t.size, np.nan)
-        z[live] = (mc.var[i][live] - var[live]) / (np.abs(var[live]) * math.sqrt(2.0 / (N - 1)))
+        z[live] = (mc.var[i] - var - b)[live] / (np.abs(var[live]) * math.sqrt(2.0 / (N - 1)))
         if np.any(np.isfinite(z)) and np.nanmax(np.abs(z)) < 1e3:
             axes[2].plot(mc.t, z, ["k-", "C3-", "C2-"][k % 3], lw=0.6, label=f"z of the variance, {method}")
     axes[2].axhline(0, color="0.6", lw=0.5)
@@ -140,16 +152,20 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
             analytics[m] = analytic_statistics(case, m, channels=chosen)
         except MCSimError as exc:
             notes.append(f"{m}: {exc}")
+    bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n)
+    if bias is None:
+        notes.append(f"integrator: the engine's {plan.method} bias is not measured (it needs a Gaussian PSD and a "
+                     "fixed-step method); the comparisons carry it")
     n_compared = 2 * len(chosen) * mc.t.size
     results = []
     for m, an in analytics.items():
-        results += compare(mc, an, m, n_compared)
-    summary = {"case": case.name, "n": n, "seed": seed, "methods": list(analytics),
-               "family_alpha": FAMILY_ALPHA, "results": results, "notes": notes,
-               "wall_time": None}
+        results += compare(mc, an, m, n_compared, bias)
+    summary = {"case": case.name, "n": n, "seed": seed, "engine_method": plan.method,
+               "methods": list(analytics), "family_alpha": FAMILY_ALPHA, "results": results,
+               "integrator": integrator, "notes": notes, "wall_time": None}
     with atomic_directory(out_dir) as tmp:
         for ch in chosen:
-            _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics)
+            _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias)
         summary["wall_time"] = time.perf_counter() - t0
         with open(os.path.join(tmp, "summary.json"), "w") as fh:
             json.dump(summary, fh, indent=2)
@@ -158,6 +174,40 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
         with open(os.path.join(tmp, "case.toml"), "w") as fh:
             fh.write(case_to_toml(case))
     return summary
+
+
+def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 2000):
+    """The engine's time-discretisation bias on ``channels`` (module docstring).
+
+    Returns ``((mean_bias, var_bias), rows)`` with arrays ``(n_ch, n_t)`` and, per channel, the
+    largest variance and mean bias relative to the channel's peak and whether it stays below one
+    standard error of an ``n``-member ensemble at that peak; ``(None, [])`` where it cannot be
+    measured (no Gaussian PSD, an adaptive method).
+    """
+    from analytic.pem import pem_statistics
+    from mcsim.tableaus import FIXED_METHODS
+
+    if case.profile.psd.kind != "gaussian" or method not in FIXED_METHODS:
+        return None, []
+    ref = reference if reference is not None else pem_statistics(case, channels=channels)
+    ref_method = ref.attrs.get("integrator", "rk6")
+    if method == ref_method:
+        eng = ref
+    else:
+        eng = pem_statistics(case, channels=channels, integrator=method)
+    idx = [ref.channel(c) for c in channels]
+    b_mean = eng.mean[idx] - ref.mean[idx]
+    b_var = eng.var[idx] - ref.var[idx]
+    rows = []
+    for k, ch in enumerate(channels):
+        peak = float(np.max(np.abs(ref.var[idx[k]])))
+        sd = math.sqrt(peak) if peak > 0 else 1.0
+        rel_var = float(np.max(np.abs(b_var[k])) / peak) if peak > 0 else 0.0
+        rel_mean = float(np.max(np.abs(b_mean[k])) / sd)
+        rows.append({"channel": ch, "method": method, "reference": ref_method,
+                     "var_bias_of_peak": rel_var, "mean_bias_of_peak_sd": rel_mean,
+                     "negligible": bool(rel_var < math.sqrt(2.0 / (n - 1)) and rel_mean < 1.0 / math.sqrt(n))})
+    return (b_mean, b_var), rows
 
 
 def _report(case, summary, chosen) -> str:
@@ -176,7 +226,18 @@ def _report(case, summary, chosen) -> str:
     for r in summary["results"]:
         lines.append(f"| {r['channel']} | {r['method']} | {r['statistic']} | {r['coverage']:.3f} | "
                      f"{r['max_abs_z']:.3g} | {r['rms_z']:.3g} | {'yes' if r['agrees'] else 'NO'} |")
+    if summary["integrator"]:
+        rows = summary["integrator"]
+        worst = max(rows, key=lambda r: r["var_bias_of_peak"])
+        lines += ["", f"**Integrator.** The engine's {worst['method']} at its step against {worst['reference']} "
+                  f"(pseudo-excitation statistics of both; subtracted above as b(t)): the largest variance bias is "
+                  f"{worst['var_bias_of_peak']:.2e} of the channel's peak ({worst['channel']}); "
+                  f"{sum(r['negligible'] for r in rows)} of {len(rows)} channels stay below one standard "
+                  f"error of the ensemble at their peak (mean and variance).", "",
+                  "| channel | variance bias / peak | mean bias / peak sd | below one SE |", "|---|---|---|---|"]
+        lines += [f"| {r['channel']} | {r['var_bias_of_peak']:.2e} | {r['mean_bias_of_peak_sd']:.2e} | "
+                  f"{'yes' if r['negligible'] else 'NO'} |" for r in rows]
     if summary["notes"]:
-        lines += ["", "Methods that could not be evaluated:", ""] + [f"- {n}" for n in summary["notes"]]
+        lines += ["", "Not evaluated:", ""] + [f"- {n}" for n in summary["notes"]]
     lines += ["", "Figures: " + ", ".join(f"`{c.replace('.', '_')}.png`" for c in chosen), ""]
     return "\n".join(lines)
