@@ -216,12 +216,12 @@ class _MapsNodes:
         self.pairs, self.pairs2, self.coarse, self.workers = pairs, pairs2, coarse, workers
         self.sel = sorted({c for p in pairs2 for c in p})
 
-    def _block(self, W0, dW, root):
-        """Second moments ``sum_j Z_j Z_j^H`` (real part) at every output time, for nodes
-        ``W0 + j dW`` whose inputs carry the factor ``root_j`` (the square root of their weight)."""
+    def _block(self, W0, dW, root, S, two):
+        """Add the second moments ``sum_j Re(Z_j Z_j^H)`` at every output time to ``S``, and the
+        two-time products to ``two``, for nodes ``W0 + j dW`` whose inputs carry the factor
+        ``root_j`` (the square root of their weight)."""
         N, P, M = self.N, self.P, self.M
         n_out, J = self.L.shape[0], root.size
-        S = np.zeros((n_out, N + 2, N + 2))
         X = [np.zeros((N + 2 * P, J), dtype=complex) for _ in range(2)]
         coarse = {int(k): i for i, k in enumerate(self.coarse)}
         Yc = np.zeros((self.coarse.size, len(self.sel), 2 * J))
@@ -242,19 +242,28 @@ class _MapsNodes:
             else:
                 pseudo_inputs(self.x_end, W0, dW, root, dst[N:N + 2])
             record(k + 1, dst[:N + 2])
-        two = np.array([Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T for a, b in self.pairs2])
-        return S, two.reshape(len(self.pairs2), self.coarse.size, self.coarse.size)
+        for q, (a, b) in enumerate(self.pairs2):
+            two[q] += Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T
 
     def __call__(self, W0, dW, count, w):
         from threadpoolctl import threadpool_limits
 
         n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))   # equal shares per thread
         size = -(-count // n_blocks)
-        starts = range(0, count, size)
+        starts = list(range(0, count, size))
         root = np.sqrt(w)
+        n_c = self.coarse.size
+
+        def share(r):       # thread r takes blocks r, r + workers, ... in order: deterministic sums
+            S = np.zeros((self.L.shape[0], self.N + 2, self.N + 2))
+            two = np.zeros((len(self.pairs2), n_c, n_c))
+            for j0 in starts[r::self.workers]:
+                self._block(W0 + j0 * dW, dW, root[j0:j0 + size], S, two)
+            return S, two
+
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(self.workers) as pool:
-            parts = list(pool.map(lambda j0: self._block(W0 + j0 * dW, dW, root[j0:j0 + size]), starts))
-        S = np.sum([p[0] for p in parts], axis=0)       # fixed order: deterministic
+            parts = list(pool.map(share, range(min(self.workers, len(starts)))))
+        S = np.sum([p[0] for p in parts], axis=0)
         two = np.sum([p[1] for p in parts], axis=0)
         var = np.einsum("kca,kab,kcb->ck", self.L, S, self.L, optimize=True)
         cross = np.array([np.einsum("ka,kab,kb->k", self.L[:, a], S, self.L[:, b]) for a, b in self.pairs])
