@@ -63,23 +63,30 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
     Raises :class:`~mcsim.errors.MCSimError` when the method does not apply to the case (moving
     coupling, varying speed, a non-Gaussian PSD, a modulated profile) or has no finite value.
     """
+    import math
+
+    from mcsim.channels import parse_pairs
     from mcsim.io import provenance
 
+    if method not in METHODS + ("pem",):
+        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS + ('pem',))}")
+    if output_dt is not None and not (math.isfinite(output_dt) and output_dt > 0):
+        raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 (s)")
+    if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
+        raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
+    model = build_model(case)
+    names = list(channels) if channels else default_channels(model)
+    cov_pairs = parse_pairs(cov_pairs, names, "covariance")
+    cov2_pairs = parse_pairs(cov2_pairs, names, "two-time covariance")
     if method == "pem":
         from .pem import pem_statistics
 
-        model = build_model(case)
-        names = list(channels) if channels else default_channels(model)
         return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs,
                               cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)
-    if method not in METHODS:
-        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS + ('pem',))}")
     if case.profile.modulation.shape != "none" and not (
             case.profile.modulation.shape in ("patch", "touchdown") and case.profile.modulation.factor == 1.0):
         raise MCSimError(f"case '{case.name}' has a modulated profile ({case.profile.modulation.shape}): "
                          "the stationary closed forms do not apply")
-    model = build_model(case)
-    names = list(channels) if channels else default_channels(model)
     variable = case.motion.acceleration != 0.0
     if variable and method == "exact":
         raise MCSimError(f"case '{case.name}' accelerates (motion.acceleration = {case.motion.acceleration:g}): "

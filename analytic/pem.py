@@ -39,7 +39,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from mcsim.channels import output_map
+from mcsim.channels import output_map, parse_pairs
 from mcsim.config import Case
 from mcsim.engine import default_channels, integrate, make_plan, worker_inputs
 from mcsim.errors import MCSimError
@@ -339,14 +339,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     base_inputs = worker_inputs(base_plan)
     envelope = Envelope(case.profile.modulation)
 
-    def parse(raw):
-        out = [tuple(p.split(":")) if isinstance(p, str) else tuple(p) for p in raw]
-        for p in out:
-            if len(p) != 2 or p[0] not in names or p[1] not in names:
-                raise MCSimError(f"covariance pair {p!r}: accepted 'a:b' with a, b among the channels")
-        return out
-
-    pairs, pairs2 = parse(cov_pairs), parse(cov2_pairs)
+    pairs = parse_pairs(cov_pairs, names, "covariance")
+    pairs2 = parse_pairs(cov2_pairs, names, "two-time covariance")
     pair_idx = [(names.index(a), names.index(b)) for a, b in pairs]
     pair2_idx = [(names.index(a), names.index(b)) for a, b in pairs2]
     t_out = base_inputs.t

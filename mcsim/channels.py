@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["OutputMap", "channel_names", "coordinate_channels", "physical_outputs",
-           "output_map", "select_channels", "SUFFIXES"]
+           "output_map", "parse_pairs", "select_channels", "SUFFIXES"]
 
 SUFFIXES = ("disp", "vel", "acc")
 
@@ -71,6 +71,22 @@ def select_channels(model, patterns) -> list[str]:
             raise MCSimError(f"channel {pat!r} matches no channel; accepted: {', '.join(names)}")
         chosen += [c for c in hits if c not in chosen]
     return chosen
+
+
+def parse_pairs(pairs, names, what: str = "covariance") -> tuple:
+    """Channel pairs given as ``"a:b"`` or ``(a, b)``, checked against ``names``; a bad pair is
+    an :class:`~mcsim.errors.MCSimError` naming the accepted channels."""
+    from .errors import MCSimError
+
+    out = []
+    for p in pairs:
+        if isinstance(p, str):
+            p = tuple(p.split(":"))
+        if len(p) != 2 or p[0] not in names or p[1] not in names:
+            raise MCSimError(f"{what} pair {p!r}: accepted 'a:b' with a, b among the channels "
+                             f"({', '.join(names)})")
+        out.append((p[0], p[1]))
+    return tuple(out)
 
 
 @dataclass(frozen=True)

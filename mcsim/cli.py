@@ -205,7 +205,10 @@ def run_cmd(case, n, seed, output, block, workers, dask, contact, method, channe
 @click.option("-o", "--output", required=True, help="HDF5 file (the simulator's layout)")
 @click.option("--channels", multiple=True, help="channels or patterns, comma-separated (default: as mcsim run)")
 @click.option("--output-dt", type=float, default=None, help="output interval (s); default 0.01")
-def analytic_cmd(case, method, output, channels, output_dt):
+@click.option("--cov", "cov", multiple=True, help="equal-time covariance pairs a:b, comma-separated")
+@click.option("--cov2", "cov2", multiple=True, help="two-time covariance pairs a:b, comma-separated")
+@click.option("--cov2-dt", type=float, default=0.1, show_default=True, help="coarse grid of the two-time covariance (s)")
+def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
     """Analytical mean and variance of CASE: closed forms or the pseudo-excitation method."""
     import time
 
@@ -218,7 +221,8 @@ def analytic_cmd(case, method, output, channels, output_dt):
     c = load_case(case)
     chosen = select_channels(build_model(c), _split(channels)) if channels else None
     t0 = time.perf_counter()
-    res = analytic_statistics(c, method, channels=chosen, output_dt=output_dt)
+    res = analytic_statistics(c, method, channels=chosen, output_dt=output_dt, cov_pairs=_split(cov),
+                              cov2_pairs=_split(cov2), cov2_dt=cov2_dt)
     res.to_hdf5(output)
     click.echo(f"{method} statistics of {c.name}: {len(res.channels)} channels x {res.t.size} times in "
                f"{time.perf_counter() - t0:.2f} s -> {output}")

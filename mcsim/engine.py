@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels
-from .channels import physical_outputs, select_channels
+from .channels import parse_pairs, physical_outputs, select_channels
 from .config import Case, case_to_toml, loads_case
 from .errors import MCSimError
 from .model import AircraftRunwayModel, build_model
@@ -98,18 +98,6 @@ def _check_int(name, value, lo, hint=""):
     return int(value)
 
 
-def _parse_pairs(pairs, names, what):
-    out = []
-    for p in pairs:
-        if isinstance(p, str):
-            p = tuple(p.split(":"))
-        if len(p) != 2 or p[0] not in names or p[1] not in names:
-            raise MCSimError(f"{what} pair {p!r}: accepted 'a:b' with a, b among the run's channels "
-                             f"({', '.join(names)})")
-        out.append((p[0], p[1]))
-    return tuple(out)
-
-
 def make_plan(case: Case, *, n: int, seed: int, block: int = 64, method: str = "rk4",
               contact: str = "linear", channels=None, output_dt: float | None = None,
               cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.0, trajectories: int = 0,
@@ -142,8 +130,8 @@ def make_plan(case: Case, *, n: int, seed: int, block: int = 64, method: str = "
         raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
     plan = RunPlan(case_toml=case_to_toml(case), n=n, seed=seed, block=block, method=method,
                    contact=contact, channels=tuple(chosen), output_dt=float(output_dt),
-                   cov_pairs=_parse_pairs(cov_pairs, chosen, "covariance"),
-                   cov2_pairs=_parse_pairs(cov2_pairs, chosen, "two-time covariance"),
+                   cov_pairs=parse_pairs(cov_pairs, chosen, "covariance"),
+                   cov2_pairs=parse_pairs(cov2_pairs, chosen, "two-time covariance"),
                    cov2_dt=float(cov2_dt), trajectories=min(trajectories, n), rtol=float(rtol),
                    atol=float(atol), max_steps=_check_int("max_steps", max_steps, 1))
     prepare(plan)  # the stability guard and warnings fire here, before any work

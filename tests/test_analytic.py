@@ -245,3 +245,30 @@ def test_two_time_covariance_pem_against_exact(tmp_path):
 
     back = AnalyticResult.from_hdf5(str(path))
     assert np.array_equal(back.cov2["z1.disp|tyre.force"], ex.cov2["z1.disp|tyre.force"])
+
+
+def test_cli_covariances_match_the_simulator_layout(tmp_path, capsys):
+    """`mcsim analytic --cov/--cov2` write the groups `mcsim run` writes, under the same keys."""
+    from mcsim.cli import main
+
+    toml = tmp_path / "f.toml"
+    toml.write_text('base = "taxi-40"\nduration = 2.0\n[runway]\ncoupling = "frozen"\n')
+    out, mc = tmp_path / "a.h5", tmp_path / "m.h5"
+    pair = ["--cov", "z1.disp:tyre.force", "--cov2", "z1.disp:z1.disp", "--cov2-dt", "0.5"]
+    for args in (["analytic", str(toml), "-o", str(out), "--channels", "z1.disp,tyre.force"],
+                 ["run", str(toml), "--n", "32", "-o", str(mc), "-q", "--channels", "z1.disp,tyre.force"]):
+        with pytest.raises(SystemExit) as ex:
+            main(args + pair)
+        assert ex.value.code == 0
+    with h5py.File(out, "r") as fa, h5py.File(mc, "r") as fm:
+        assert set(fa["cov"]) == set(fm["cov"]) == {"z1.disp|tyre.force"}
+        assert set(fa["cov2"]) == set(fm["cov2"]) and np.allclose(fa["cov2/t"][...], fm["cov2/t"][...])
+        K = fa["cov2/z1.disp|z1.disp"][...]
+        assert np.allclose(np.diag(K), fa["var"][0][::50], rtol=1e-10)   # K(t, t) is the variance
+    bad = tmp_path / "b.h5"
+    for extra in (["--cov", "z1.disp:nope"], ["--cov2", "z1.disp:z1.disp", "--cov2-dt", "-1"],
+                  ["--output-dt", "0"]):
+        with pytest.raises(SystemExit) as ex:
+            main(["analytic", str(toml), "-o", str(bad)] + extra)
+        err = capsys.readouterr().err
+        assert ex.value.code == 2 and err.count("\n") == 1 and not bad.exists(), err

@@ -1,6 +1,7 @@
 """mcsim validate (issue 6, in part): Monte Carlo against the analytical methods."""
 
 import json
+import math
 import os
 
 import numpy as np
@@ -76,7 +77,6 @@ def test_contact_model_form_study_runs_and_reports_liftoff():
     assert change["tyre.force"] > 0.01
 
 
-@pytest.mark.slow
 def test_coupling_model_form_study():
     from validation.model_form import coupling_study
 
@@ -123,3 +123,15 @@ def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishe
     same, _ = integrator_bias(case, "rk6", chans, pem, n=2000)
     assert np.all(same[0] == 0) and np.all(same[1] == 0)
     assert integrator_bias(case, "dopri54", chans, pem) == (None, [])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["takeoff-2.0", "landing-1.2"])
+def test_long_variable_speed_cases_validate_against_pem(tmp_path, name):
+    """The built-in take-off and landing in full (30 s, 40 s; N = 2000): every default channel's
+    mean and variance agree with pem, and the engine's RK4 bias stays below one standard error
+    of the variance at every channel's peak."""
+    summary = validate(load_case(name), n=2000, seed=0, out_dir=str(tmp_path / "v"))
+    bad = [r for r in summary["results"] if not r["agrees"]]
+    assert not bad, bad
+    assert all(r["var_bias_of_peak"] < math.sqrt(2 / 1999) for r in summary["integrator"])
