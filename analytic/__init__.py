@@ -8,7 +8,7 @@ Consumes the model of :mod:`mcsim` (``mcsim.build_model``) and defines no physic
 * :func:`covariance`, :func:`variance` - the covariance at constant speed with frozen coupling:
   ``method="exact"`` (Faddeeva-function building blocks, transient included, t1 = t2 or not) and
   ``method="published"`` (the paper's eq. 37 factor);
-* :func:`pem_statistics` - the pseudo-excitation method for any motion, moving coupling and
+* :func:`pem_statistics` - the pseudo-excitation method for any motion, moving coupling, any PSD and
   modulated profiles;
 * :func:`analytic_statistics` - any of them, in the simulator's layout and channel names.
 """

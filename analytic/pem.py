@@ -1,5 +1,5 @@
 """The pseudo-excitation method (SPEC section 7): exact second moments for any motion, the
-moving (time-varying) coupling and uniformly modulated profiles.
+moving (time-varying) coupling, uniformly modulated profiles and every PSD of :mod:`mcsim.psd`.
 
 For each wavenumber node ``W`` the deterministic linear system is driven from rest by the
 pseudo-excitation ``e(x) exp(i W x)`` felt along ``x_c(t)`` (with its exact slope for the tyre
@@ -7,7 +7,8 @@ damper); for a real linear system ``|Y(W, t)|^2 = Y_cos^2 + Y_sin^2`` and
 
     Var y(t) = int_{-inf}^{inf} Phi(W) |Y(W, t)|^2 dW = 2 int_0^{W_max} Phi(W) |Y(W, t)|^2 dW.
 
-**Nodes.** The trapezoid rule on ``[0, W_max]``. ``Y(W, t)`` is the Fourier transform of a
+**Nodes** (Gaussian PSD; ISO 8608 and tabulated PSDs: :func:`_gauss_legendre_levels`). The
+trapezoid rule on ``[0, W_max]``. ``Y(W, t)`` is the Fourier transform of a
 function of position supported on the stretch ``D`` the contact has travelled, so
 ``Phi |Y|^2`` transforms to a function supported within ``D + L`` (``L``: the reach of the
 roughness correlation) and, by Poisson's summation formula, the trapezoid rule is exact to the
@@ -89,10 +90,10 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
     loads, initial state) without roughness, by the engine's kernel (``integrator`` at
     ``dt / step_divisor``).
     Returns ``(n_ch, n_t)`` on the engine's output grid."""
-    if case.profile.psd.kind != "gaussian":
-        raise MCSimError('the deterministic mean is computed for the Gaussian PSD cases (profile.psd.kind = "gaussian")')
+    from mcsim.config import GaussianPSD
+
     flat = dataclasses.replace(case, profile=dataclasses.replace(
-        case.profile, psd=dataclasses.replace(case.profile.psd, A_r=0.0)))
+        case.profile, psd=GaussianPSD(A_r=0.0, k_r=1.0)))    # no roughness, whatever the case's PSD
     plan = _runs(flat, list(names), 2, case.dt / step_divisor, integrator)
     if output_dt is not None:
         plan = dataclasses.replace(plan, output_dt=float(output_dt))
@@ -216,10 +217,10 @@ class _MapsNodes:
         self.pairs, self.pairs2, self.coarse, self.workers = pairs, pairs2, coarse, workers
         self.sel = sorted({c for p in pairs2 for c in p})
 
-    def _block(self, W0, dW, root, S, two):
+    def _block(self, groups, root, S, two):
         """Add the second moments ``sum_j Re(Z_j Z_j^H)`` at every output time to ``S``, and the
-        two-time products to ``two``, for nodes ``W0 + j dW`` whose inputs carry the factor
-        ``root_j`` (the square root of their weight)."""
+        two-time products to ``two``, for the nodes of ``groups`` (uniform runs ``(W0, dW,
+        count)``) whose inputs carry the factor ``root_j`` (the square root of their weight)."""
         N, P, M = self.N, self.P, self.M
         n_out, J = self.L.shape[0], root.size
         X = [np.zeros((N + 2 * P, J), dtype=complex) for _ in range(2)]
@@ -232,33 +233,45 @@ class _MapsNodes:
             if k in coarse:
                 Yc[coarse[k]] = self.L[k, self.sel] @ Zv
 
-        pseudo_inputs(self.x[0], W0, dW, root, X[0][N:])
+        pseudo_inputs(self.x[0], groups, root, X[0][N:])
         record(0, X[0][:N + 2])
         for k in range(n_out - 1):
             src, dst = X[k % 2], X[(k + 1) % 2]
             np.matmul(M[k], src.view(np.float64), out=dst[:N].view(np.float64))
             if k + 2 < n_out:
-                pseudo_inputs(self.x[k + 1], W0, dW, root, dst[N:])
+                pseudo_inputs(self.x[k + 1], groups, root, dst[N:])
             else:
-                pseudo_inputs(self.x_end, W0, dW, root, dst[N:N + 2])
+                pseudo_inputs(self.x_end, groups, root, dst[N:N + 2])
             record(k + 1, dst[:N + 2])
         for q, (a, b) in enumerate(self.pairs2):
             two[q] += Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T
 
-    def __call__(self, W0, dW, count, w):
+    def __call__(self, groups, w):
         from threadpoolctl import threadpool_limits
 
+        count = w.size
         n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))   # equal shares per thread
         size = -(-count // n_blocks)
         starts = list(range(0, count, size))
         root = np.sqrt(w)
         n_c = self.coarse.size
+        ends = np.cumsum(groups[:, 2]).astype(int)
+
+        def part(j0, j1):   # the groups' pieces inside columns [j0, j1)
+            out, first = [], 0
+            for (W0, dW, _), last in zip(groups, ends):
+                lo, hi = max(j0, first), min(j1, last)
+                if hi > lo:
+                    out.append((W0 + (lo - first) * dW, dW, hi - lo))
+                first = last
+            return np.array(out, dtype=float)
 
         def share(r):       # thread r takes blocks r, r + workers, ... in order: deterministic sums
             S = np.zeros((self.L.shape[0], self.N + 2, self.N + 2))
             two = np.zeros((len(self.pairs2), n_c, n_c))
             for j0 in starts[r::self.workers]:
-                self._block(W0 + j0 * dW, dW, root[j0:j0 + size], S, two)
+                j1 = min(count, j0 + size)
+                self._block(part(j0, j1), root[j0:j1], S, two)
             return S, two
 
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(self.workers) as pool:
@@ -271,7 +284,7 @@ class _MapsNodes:
 
 
 def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1e-4,
-                   max_nodes: int = 16384, workers: int | None = None, step_divisor: int = 1,
+                   max_nodes: int = 65536, workers: int | None = None, step_divisor: int = 1,
                    integrator: str = "rk6", cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1,
                    propagation: str = "auto", first_level: int | None = None):
     """Mean and variance of ``channels`` by the pseudo-excitation method.
@@ -279,7 +292,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     Parameters
     ----------
     case : Case
-        Any linear case with a Gaussian PSD.
+        Any linear case: Gaussian PSDs by the trapezoid rule (module docstring), ISO 8608 and
+        tabulated PSDs by composite Gauss-Legendre on their smooth intervals.
     channels : list of str, optional
         Default: the simulator's default channels.
     output_dt : float, optional
@@ -306,20 +320,13 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     -------
     AnalyticResult
         ``method = "pem"``; attrs record the node count, ``W_max``, ``rtol``, the step, the
-        tableau, the propagation and the quadrature's change at each halving.
+        tableau, the propagation, the quadrature and its change at each level.
     """
-    from mcsim.config import case_to_toml
-    from mcsim.io import provenance
-
-    from .api import SCHEMA, AnalyticResult
-
     workers = workers or os.cpu_count() or 1
     if propagation not in PROPAGATIONS:
         raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")
     if integrator not in FIXED_METHODS:
         raise MCSimError(f"integrator = {integrator!r}: accepted one of {', '.join(FIXED_METHODS)}")
-    if case.profile.psd.kind != "gaussian":
-        raise MCSimError('method = "pem" supports the Gaussian PSD for now (profile.psd.kind = "gaussian")')
     model = build_model(case)
     names = list(channels) if channels else default_channels(model)
     dt = case.dt / step_divisor
@@ -332,7 +339,10 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         profile=dataclasses.replace(case.profile, mean=dataclasses.replace(
             case.profile.mean, slope=0.0, amplitude=0.0, polynomial=())))
     psd = psd_model(case.profile.psd)
-    W_max = psd.band(1.0 - 1e-10)  # the tail beyond carries 1e-10 of the variance
+    if case.profile.psd.kind == "gaussian":
+        W_max = psd.band(1.0 - 1e-10)  # the tail beyond carries 1e-10 of the variance
+    else:
+        W_max = max(b for _, b in psd.segments())
     base_plan = _runs(lin_case, names, 2, dt, integrator)
     if output_dt is not None:
         base_plan = dataclasses.replace(base_plan, output_dt=float(output_dt))
@@ -353,21 +363,26 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     if propagation == "maps":
         nodes = _MapsNodes(lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope,
                            pair_idx, pair2_idx, coarse, workers)
-
-        def batch(W0, dW, count, w):
-            return nodes(W0, dW, count, w * psd(W0 + dW * np.arange(count)))
     else:
         nodes = _RunsNodes(lin_case, names, dt, integrator, output_dt, envelope, W_max, workers,
                            pair_idx, pair2_idx, coarse)
 
-        def batch(W0, dW, count, w):
-            W = W0 + dW * np.arange(count)
-            return nodes(W, w * psd(W))
+    def batch(groups, w):
+        """Weighted sums over the nodes of ``groups`` (rows ``(W0, dW, count)``), the psd included."""
+        groups = np.asarray(groups, dtype=float).reshape(-1, 3)
+        W = np.concatenate([g[0] + g[1] * np.arange(int(g[2])) for g in groups])
+        w = w * psd(W)
+        return nodes(groups, w) if propagation == "maps" else nodes(W, w)
 
-    # first level at the spacing the travelled stretch needs (module docstring)
     ts = np.linspace(0.0, case.duration, 4001)
     xs = case.contact_position(ts)
     travelled = float(xs.max() - xs.min())
+    common = dict(case=case, names=names, t_out=t_out, mean=mean, pairs=pairs, pairs2=pairs2,
+                  coarse=coarse, W_max=W_max, rtol=rtol, dt=dt, integrator=integrator,
+                  propagation=propagation)
+    if case.profile.psd.kind != "gaussian":
+        return _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **common)
+    # first level at the spacing the travelled stretch needs (module docstring)
     reach = psd.correlation_reach(1e-16)
     level = max(64, int(math.ceil(W_max * (travelled + reach) / (2.0 * math.pi))))
     if first_level is not None:
@@ -381,7 +396,7 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     wts = np.ones(level + 1)
     wts[0] = wts[-1] = 0.5
     # weight-1 sums (ends halved); times 2 dW below. A refinement integrates only the new nodes.
-    sums = batch(0.0, dW, level + 1, wts)
+    sums = batch([(0.0, dW, level + 1)], wts)
     total_nodes = level + 1
     var = 2.0 * dW * sums[0]
     changes = []
@@ -389,7 +404,7 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         if 2 * total_nodes - 1 > max_nodes:
             raise MCSimError(f"method = \"pem\": {total_nodes} wavenumber nodes did not reach rtol = {rtol:g}; "
                              "raise max_nodes or shorten the run")
-        more = batch(dW / 2, dW, total_nodes - 1, np.ones(total_nodes - 1))
+        more = batch([(dW / 2, dW, total_nodes - 1)], np.ones(total_nodes - 1))
         sums = tuple(a + b for a, b in zip(sums, more))
         dW /= 2
         total_nodes = 2 * total_nodes - 1
@@ -399,6 +414,70 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         var = new
         if changes[-1] <= rtol:
             break
+    cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(pairs)}
+    cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}
+    return _assemble(var=var, cov=cov, cov2=cov2, nodes=total_nodes, changes=changes,
+                     quadrature="trapezoid", **common)
+
+
+_GL_POINTS = 32     # Gauss-Legendre points per panel
+_GL_HALF_PHASE = 40.0   # D * panel / 2: J_64(40) ~ 1e-9, so exp(i D W) is integrated to ~1e-9
+_GL_GROWTH = 1.25       # panels grow by this factor from level to level
+
+
+def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **common):
+    """Composite Gauss-Legendre on each interval where ``Phi`` is smooth (ISO 8608 band, the
+    tabulated segments): ``|Y|^2`` oscillates in W no faster than ``exp(i D W)`` (D: the stretch
+    travelled), so panels of ``2 * 40 / D`` with 32 points resolve it to ~1e-9 (the Legendre
+    coefficients of ``exp(i w u)`` on [-1, 1] are Bessel values ``J_k(w)``, negligible beyond
+    ``k = 64`` for ``w = 40``); each further level has 1.25 times the panels (new nodes), until
+    the variance changes by less than ``rtol`` of its peak. The nodes with one abscissa index
+    form a uniform run, which the step-map propagation evaluates fastest."""
+    xi, om = np.polynomial.legendre.leggauss(_GL_POINTS)
+    width = 2.0 * _GL_HALF_PHASE / max(travelled, 1e-9)
+    segments = psd.segments()
+    base = [max(1, int(math.ceil((b - a) / width))) for a, b in segments]
+    if first_level is not None:
+        if int(first_level) != first_level or first_level < 1:
+            raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
+        base = [int(first_level)] * len(segments)
+    rtol = common["rtol"]
+    prev, changes, level = None, [], 0
+    while True:
+        groups, weights = [], []
+        for (a, b), m in zip(segments, base):
+            M = m if level == 0 else max(m + level, int(math.ceil(m * _GL_GROWTH ** level)))
+            step = (b - a) / M
+            for k in range(_GL_POINTS):
+                groups.append((a + step * 0.5 * (xi[k] + 1.0), step, M))
+                weights.append(np.full(M, 0.5 * step * om[k]))
+        weights = np.concatenate(weights)
+        if weights.size > max_nodes:
+            raise MCSimError(f"method = \"pem\": {weights.size} wavenumber nodes "
+                             f"{'would be needed' if prev is None else f'did not reach rtol = {rtol:g}'}"
+                             f", beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run")
+        sums = batch(groups, weights)
+        var = 2.0 * sums[0]
+        if prev is not None:
+            peak = np.maximum(np.abs(var).max(axis=1, keepdims=True), 1e-300)
+            changes.append(float(np.max(np.abs(var - prev) / peak)))
+            if changes[-1] <= rtol:
+                break
+        prev, level = var, level + 1
+    pairs, pairs2 = common["pairs"], common["pairs2"]
+    cov = {f"{a}|{b}": 2.0 * sums[1][k] for k, (a, b) in enumerate(pairs)}
+    cov2 = {f"{a}|{b}": 2.0 * sums[2][k] for k, (a, b) in enumerate(pairs2)}
+    return _assemble(var=var, cov=cov, cov2=cov2, nodes=weights.size, changes=changes,
+                     quadrature=f"Gauss-Legendre, {_GL_POINTS} points per panel", **common)
+
+
+def _assemble(*, case, names, t_out, mean, pairs, pairs2, coarse, W_max, rtol, dt, integrator,
+              propagation, var, cov, cov2, nodes, changes, quadrature):
+    from mcsim.config import case_to_toml
+    from mcsim.io import provenance
+
+    from .api import SCHEMA, AnalyticResult
+
     for what, arr in (("mean", mean), ("variance", var)):
         if not np.all(np.isfinite(arr)):
             bad = names[int(np.argmax(~np.all(np.isfinite(arr), axis=1)))]
@@ -406,10 +485,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
                              "the case's integration diverged (check dt against its eigenvalues)")
     t = np.linspace(0.0, case.duration, t_out.size)
     attrs = {"schema": SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
-             "wavenumber_nodes": int(total_nodes), "W_max": W_max, "rtol": rtol,
+             "wavenumber_nodes": int(nodes), "quadrature": quadrature, "W_max": W_max, "rtol": rtol,
              "quadrature_changes": np.array(changes), "time_step": dt, "integrator": integrator,
              "propagation": propagation, **provenance()}
-    cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(pairs)}
-    cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}
     return AnalyticResult(t=t, channels=names, mean=mean, var=var, cov=cov, cov2=cov2,
                           cov2_t=t[coarse] if pairs2 else None, attrs=attrs)

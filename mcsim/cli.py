@@ -201,7 +201,7 @@ def run_cmd(case, n, seed, output, block, workers, dask, contact, method, channe
 @cli.command("analytic")
 @click.argument("case", metavar="CASE")
 @click.option("--method", type=str, default="exact", show_default=True,
-              help="exact or published (frozen coupling, constant speed), or pem (any case, Gaussian PSD)")
+              help="exact or published (frozen coupling, constant speed, Gaussian PSD), or pem (any case)")
 @click.option("-o", "--output", required=True, help="HDF5 file (the simulator's layout)")
 @click.option("--channels", multiple=True, help="channels or patterns, comma-separated (default: as mcsim run)")
 @click.option("--output-dt", type=float, default=None, help="output interval (s); default 0.01")

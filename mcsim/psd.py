@@ -84,6 +84,11 @@ class RoughnessPSD:
             out[i] = 2.0 * sum(self._segment_integral(a, b, abs(x)) for a, b in self._segments())
         return out
 
+    def segments(self) -> list:
+        """``[(a, b), ...]``: the wavenumber intervals (rad/m, W >= 0) on which ``Phi`` is nonzero
+        and smooth (its band, or the intervals between tabulated points)."""
+        return list(self._segments())
+
     def _segments(self):
         raise NotImplementedError
 

@@ -162,25 +162,29 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
 
 
 @njit(cache=True, nogil=True)
-def pseudo_inputs(x, W0, dW, root, out):
+def pseudo_inputs(x, groups, root, out):
     """Rows ``2p`` and ``2p + 1`` of ``out`` (2P, J) complex: ``r_j exp(i W_j x_p)`` and
-    ``i W_j r_j exp(i W_j x_p)`` for the nodes ``W_j = W0 + j dW`` and weights ``r_j``.
+    ``i W_j r_j exp(i W_j x_p)`` for weights ``r_j`` and nodes ``W_j`` given as consecutive
+    uniform groups, ``groups[g] = (W0, dW, count)``: ``W0 + m dW``, ``m < count``.
 
     Each run of 64 nodes starts from a direct ``exp`` and multiplies it by the powers
     ``exp(i m dW x_p)``, ``m < 64`` (independent products, so they vectorise; error some 64 ulp)."""
-    J = root.size
     run = 64
     powers = np.empty(run, dtype=np.complex128)
     for p in range(x.size):
         xp = x[p]
-        step = np.exp(1j * dW * xp)
-        powers[0] = 1.0
-        for m in range(1, run):
-            powers[m] = powers[m - 1] * step
-        for j0 in range(0, J, run):
-            base = np.exp(1j * (W0 + j0 * dW) * xp)
-            for m in range(min(run, J - j0)):
-                j = j0 + m
-                v = root[j] * (base * powers[m])
-                out[2 * p, j] = v
-                out[2 * p + 1, j] = (1j * (W0 + j * dW)) * v
+        col = 0
+        for g in range(groups.shape[0]):
+            W0, dW, count = groups[g, 0], groups[g, 1], int(groups[g, 2])
+            step = np.exp(1j * dW * xp)
+            powers[0] = 1.0
+            for m in range(1, run):
+                powers[m] = powers[m - 1] * step
+            for m0 in range(0, count, run):
+                base = np.exp(1j * (W0 + m0 * dW) * xp)
+                for m in range(min(run, count - m0)):
+                    j = col + m0 + m
+                    v = root[j] * (base * powers[m])
+                    out[2 * p, j] = v
+                    out[2 * p + 1, j] = (1j * (W0 + (m0 + m) * dW)) * v
+            col += count

@@ -65,11 +65,12 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
 
 def test_pseudo_inputs_against_direct_exponentials():
     x = np.array([100.0, 100.37, 777.7, 1188.0])
-    W0, dW, J = 0.0021, 0.0047, 3000
+    groups = np.array([[0.0021, 0.0047, 3000], [0.5, 0.013, 7], [3.0, 0.002, 130]])   # uniform runs
+    W = np.concatenate([W0 + dW * np.arange(int(n)) for W0, dW, n in groups])
+    J = W.size
     root = np.random.default_rng(0).random(J)
     out = np.empty((2 * x.size, J), dtype=complex)
-    pseudo_inputs(x, W0, dW, root, out)
-    W = W0 + dW * np.arange(J)
+    pseudo_inputs(x, groups, root, out)
     ref = root * np.exp(1j * np.outer(x, W))
     # the phase W x itself carries ~ |W x| ulp in any evaluation
     assert np.abs(out[0::2] - ref).max() < 64 * np.finfo(float).eps * (W.max() * x.max())

@@ -37,15 +37,13 @@ def test_frozen_case_agrees_with_exact_and_pem_and_rejects_published(tmp_path):
 
 def test_moving_case_uses_pem_only_and_refusals(tmp_path):
     assert applicable_methods(load_case("taxi-60")) == ["pem"]
-    with pytest.raises(MCSimError, match="no analytical method"):
-        validate(load_case("taxi-60", {"profile": {"psd": {"kind": "iso8608"}}}), n=10,
-                 out_dir=str(tmp_path / "x"))
+    iso = {"profile": {"psd": {"kind": "iso8608"}}, "runway": {"coupling": "frozen"}}
+    assert applicable_methods(load_case("taxi-60", iso)) == ["pem"]     # the closed forms are Gaussian
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "f").write_text("x")
     with pytest.raises(MCSimError, match="not empty"):
         validate(load_case("taxi-60", {"duration": 0.5}), n=10, out_dir=str(busy), channels=["z1.disp"])
-    assert not (tmp_path / "x").exists()
 
 
 def test_convergence_studies():

@@ -49,8 +49,7 @@ def applicable_methods(case: Case) -> list[str]:
         if case.motion.acceleration == 0.0:
             methods.append("exact")
         methods.append("published")  # at variable speed with the paper's local-speed mapping
-    if gaussian:
-        methods.append("pem")
+    methods.append("pem")   # any linear case, any PSD
     return methods
 
 
@@ -131,9 +130,6 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
 
     t0 = time.perf_counter()
     methods = applicable_methods(case)
-    if not methods:
-        raise MCSimError(f"no analytical method applies to case '{case.name}' "
-                         f"(profile.psd.kind = {case.profile.psd.kind!r}); nothing to validate against")
     from mcsim import build_model
     from mcsim.channels import channel_names, select_channels
 
@@ -154,8 +150,8 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
             notes.append(f"{m}: {exc}")
     bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n)
     if bias is None:
-        notes.append(f"integrator: the engine's {plan.method} bias is not measured (it needs a Gaussian PSD and a "
-                     "fixed-step method); the comparisons carry it")
+        notes.append(f"integrator: the engine's {plan.method} bias is not measured (it needs a fixed-step "
+                     "method); the comparisons carry it")
     n_compared = 2 * len(chosen) * mc.t.size
     results = []
     for m, an in analytics.items():
@@ -181,13 +177,13 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
 
     Returns ``((mean_bias, var_bias), rows)`` with arrays ``(n_ch, n_t)`` and, per channel, the
     largest variance and mean bias relative to the channel's peak and whether it stays below one
-    standard error of an ``n``-member ensemble at that peak; ``(None, [])`` where it cannot be
-    measured (no Gaussian PSD, an adaptive method).
+    standard error of an ``n``-member ensemble at that peak; ``(None, [])`` for an adaptive
+    method (no fixed tableau to reproduce).
     """
     from analytic.pem import pem_statistics
     from mcsim.tableaus import FIXED_METHODS
 
-    if case.profile.psd.kind != "gaussian" or method not in FIXED_METHODS:
+    if method not in FIXED_METHODS:
         return None, []
     ref = reference if reference is not None else pem_statistics(case, channels=channels)
     ref_method = ref.attrs.get("integrator", "rk6")
