@@ -300,11 +300,11 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         Output spacing (s), the engine's default otherwise.
     rtol : float
         Accept a node level when no channel's variance history changes by more than ``rtol`` of
-        its peak on halving the spacing.
+        its peak from the previous level.
     max_nodes : int
         Refuse (with :class:`~mcsim.errors.MCSimError`) rather than exceed this many nodes.
     workers : int, optional
-        Threads for ``propagation = "runs"`` (default: the CPU count).
+        Threads (default: the CPU count).
     step_divisor, integrator :
         The Runge-Kutta tableau (a fixed-step method) and ``dt = case.dt / step_divisor``.
     cov_pairs, cov2_pairs : sequences of ``"a:b"`` or ``(a, b)``
@@ -314,7 +314,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         :data:`MAPS_MAX_STATE` states.
     first_level : int, optional
         Intervals of the first trapezoid level on ``[0, W_max]`` (default: the spacing
-        ``2 pi / (D + L)`` of the module docstring, at least 64).
+        ``2 pi / (D + L)`` of the module docstring, at least 64); for the Gauss-Legendre
+        quadrature, panels per smooth interval of the PSD (default: from ``D``).
 
     Returns
     -------
