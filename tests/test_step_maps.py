@@ -81,21 +81,23 @@ CASE = {"duration": 3.0, "motion": {"speed_kmh": 50.0},
         "profile": {"modulation": {"shape": "patch", "start": 110.0, "end": 125.0, "factor": 2.0, "taper": 5.0}}}
 
 
-def test_batched_maps_equal_per_node_runs():
-    """Moving coupling, accelerating, a rough patch: the two integrations of the same tableau
-    agree to the per-node runs' trace interpolation (cubic Hermite on a grid of pi / (8 W_max))."""
-    case = load_case("takeoff-2.0", CASE)
+@pytest.mark.parametrize("psd, tol", [({}, 1e-5), ({"psd": {"kind": "iso8608", "road_class": "B"}}, 1e-4)])
+def test_batched_maps_equal_per_node_runs(psd, tol):
+    """Moving coupling, accelerating, a rough patch: the two integrations of the same tableau and
+    nodes agree to the per-node runs' trace interpolation (cubic Hermite on a grid of
+    pi / (8 W_max); the ISO road carries more of its variance near W_max)."""
+    case = load_case("takeoff-2.0", {**CASE, "profile": {**CASE["profile"], **psd}})
     kw = dict(cov_pairs=[("z1.disp", "tyre.force")], cov2_pairs=[("wingL.1.disp", "z2.acc")], cov2_dt=0.5)
     maps = pem_statistics(case, propagation="maps", **kw)
     runs = pem_statistics(case, propagation="runs", **kw)
     assert maps.attrs["propagation"] == "maps" and runs.attrs["propagation"] == "runs"
     assert maps.attrs["wavenumber_nodes"] == runs.attrs["wavenumber_nodes"]
     rel = np.abs(maps.var - runs.var).max(axis=1) / np.abs(runs.var).max(axis=1)
-    assert rel.max() < 1e-5, dict(zip(maps.channels, rel))
+    assert rel.max() < tol, dict(zip(maps.channels, rel))
     for k in runs.cov:
-        assert np.abs(maps.cov[k] - runs.cov[k]).max() < 1e-5 * np.abs(runs.cov[k]).max()
+        assert np.abs(maps.cov[k] - runs.cov[k]).max() < tol * np.abs(runs.cov[k]).max()
     for k in runs.cov2:
-        assert np.abs(maps.cov2[k] - runs.cov2[k]).max() < 1e-5 * np.abs(runs.cov2[k]).max()
+        assert np.abs(maps.cov2[k] - runs.cov2[k]).max() < tol * np.abs(runs.cov2[k]).max()
     assert np.array_equal(maps.mean, runs.mean)
 
 
