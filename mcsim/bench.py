@@ -7,7 +7,8 @@
 * **(b) numpy RK4**: the same fixed-step RK4 written with NumPy array operations over a whole
   block (the structured NumPy right-hand side of :class:`~mcsim.model.AircraftRunwayModel`).
 * **n_p scaling**: the engine's cost per realisation as the runway modes go 3, 30, 300, 1000.
-* **pem** (``--pem``): wall time of ``method = "pem"`` (default channels) on every built-in case,
+* **pem** (``--pem``): wall time of ``method = "pem"`` (default channels) on every built-in case
+  and on taxi-60 and landing-1.2 with an ISO 8608 class C road,
   and the batched step-map propagation against per-node kernel runs of the same tableau and
   nodes (:mod:`analytic.pem`) on taxi-60, in the same process.
 
@@ -140,11 +141,15 @@ def pem_study(cases=None, baseline_duration=20.0) -> dict:
 
     pem_statistics(load_case("taxi-60", {"duration": 0.2}))        # compile the kernels first
     out = {"pem_seconds": {}, "pem_nodes": {}}
-    for name in cases or builtin_case_names():
+    iso = {"profile": {"psd": {"kind": "iso8608", "road_class": "C"}}}
+    runs = [(name, {}) for name in (cases or builtin_case_names())]
+    if cases is None:   # the Gauss-Legendre quadrature of the ISO 8608 roads, short and long
+        runs += [(f"{name}/iso-C", iso) for name in ("taxi-60", "landing-1.2")]
+    for label, over in runs:
         t0 = time.perf_counter()
-        res = pem_statistics(load_case(name))
-        out["pem_seconds"][name] = time.perf_counter() - t0
-        out["pem_nodes"][name] = res.attrs["wavenumber_nodes"]
+        res = pem_statistics(load_case(label.split("/")[0], over))
+        out["pem_seconds"][label] = time.perf_counter() - t0
+        out["pem_nodes"][label] = res.attrs["wavenumber_nodes"]
     short = load_case("taxi-60", {"duration": baseline_duration})
     seconds = {}
     for how in ("maps", "runs"):
@@ -201,7 +206,7 @@ def format_table(res: dict) -> str:
     if "pem_seconds" in res:
         lines.append("  method = \"pem\" (default channels), wall time and wavenumber nodes:")
         for k, v in res["pem_seconds"].items():
-            lines.append(f"    {k:<12} {v:7.1f} s   {res['pem_nodes'][k]:6d} nodes")
+            lines.append(f"    {k:<18} {v:7.1f} s   {res['pem_nodes'][k]:6d} nodes")
         lines.append(f"  pem step maps vs per-node runs ({res['pem_baseline_duration']:g} s taxi-60): "
                      f"{res['pem_maps_speedup_vs_runs']:.1f} x faster")
     return "\n".join(lines)
