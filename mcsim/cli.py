@@ -248,6 +248,12 @@ def validate_cmd(case, n, seed, output, channels, workers):
         rs = [r for r in summary["results"] if r["method"] == m]
         click.echo(f"{m:>9}: {sum(r['agrees'] for r in rs)} of {len(rs)} comparisons agree "
                    f"(max |z| {max(r['max_abs_z'] for r in rs):.3g})")
+    if summary["integrator"]:
+        rows = summary["integrator"]
+        worst = max(rows, key=lambda r: r["var_bias_of_peak"])
+        click.echo(f"integrator: {worst['method']} bias up to {worst['var_bias_of_peak']:.2g} of a channel's peak "
+                   f"variance ({worst['channel']}), subtracted; {sum(r['negligible'] for r in rows)} of {len(rows)} "
+                   "channels below one standard error")
     click.echo(f"wrote {os.path.join(out, 'summary.json')}, report.md and figures in "
                f"{summary['wall_time']:.1f} s")
 

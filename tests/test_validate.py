@@ -133,3 +133,21 @@ def test_long_variable_speed_cases_validate_against_pem(tmp_path, name):
     bad = [r for r in summary["results"] if not r["agrees"]]
     assert not bad, bad
     assert all(r["var_bias_of_peak"] < math.sqrt(2 / 1999) for r in summary["integrator"])
+
+
+def test_validate_command_line(tmp_path, capsys):
+    from mcsim.cli import main
+
+    toml = tmp_path / "short.toml"
+    toml.write_text('base = "takeoff-2.0"\nduration = 1.0\n')
+    out = tmp_path / "v"
+    with pytest.raises(SystemExit) as ex:
+        main(["validate", str(toml), "--n", "64", "--channels", "z1.disp,wingL.3.acc", "-o", str(out)])
+    text = capsys.readouterr().out
+    assert ex.value.code == 0 and "pem: 4 of 4 comparisons agree" in text and "integrator: rk4 bias" in text
+    assert (out / "report.md").exists() and (out / "wingL_3_acc.png").exists()
+    bad = tmp_path / "b"
+    with pytest.raises(SystemExit) as ex:
+        main(["validate", str(toml), "--n", "1", "-o", str(bad)])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and err.count("\n") == 1 and "n = 1" in err and not bad.exists()
