@@ -109,11 +109,10 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
 class _RunsNodes:
     """Each node as two runs (cos, sin) of the engine's kernel."""
 
-    def __init__(self, lin_case, names, dt, integrator, output_dt, envelope, W_max, workers,
+    def __init__(self, lin_case, names, dt, integrator, output_dt, sampler, envelope, W_max, workers,
                  pairs, pairs2, coarse):
         self.args = (lin_case, names, dt, integrator, output_dt)
-        base = worker_inputs(_runs(lin_case, names, 2, dt, integrator))
-        self.sampler = base.sampler
+        self.sampler = sampler
         self.dx = min(self.sampler.dx, math.pi / (8.0 * W_max))
         self.envelope, self.workers = envelope, workers
         self.pairs, self.pairs2, self.coarse = pairs, pairs2, coarse
@@ -160,26 +159,12 @@ class _MapsNodes:
         # stage times (n_seg, stride, s) and interval points (n_seg, P), in steps -> s
         stage_t = (start[:, None, None] + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
         point_t = (start[:, None] + offs[None, :]) * dt
-        mats = model.matrices(0.0)
-        Minv = np.linalg.inv(mats.M)
-        b0, db0 = model.contact_vector(0.0)
+        free = model.contact_free_matrices()
+        Minv = np.linalg.inv(free.M)
         kt, ct = model.tyre_stiffness, model.tyre_damping
-        K0 = mats.K - kt * np.outer(b0, b0) - ct * np.outer(b0, db0)
-        C0 = mats.C - ct * np.outer(b0, b0)
-
-        def contact_vectors(t):
-            psi, dpsi = model.contact(t.ravel())
-            b = np.zeros((t.size, n))
-            db = np.zeros((t.size, n))
-            b[:, model.Z2] = 1.0
-            b[:, model.runway_slice] = -psi.T
-            db[:, model.runway_slice] = -dpsi.T
-            return b.reshape(t.shape + (n,)), db.reshape(t.shape + (n,))
-
-        b, db = contact_vectors(stage_t)
+        b, db = model.contact_vector(stage_t)
         mb = np.ascontiguousarray(b @ Minv.T)
-        MK0, MC0 = np.ascontiguousarray(Minv @ K0), np.ascontiguousarray(Minv @ C0)
-        db = np.ascontiguousarray(db)
+        MK0, MC0 = np.ascontiguousarray(Minv @ free.K), np.ascontiguousarray(Minv @ free.C)
         cuts = np.linspace(0, n_seg, workers + 1).astype(int)
         with ThreadPoolExecutor(workers) as pool:   # nogil kernel: intervals split across threads
             parts = list(pool.map(lambda a, z: segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct,
@@ -201,14 +186,13 @@ class _MapsNodes:
         x_o, V_o = case.contact_position(t_out), case.forward_speed(t_out)
         e_o, de_o = envelope(x_o)
         L = np.zeros((t_out.size, len(names), N + 2))
-        bo, dbo = contact_vectors(t_out)
+        bo, _ = model.contact_vector(t_out)
         for k, t in enumerate(t_out):
             om = output_map(model, float(t), names)
-            MK = Minv @ (K0 + kt * np.outer(bo[k], bo[k]) + ct * np.outer(bo[k], dbo[k]))
-            MC = Minv @ (C0 + ct * np.outer(bo[k], bo[k]))
+            mats = model.matrices(float(t))
             mbk = Minv @ bo[k]
-            L[k, :, :n] = om.disp - om.acc @ MK
-            L[k, :, n:N] = om.vel - om.acc @ MC
+            L[k, :, :n] = om.disp - om.acc @ (Minv @ mats.K)
+            L[k, :, n:N] = om.vel - om.acc @ (Minv @ mats.C)
             ch_h = kt * (om.acc @ mbk) + om.road
             ch_hd = ct * (om.acc @ mbk) + om.road_rate
             L[k, :, N] = ch_h * e_o[k] + ch_hd * V_o[k] * de_o[k]
@@ -324,6 +308,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         tableau, the propagation, the quadrature and its change at each level.
     """
     workers = workers or os.cpu_count() or 1
+    if first_level is not None and (int(first_level) != first_level or first_level < 1):
+        raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
     if propagation not in PROPAGATIONS:
         raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")
     if integrator not in FIXED_METHODS:
@@ -365,8 +351,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         nodes = _MapsNodes(lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope,
                            pair_idx, pair2_idx, coarse, workers)
     else:
-        nodes = _RunsNodes(lin_case, names, dt, integrator, output_dt, envelope, W_max, workers,
-                           pair_idx, pair2_idx, coarse)
+        nodes = _RunsNodes(lin_case, names, dt, integrator, output_dt, base_inputs.sampler, envelope,
+                           W_max, workers, pair_idx, pair2_idx, coarse)
 
     def batch(groups, w):
         """Weighted sums over the nodes of ``groups`` (rows ``(W0, dW, count)``), the psd included."""
@@ -375,9 +361,8 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         w = w * psd(W)
         return nodes(groups, w) if propagation == "maps" else nodes(W, w)
 
-    ts = np.linspace(0.0, case.duration, 4001)
-    xs = case.contact_position(ts)
-    travelled = float(xs.max() - xs.min())
+    x_lo, x_hi = case.contact_range()
+    travelled = x_hi - x_lo
     common = dict(case=case, names=names, t_out=t_out, mean=mean, pairs=pairs, pairs2=pairs2,
                   coarse=coarse, W_max=W_max, rtol=rtol, dt=dt, integrator=integrator,
                   propagation=propagation)
@@ -387,8 +372,6 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     reach = psd.correlation_reach(1e-16)
     level = max(64, int(math.ceil(W_max * (travelled + reach) / (2.0 * math.pi))))
     if first_level is not None:
-        if int(first_level) != first_level or first_level < 1:
-            raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
         level = int(first_level)
     if 2 * level + 1 > max_nodes:
         raise MCSimError(f"method = \"pem\": the {travelled:.6g} m travelled need {2 * level + 1} wavenumber "
@@ -410,8 +393,7 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
         dW /= 2
         total_nodes = 2 * total_nodes - 1
         new = 2.0 * dW * sums[0]
-        peak = np.maximum(np.abs(new).max(axis=1, keepdims=True), 1e-300)
-        changes.append(float(np.max(np.abs(new - var) / peak)))
+        changes.append(_change(new, var))
         var = new
         if changes[-1] <= rtol:
             break
@@ -419,6 +401,12 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}
     return _assemble(var=var, cov=cov, cov2=cov2, nodes=total_nodes, changes=changes,
                      quadrature="trapezoid", **common)
+
+
+def _change(new, old) -> float:
+    """The largest change of any channel's variance history, relative to its peak."""
+    peak = np.maximum(np.abs(new).max(axis=1, keepdims=True), 1e-300)
+    return float(np.max(np.abs(new - old) / peak))
 
 
 _GL_POINTS = 32     # Gauss-Legendre points per panel
@@ -439,8 +427,6 @@ def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **comm
     segments = psd.segments()
     base = [max(1, int(math.ceil((b - a) / width))) for a, b in segments]
     if first_level is not None:
-        if int(first_level) != first_level or first_level < 1:
-            raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
         base = [int(first_level)] * len(segments)
     rtol = common["rtol"]
     prev, changes, level = None, [], 0
@@ -460,8 +446,7 @@ def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **comm
         sums = batch(groups, weights)
         var = 2.0 * sums[0]
         if prev is not None:
-            peak = np.maximum(np.abs(var).max(axis=1, keepdims=True), 1e-300)
-            changes.append(float(np.max(np.abs(var - prev) / peak)))
+            changes.append(_change(var, prev))
             if changes[-1] <= rtol:
                 break
         prev, level = var, level + 1

@@ -239,7 +239,7 @@ def validate_cmd(case, n, seed, output, channels, workers):
     """Is the closed form true? Monte Carlo against every analytical method that applies."""
     import os
 
-    from validation.validate import validate
+    from validation.validate import integrator_summary, validate
 
     c = load_case(case)
     out = output or f"validation-{c.name}"
@@ -249,10 +249,9 @@ def validate_cmd(case, n, seed, output, channels, workers):
         click.echo(f"{m:>9}: {sum(r['agrees'] for r in rs)} of {len(rs)} comparisons agree "
                    f"(max |z| {max(r['max_abs_z'] for r in rs):.3g})")
     if summary["integrator"]:
-        rows = summary["integrator"]
-        worst = max(rows, key=lambda r: r["var_bias_of_peak"])
+        worst, below = integrator_summary(summary["integrator"])
         click.echo(f"integrator: {worst['method']} bias up to {worst['var_bias_of_peak']:.2g} of a channel's peak "
-                   f"variance ({worst['channel']}), subtracted; {sum(r['negligible'] for r in rows)} of {len(rows)} "
+                   f"variance ({worst['channel']}), subtracted; {below} of {len(summary['integrator'])} "
                    "channels below one standard error")
     click.echo(f"wrote {os.path.join(out, 'summary.json')}, report.md and figures in "
                f"{summary['wall_time']:.1f} s")

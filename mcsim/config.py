@@ -355,6 +355,15 @@ class Case:
         """V(t) = dx_c/dt in m/s."""
         return self.motion.speed + self.motion.acceleration * t
 
+    def contact_range(self) -> tuple[float, float]:
+        """``(min, max)`` of ``x_c(t)`` over the run (m): its ends and any turning point."""
+        m = self.motion
+        times = [0.0, self.duration]
+        if m.acceleration != 0.0 and 0.0 < -m.speed / m.acceleration < self.duration:
+            times.append(-m.speed / m.acceleration)
+        xs = [float(self.contact_position(t)) for t in times]
+        return min(xs), max(xs)
+
     @property
     def resolved_x_ref(self) -> float:
         """The frozen contact point: ``runway.x_ref`` or the contact position at mid-run."""
@@ -426,13 +435,7 @@ def _check_case(case: Case) -> None:
         raise CaseError(
             f"case key 'duration' = {T!r}: the aircraft stops at t = {t_stop:.6g} s and would reverse; "
             f"accepted 0 < duration <= {t_stop:.6g} s for this motion")
-    # extreme positions: the ends and the turning point
-    candidates = [0.0, T]
-    if m.acceleration != 0.0:
-        t_turn = -m.speed / m.acceleration
-        if 0.0 < t_turn < T:
-            candidates.append(t_turn)
-    xs = [case.contact_position(t) for t in candidates]
+    xs = case.contact_range()
     if max(xs) > L * (1 + 1e-12) or min(xs) < 0.0:
         t_out = (L - m.a0) / m.speed if m.acceleration == 0 and m.speed > 0 else None
         hint = f" (it reaches the far end at t = {t_out:.6g} s)" if t_out else ""

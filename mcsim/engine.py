@@ -306,16 +306,11 @@ def _prepared(plan_json: str) -> Prepared:
                 f"dt = {case.dt:g} s is beyond the stability limit of {plan.method} for this case's "
                 f"fastest eigenvalue (|lambda| = {np.abs(lam).max():.6g} 1/s); accepted dt <= {limit:.6g} s")
     # the contact stretch the traces must cover
-    ts = np.linspace(0.0, T, 2001)
-    xs = case.contact_position(ts)
-    if case.motion.acceleration != 0.0:
-        t_turn = -case.motion.speed / case.motion.acceleration
-        if 0 < t_turn < T:
-            xs = np.append(xs, case.contact_position(t_turn))
-    sampler = case_sampler(case, x_start=float(xs.min()), x_end=float(xs.max()))
+    x_lo, x_hi = case.contact_range()
+    sampler = case_sampler(case, x_start=x_lo, x_end=x_hi)
     if sampler.n < 2:
-        sampler = case_sampler(case, x_start=float(xs.min()), x_end=float(xs.min()) + sampler.dx)
-    v_max = float(np.max(np.abs(case.forward_speed(ts))))
+        sampler = case_sampler(case, x_start=x_lo, x_end=x_lo + sampler.dx)
+    v_max = max(abs(case.forward_speed(0.0)), abs(case.forward_speed(T)))   # V is linear in t
     omega_in = v_max * sampler.band
     if plan.method in FIXED_METHODS and sampler.psd.variance > 0 and omega_in * dt > _INPUT_RESOLUTION:
         notes.append(f"dt = {dt:.4g} s under-resolves the road input: at {v_max:.4g} m/s the band "

@@ -168,13 +168,15 @@ class AircraftRunwayModel:
         return self.mean_profile.height(x) - h0, self.mean_profile.slope(x) * self.case.forward_speed(t)
 
     def contact_vector(self, t) -> tuple[np.ndarray, np.ndarray]:
-        """``b(t)`` and ``db/dt`` (length n) of the tyre deflection ``delta = b . q - h_c``."""
+        """``b(t)`` and ``db/dt`` of the tyre deflection ``delta = b . q - h_c``: shape
+        ``np.shape(t) + (n,)`` (length n for a scalar time)."""
         psi, dpsi = self.contact(t)
-        b = np.zeros(self.n)
-        db = np.zeros(self.n)
-        b[self.Z2] = 1.0
-        b[self.runway_slice] = -psi
-        db[self.runway_slice] = -dpsi
+        shape = np.shape(t) + (self.n,)
+        b = np.zeros(shape)
+        db = np.zeros(shape)
+        b[..., self.Z2] = 1.0
+        b[..., self.runway_slice] = -np.moveaxis(psi, 0, -1)
+        db[..., self.runway_slice] = -np.moveaxis(dpsi, 0, -1)
         return b, db
 
     def deterministic_force(self, t, h=0.0, h_dot=0.0) -> np.ndarray:
@@ -190,8 +192,9 @@ class AircraftRunwayModel:
     # ---------------------------------------------------------------------------------------
     # dense forms (analysis, tests); O(n^2) memory
 
-    def matrices(self, t: float = 0.0) -> Matrices:
-        """Dense ``M``, ``C(t)``, ``K(t)`` of the case's coupling at time ``t``."""
+    def contact_free_matrices(self) -> Matrices:
+        """Dense ``M``, ``C_0``, ``K_0``: the vehicle and runway blocks without the tyre, which
+        :meth:`matrices` adds as ``C_us b b^T`` and ``K_us b b^T + C_us b db^T``."""
         n, nv = self.n, self.n_vehicle
         M = np.zeros((n, n))
         C = np.zeros((n, n))
@@ -203,10 +206,15 @@ class AircraftRunwayModel:
         M[r, r] = np.diag(self.runway_mass)
         C[r, r] = np.diag(self.runway_damping)
         K[r, r] = np.diag(self.runway_stiffness)
-        b, db = self.contact_vector(t)
-        C += self.tyre_damping * np.outer(b, b)
-        K += self.tyre_stiffness * np.outer(b, b) + self.tyre_damping * np.outer(b, db)
         return Matrices(M=M, C=C, K=K)
+
+    def matrices(self, t: float = 0.0) -> Matrices:
+        """Dense ``M``, ``C(t)``, ``K(t)`` of the case's coupling at time ``t``."""
+        free = self.contact_free_matrices()
+        b, db = self.contact_vector(t)
+        C = free.C + self.tyre_damping * np.outer(b, b)
+        K = free.K + self.tyre_stiffness * np.outer(b, b) + self.tyre_damping * np.outer(b, db)
+        return Matrices(M=free.M, C=C, K=K)
 
     def elastic_stiffness(self, t: float = 0.0) -> np.ndarray:
         """Dense stiffness without the convective damping term: ``K0 + K_us b b^T``."""

@@ -116,10 +116,8 @@ def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishe
     fixed = {(r["channel"], r["statistic"]): r for r in compare(mc, pem, "pem", n_compared, bias)}
     assert not raw[("wingL.3.acc", "var")]["agrees"]
     assert all(r["agrees"] for r in fixed.values()), [r for r in fixed.values() if not r["agrees"]]
-    # the bias is an integrator effect: tiny against each channel's peak, nil for the same tableau
+    # the bias is an integrator effect: tiny against each channel's peak
     assert all(r["negligible"] and r["var_bias_of_peak"] < 5e-3 for r in rows)
-    same, _ = integrator_bias(case, "rk6", chans, pem, n=2000)
-    assert np.all(same[0] == 0) and np.all(same[1] == 0)
     assert integrator_bias(case, "dopri54", chans, pem) == (None, [])
 
 

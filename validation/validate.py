@@ -32,7 +32,7 @@ from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
 from mcsim.io import atomic_directory
 
-__all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "validate"]
+__all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
 
 DEFAULT_CHANNELS = [f"{c}.{s}" for c in ("z1", "z2", "wingL.1", "wingL.2", "wingL.3", "runway.1",
                                           "runway.2", "runway.3") for s in ("disp", "vel", "acc")] + \
@@ -53,6 +53,12 @@ def applicable_methods(case: Case) -> list[str]:
     return methods
 
 
+def _standard_errors(var, N: int):
+    """``(SE_mean, SE_var)`` of an N-member ensemble of a Gaussian response of variance ``var``."""
+    var = np.abs(var)
+    return np.sqrt(var / N), var * math.sqrt(2.0 / (N - 1))
+
+
 def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
     """Per channel and statistic: coverage, max |z|, rms z, verdict (see module docstring).
     ``bias``: ``(mean, var)`` arrays of the engine's discretisation bias on ``mc``'s channels."""
@@ -64,9 +70,10 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
         var = an.var[j]
         live = var > 1e-12 * max(var.max(), 1e-300)
         b_mean, b_var = (bias[0][i], bias[1][i]) if bias is not None else (0.0, 0.0)
+        se_mean, se_var = _standard_errors(var, N)
         for stat, mc_val, an_val, b, lo, hi, se in (
-                ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], np.sqrt(np.abs(var) / N)),
-                ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], np.abs(var) * math.sqrt(2.0 / (N - 1)))):
+                ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], se_mean),
+                ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], se_var)):
             sel = live & np.isfinite(an_val)
             if not np.any(sel):
                 continue
@@ -111,7 +118,7 @@ def _figure(path, ch, mc, analytics, bias=None):
         live = var > 1e-12 * max(var.max(), 1e-300)
         b = bias[1][i] if bias is not None else 0.0
         z = np.full(mc.t.size, np.nan)
-        z[live] = (mc.var[i] - var - b)[live] / (np.abs(var[live]) * math.sqrt(2.0 / (N - 1)))
+        z[live] = (mc.var[i] - var - b)[live] / _standard_errors(var[live], N)[1]
         if np.any(np.isfinite(z)) and np.nanmax(np.abs(z)) < 1e3:
             axes[2].plot(mc.t, z, ["k-", "C3-", "C2-"][k % 3], lw=0.6, label=f"z of the variance, {method}")
     axes[2].axhline(0, color="0.6", lw=0.5)
@@ -206,6 +213,11 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     return (b_mean, b_var), rows
 
 
+def integrator_summary(rows) -> tuple[dict, int]:
+    """The channel with the largest variance bias, and how many channels stay below one SE."""
+    return max(rows, key=lambda r: r["var_bias_of_peak"]), sum(r["negligible"] for r in rows)
+
+
 def _report(case, summary, chosen) -> str:
     lines = [f"# Validation of {case.name}", "",
              f"{case.description}. Monte Carlo with N = {summary['n']} (seed {summary['seed']}) against "
@@ -224,11 +236,11 @@ def _report(case, summary, chosen) -> str:
                      f"{r['max_abs_z']:.3g} | {r['rms_z']:.3g} | {'yes' if r['agrees'] else 'NO'} |")
     if summary["integrator"]:
         rows = summary["integrator"]
-        worst = max(rows, key=lambda r: r["var_bias_of_peak"])
+        worst, below = integrator_summary(rows)
         lines += ["", f"**Integrator.** The engine's {worst['method']} at its step against {worst['reference']} "
                   f"(pseudo-excitation statistics of both; subtracted above as b(t)): the largest variance bias is "
                   f"{worst['var_bias_of_peak']:.2e} of the channel's peak ({worst['channel']}); "
-                  f"{sum(r['negligible'] for r in rows)} of {len(rows)} channels stay below one standard "
+                  f"{below} of {len(rows)} channels stay below one standard "
                   f"error of the ensemble at their peak (mean and variance).", "",
                   "| channel | variance bias / peak | mean bias / peak sd | below one SE |", "|---|---|---|---|"]
         lines += [f"| {r['channel']} | {r['var_bias_of_peak']:.2e} | {r['mean_bias_of_peak_sd']:.2e} | "
