@@ -90,17 +90,20 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
     N = 2 * n
     R = np.zeros((n_seg, N, N))
     G = np.zeros((n_seg, N, n_points))
+    MK = np.empty((n, n))
+    MC = np.empty((n, n))
+    KY = np.zeros((s, N, N))           # stage derivative maps of the state (rewritten every stage)
+    KU = np.zeros((s, s, N))           # ... of the stage inputs: KU[i, l]
+    P = np.empty((N, N))
+    Q = np.empty((N, 1))
+    Qo = np.empty((N, 1))
+    T = np.empty((N, N))               # maps from the end of step m to the interval's end
+    T2 = np.empty((N, N))
+    Rm = np.empty((N, N))
     for k in range(n_seg):
-        MK = np.empty((n, n))
-        MC = np.empty((n, n))
-        KY = np.zeros((s, N, N))       # stage derivative maps of the state
-        KU = np.zeros((s, s, N))       # ... of the stage inputs: KU[i, l]
-        P = np.empty((N, N))
-        Q = np.empty((N, 1))
-        Qo = np.empty((N, 1))
-        T = np.eye(N)                  # maps from the end of step m to the interval's end
-        T2 = np.empty((N, N))
-        Rm = np.empty((N, N))
+        T[:, :] = 0.0
+        for r in range(N):
+            T[r, r] = 1.0
         for m in range(stride - 1, -1, -1):
             for i in range(s):
                 _stage_matrices(MK0, MC0, kt, ct, mb[k, m, i], b[k, m, i], db[k, m, i], MK, MC)
