@@ -13,10 +13,11 @@ Consumes the model of :mod:`mcsim` (``mcsim.build_model``) and defines no physic
 * :func:`analytic_statistics` - any of them, in the simulator's layout and channel names.
 """
 
-from .api import AnalyticResult, analytic_statistics
+from .api import analytic_statistics
 from .closed_form import METHODS, causal_block, covariance, mean, phi, variance
 from .modal import ModalSystem, modal_system
 from .pem import pem_statistics
+from .result import AnalyticResult
 
 __all__ = ["AnalyticResult", "analytic_statistics", "METHODS", "causal_block", "covariance", "mean",
            "phi", "variance", "ModalSystem", "modal_system", "pem_statistics"]

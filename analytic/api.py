@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from mcsim.config import Case, case_to_toml
@@ -13,46 +11,9 @@ from mcsim.model import build_model
 
 from .closed_form import METHODS, covariance, mean, variance
 from .modal import modal_system
+from .result import AnalyticResult
 
-__all__ = ["AnalyticResult", "analytic_statistics", "SCHEMA"]
-
-SCHEMA = "mcsim.analytic/1"
-
-
-@dataclass
-class AnalyticResult:
-    """``t`` (n_t), ``channels``, ``mean`` and ``var`` (n_ch x n_t), optional ``cov`` pairs, attrs."""
-
-    t: np.ndarray
-    channels: list
-    mean: np.ndarray
-    var: np.ndarray
-    cov: dict = field(default_factory=dict)
-    cov2: dict = field(default_factory=dict)     # "a|b" -> (n_c, n_c), two-time K(t1, t2)
-    cov2_t: np.ndarray = None
-    attrs: dict = field(default_factory=dict)
-
-    def channel(self, name: str) -> int:
-        return self.channels.index(name)
-
-    def to_hdf5(self, path: str) -> None:
-        """Write atomically in the simulator's layout (:func:`mcsim.results.write_shared_layout`)."""
-        import h5py
-
-        from mcsim.io import atomic_path
-        from mcsim.results import write_shared_layout
-
-        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-            write_shared_layout(f, self)
-
-    @classmethod
-    def from_hdf5(cls, path: str) -> "AnalyticResult":
-        import h5py
-
-        from mcsim.results import read_shared_layout
-
-        with h5py.File(path, "r") as f:
-            return cls(**read_shared_layout(f))
+__all__ = ["AnalyticResult", "analytic_statistics"]
 
 
 def analytic_statistics(case: Case, method: str = "exact", *, channels=None, output_dt=None,
@@ -127,7 +88,7 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
     for a, b in cov_pairs:
         cov[f"{a}|{b}"] = covariance(ms, case.profile.psd, names.index(a), names.index(b), t, t, method,
                                      speed=speed).real
-    attrs = {"schema": SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": method,
+    attrs = {"schema": AnalyticResult.SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": method,
              "speed_mapping": "local (eq. 3)" if variable else "constant",
              "modal_reconstruction_error": ms.reconstruction_error, "modal_condition": ms.condition,
              **provenance()}

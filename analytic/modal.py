@@ -66,29 +66,15 @@ def modal_system(model, channels, *, variable_speed: bool = False) -> ModalSyste
     if case.motion.acceleration != 0.0 and not variable_speed:
         raise MCSimError(f"case '{case.name}' accelerates (motion.acceleration = {case.motion.acceleration:g}): "
                          "the constant-speed closed forms do not apply")
-    n = model.n
-    mats = model.matrices(0.0)
-    Minv = np.linalg.inv(mats.M)
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    A[n:, :n] = -Minv @ mats.K
-    A[n:, n:] = -Minv @ mats.C
-    b, _ = model.contact_vector(0.0)
-    bk = np.concatenate([np.zeros(n), Minv @ (model.tyre_stiffness * b)])
-    bc = np.concatenate([np.zeros(n), Minv @ (model.tyre_damping * b)])
-    F0 = model.deterministic_force(0.0)  # moving load and lift (constant speed: constant)
-    f0 = np.concatenate([np.zeros(n), Minv @ F0])
+    ss = model.state_space(0.0)   # constant speed, frozen coupling: the loads are constant too
+    A = ss.A
     lam, V = np.linalg.eig(A)
     Vinv = np.linalg.inv(V)
     recon = np.linalg.norm(V @ np.diag(lam) @ Vinv - A) / np.linalg.norm(A)
-    omap = output_map(model, 0.0, channels)
-    # y = disp q + vel q' + acc q'' + road h + road_rate h'; q'' = (A x + bk h + bc h' + f0)[n:]
-    Cx = np.hstack([omap.disp, omap.vel]) + omap.acc @ A[n:]
-    D = omap.road + omap.acc @ bk[n:]
-    E = omap.road_rate + omap.acc @ bc[n:]
-    y0 = omap.acc @ f0[n:]
+    rows = output_map(model, 0.0, channels).state_space(ss)
     q0, qd0 = model.initial_state()
-    return ModalSystem(lam=lam, V=V, Vinv=Vinv, g=Vinv @ bk, e=Vinv @ bc, phi0=Vinv @ f0,
-                       channels=list(channels), C_modal=Cx @ V, D=D, E=E, y0=y0,
+    return ModalSystem(lam=lam, V=V, Vinv=Vinv, g=Vinv @ ss.road, e=Vinv @ ss.road_rate,
+                       phi0=Vinv @ ss.load, channels=list(channels), C_modal=rows.C @ V, D=rows.D,
+                       E=rows.E, y0=rows.y0,
                        reconstruction_error=float(recon), condition=float(np.linalg.cond(V)),
                        x0=np.concatenate([q0, qd0]), speed=case.motion.speed)

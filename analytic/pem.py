@@ -49,6 +49,8 @@ from mcsim.psd import Envelope, psd_model
 from mcsim.step_maps import pseudo_inputs, segment_maps, segment_points
 from mcsim.tableaus import FIXED_METHODS
 
+from .result import AnalyticResult
+
 __all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX_STATE", "PROPAGATIONS"]
 
 MAPS_MAX_STATE = 160     # beyond, the dense maps cost more than O(n_p) runs
@@ -159,12 +161,11 @@ class _MapsNodes:
         # stage times (n_seg, stride, s) and interval points (n_seg, P), in steps -> s
         stage_t = (start[:, None, None] + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
         point_t = (start[:, None] + offs[None, :]) * dt
-        free = model.contact_free_matrices()
-        Minv = np.linalg.inv(free.M)
         kt, ct = model.tyre_stiffness, model.tyre_damping
         b, db = model.contact_vector(stage_t)
-        mb = np.ascontiguousarray(b @ Minv.T)
-        MK0, MC0 = np.ascontiguousarray(Minv @ free.K), np.ascontiguousarray(Minv @ free.C)
+        mb = np.ascontiguousarray(model.tyre_input(stage_t))
+        A0 = model.contact_free_state_space().A
+        MK0, MC0 = np.ascontiguousarray(-A0[n:, :n]), np.ascontiguousarray(-A0[n:, n:])
         cuts = np.linspace(0, n_seg, workers + 1).astype(int)
         with ThreadPoolExecutor(workers) as pool:   # nogil kernel: intervals split across threads
             parts = list(pool.map(lambda a, z: segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct,
@@ -186,17 +187,11 @@ class _MapsNodes:
         x_o, V_o = case.contact_position(t_out), case.forward_speed(t_out)
         e_o, de_o = envelope(x_o)
         L = np.zeros((t_out.size, len(names), N + 2))
-        bo, _ = model.contact_vector(t_out)
         for k, t in enumerate(t_out):
-            om = output_map(model, float(t), names)
-            mats = model.matrices(float(t))
-            mbk = Minv @ bo[k]
-            L[k, :, :n] = om.disp - om.acc @ (Minv @ mats.K)
-            L[k, :, n:N] = om.vel - om.acc @ (Minv @ mats.C)
-            ch_h = kt * (om.acc @ mbk) + om.road
-            ch_hd = ct * (om.acc @ mbk) + om.road_rate
-            L[k, :, N] = ch_h * e_o[k] + ch_hd * V_o[k] * de_o[k]
-            L[k, :, N + 1] = ch_hd * V_o[k] * e_o[k]
+            rows = output_map(model, float(t), names).state_space(model.state_space(float(t)))
+            L[k, :, :N] = rows.C
+            L[k, :, N] = rows.D * e_o[k] + rows.E * V_o[k] * de_o[k]
+            L[k, :, N + 1] = rows.E * V_o[k] * e_o[k]
         self.L, self.N, self.P = L, N, P
         self.pairs, self.pairs2, self.coarse, self.workers = pairs, pairs2, coarse, workers
         self.sel = sorted({c for p in pairs2 for c in p})
@@ -462,15 +457,13 @@ def _assemble(*, case, names, t_out, mean, pairs, pairs2, coarse, W_max, rtol, d
     from mcsim.config import case_to_toml
     from mcsim.io import provenance
 
-    from .api import SCHEMA, AnalyticResult
-
     for what, arr in (("mean", mean), ("variance", var)):
         if not np.all(np.isfinite(arr)):
             bad = names[int(np.argmax(~np.all(np.isfinite(arr), axis=1)))]
             raise MCSimError(f"method = \"pem\": the {what} of channel '{bad}' is not finite; "
                              "the case's integration diverged (check dt against its eigenvalues)")
     t = np.linspace(0.0, case.duration, t_out.size)
-    attrs = {"schema": SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
+    attrs = {"schema": AnalyticResult.SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
              "wavenumber_nodes": int(nodes), "quadrature": quadrature, "W_max": W_max, "rtol": rtol,
              "quadrature_changes": np.array(changes), "time_step": dt, "integrator": integrator,
              "propagation": propagation, **provenance()}

@@ -135,7 +135,7 @@ def pem_study(cases=None, baseline_duration=20.0) -> dict:
     """Seconds and wavenumber nodes of ``method = "pem"`` per built-in case, and the speed of
     the batched maps over per-node runs (same nodes, same tableau) on taxi-60 cut to
     ``baseline_duration`` seconds."""
-    from analytic.pem import pem_statistics
+    from mcsim.analytic.pem import pem_statistics
 
     from .builtin_cases import builtin_case_names
 

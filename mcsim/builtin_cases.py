@@ -111,12 +111,21 @@ def builtin_case_description(name: str) -> str:
     return _CASES[name][0]
 
 
+def deep_merge(base: dict, over: dict) -> dict:
+    """Merge ``over`` into a copy of ``base``: tables merge, everything else replaces."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
 def builtin_case_dict(name: str) -> dict:
     """The built-in case ``name`` as a fully resolved TOML-layout dictionary (a fresh copy)."""
-    from .config import _merge
-
     description, over = _CASES[name]
-    data = _merge(_PAPER, over)
+    data = deep_merge(_PAPER, over)
     data["description"] = description
     data["base"] = name
     return data

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OutputMap", "channel_names", "coordinate_channels", "physical_outputs",
+__all__ = ["OutputMap", "OutputRows", "channel_names", "coordinate_channels", "physical_outputs",
            "output_map", "parse_pairs", "select_channels", "SUFFIXES"]
 
 SUFFIXES = ("disp", "vel", "acc")
@@ -90,6 +90,17 @@ def parse_pairs(pairs, names, what: str = "covariance") -> tuple:
 
 
 @dataclass(frozen=True)
+class OutputRows:
+    """Output channels in first-order form: ``y = C x + D h_c + E h_c' + y0``, ``x = [q; q']``."""
+
+    names: list
+    C: np.ndarray          # (n_out, 2n)
+    D: np.ndarray          # (n_out,)
+    E: np.ndarray          # (n_out,)
+    y0: np.ndarray         # (n_out,) from the constant loads (accelerations only)
+
+
+@dataclass(frozen=True)
 class OutputMap:
     """``y = disp q + vel q' + acc q'' + road h_c + road_rate h_c'`` for the named outputs."""
 
@@ -99,6 +110,17 @@ class OutputMap:
     acc: np.ndarray        # (n_out, n)
     road: np.ndarray       # (n_out,)
     road_rate: np.ndarray  # (n_out,)
+
+    def state_space(self, ss) -> "OutputRows":
+        """The outputs in first-order form, ``y = C x + D h_c + E h_c' + y0`` with ``x = [q; q']``,
+        for the model's :class:`~mcsim.model.StateSpace` ``ss`` at the same time (``q''``
+        eliminated through the equations of motion)."""
+        n = ss.n
+        A = ss.A
+        C = np.hstack([self.disp + self.acc @ A[n:, :n], self.vel + self.acc @ A[n:, n:]])
+        acc_u = self.acc @ ss.tyre_input[n:]
+        return OutputRows(names=self.names, C=C, D=ss.tyre_stiffness * acc_u + self.road,
+                          E=ss.tyre_damping * acc_u + self.road_rate, y0=self.acc @ ss.load[n:])
 
     def __call__(self, q, qd, qdd, h=0.0, h_dot=0.0):
         """Evaluate for states of shape ``(n,)`` or ``(n, B)``."""

@@ -12,7 +12,7 @@ import sys
 import click
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .builtin_cases import builtin_case_description, builtin_case_names
 from .config import case_to_toml, load_case
 from .errors import MCSimError
@@ -212,7 +212,7 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
     """Analytical mean and variance of CASE: closed forms or the pseudo-excitation method."""
     import time
 
-    from analytic import analytic_statistics
+    from mcsim.analytic import analytic_statistics
 
     from .channels import select_channels
     from .io import check_writable
@@ -239,7 +239,7 @@ def validate_cmd(case, n, seed, output, channels, workers):
     """Is the closed form true? Monte Carlo against every analytical method that applies."""
     import os
 
-    from validation.validate import integrator_summary, validate
+    from mcsim.validation.validate import integrator_summary, validate
 
     c = load_case(case)
     out = output or f"validation-{c.name}"
@@ -265,7 +265,7 @@ def validate_cmd(case, n, seed, output, channels, workers):
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
 def converge_cmd(case, output, max_n, replications, workers):
     """Error against N (with the N^-1/2 line), against dt (the order) and against n_p."""
-    from validation.converge import converge
+    from mcsim.validation.converge import converge
 
     if max_n < 250:
         raise MCSimError(f"max-n = {max_n}: accepted an integer >= 250")
@@ -294,7 +294,7 @@ def converge_cmd(case, output, max_n, replications, workers):
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
 def paper_cmd(output, n, seed, analytic, workers):
     """The paper's Figures 2-7 with Monte Carlo bands, and its section 3 checked."""
-    from validation.paper import paper
+    from mcsim.validation.paper import paper
 
     if analytic not in ("taxi", "all", "none"):
         raise MCSimError(f"analytic = {analytic!r}: accepted taxi, all or none")

@@ -31,7 +31,9 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from .builtin_cases import builtin_case_dict, builtin_case_names, deep_merge
 from .errors import CaseError
+from .psd import ISO8608_CLASSES, psd_model
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
@@ -236,9 +238,6 @@ class GaussianPSD:
     def variance(self) -> float:
         """int_{-inf}^{inf} Phi dW = A_r sqrt(pi / k_r)."""
         return self.A_r * math.sqrt(math.pi / self.k_r)
-
-
-ISO8608_CLASSES = "ABCDEFGH"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -463,8 +462,6 @@ def _check_profile(profile: ProfileSpec) -> None:
         if any(v < 0 for v in mod.e):
             raise _fail("profile.modulation.e", list(mod.e), "values >= 0")
     # the PSD itself (a table file is read here, so a bad one fails when the case loads)
-    from .psd import psd_model
-
     psd_model(psd)
 
 
@@ -523,17 +520,6 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
     return case
 
 
-def _merge(base: dict, over: dict) -> dict:
-    """Deep-merge ``over`` into a copy of ``base``: tables merge, everything else replaces."""
-    out = copy.deepcopy(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
-
-
 def loads_case(text: str, *, name: str | None = None) -> Case:
     """Load a case from TOML text (for example a result file's ``case_toml`` attribute)."""
     try:
@@ -564,18 +550,16 @@ def _apply_layer(full: dict, layer: dict) -> dict:
             new, old = prof.get(sec), full.get("profile", {}).get(sec)
             if isinstance(new, dict) and isinstance(old, dict) and tag in new and new[tag] != old.get(tag):
                 full["profile"][sec] = {}
-    merged = _merge(full, layer)
+    merged = deep_merge(full, layer)
     for side in ("left", "right"):
         if not isinstance(sides[side], dict):
             raise CaseError(f"case section 'wing.{side}' must be a table, got {sides[side]!r}")
-        merged["wing"][side] = _merge(_merge(merged["wing"][side], wing_over), sides[side])
+        merged["wing"][side] = deep_merge(deep_merge(merged["wing"][side], wing_over), sides[side])
     return merged
 
 
 def resolve_dict(over: dict, *, where: str = "case") -> dict:
     """Merge a user dictionary onto its named built-in ``base`` case (see :func:`_apply_layer`)."""
-    from .builtin_cases import builtin_case_dict, builtin_case_names
-
     if "base" not in over:
         raise CaseError(f"{where}: key 'base' is missing; accepted: a built-in case name "
                         f"({', '.join(builtin_case_names())})")
@@ -611,8 +595,6 @@ def load_case(spec: str | os.PathLike, overrides: dict | None = None) -> Case:
         For an unknown name, an unreadable or malformed file, an unknown key or section, or a
         value outside its accepted range; the message names the key and the range.
     """
-    from .builtin_cases import builtin_case_names
-
     spec = os.fspath(spec)
     if spec in builtin_case_names():
         data = {"base": spec}

@@ -76,7 +76,7 @@ def provenance() -> dict:
     import numpy
     import scipy
 
-    from . import __version__
+    from ._version import __version__
 
     return {
         "mcsim_version": __version__,

@@ -26,7 +26,9 @@ moves with the aircraft.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,7 +37,7 @@ from .runway import RunwayModes, runway_modes
 from .track import MeanProfile
 from .wing import WingModes, wing_modes
 
-__all__ = ["AircraftRunwayModel", "build_model", "Matrices"]
+__all__ = ["AircraftRunwayModel", "build_model", "Matrices", "StateSpace", "StructuredForm"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,55 @@ class Matrices:
     M: np.ndarray
     C: np.ndarray
     K: np.ndarray
+
+
+@dataclass(frozen=True)
+class StateSpace:
+    """The first-order form ``x' = A x + tyre_input u + load`` with ``x = [q; q']`` (length
+    ``2 n``) and the tyre's road input ``u = K_us h_c + C_us h_c'`` (SPEC section 3).
+
+    ``A = [[0, I], [-M^-1 K, -M^-1 C]]``; ``tyre_input = [0; M^-1 b]``; ``load = [0; M^-1 F]`` with
+    ``F`` the moving static gear load and lift (the mean road input enters through ``u``). Built
+    only by :meth:`AircraftRunwayModel.state_space`; every consumer (the closed forms, the
+    pseudo-excitation method, the output rows of :meth:`mcsim.channels.OutputMap.state_space`)
+    takes it from there.
+    """
+
+    A: np.ndarray
+    tyre_input: np.ndarray
+    load: np.ndarray
+    tyre_stiffness: float
+    tyre_damping: float
+
+    @property
+    def n(self) -> int:
+        """Generalised coordinates (half the state)."""
+        return self.A.shape[-1] // 2
+
+    @property
+    def road(self) -> np.ndarray:
+        """Input vector of ``h_c``: ``K_us tyre_input``."""
+        return self.tyre_stiffness * self.tyre_input
+
+    @property
+    def road_rate(self) -> np.ndarray:
+        """Input vector of ``h_c'``: ``C_us tyre_input``."""
+        return self.tyre_damping * self.tyre_input
+
+
+class StructuredForm(NamedTuple):
+    """The first-order form split the way the O(n_p) kernels use it: a dense vehicle block, a
+    diagonal runway block and the rank-one tyre contact (``q'' = ...`` of
+    :meth:`AircraftRunwayModel.acceleration`, coefficient by coefficient)."""
+
+    vehicle_damping: np.ndarray    # M_v^-1 C_v
+    vehicle_stiffness: np.ndarray  # M_v^-1 K_v
+    tyre_direction: np.ndarray     # M_v^-1 e_z2: the tyre force's effect on the vehicle
+    lift: np.ndarray               # M_v^-1 l: lift's, per V^2
+    runway_damping: np.ndarray     # c_r / m_r
+    runway_stiffness: np.ndarray   # k_r / m_r
+    runway_compliance: np.ndarray  # 1 / m_r
+    wavenumber: np.ndarray         # i pi / L_p: psi_i(x) = sin(wavenumber_i x)
 
 
 class AircraftRunwayModel:
@@ -222,16 +273,63 @@ class AircraftRunwayModel:
         b, db = self.contact_vector(t)
         return mats.K - self.tyre_damping * np.outer(b, db)
 
-    def first_order_matrix(self, t: float = 0.0) -> np.ndarray:
-        """The paper's ``A`` (eq. 17) for ``p' + A p = P`` with ``p = [q', q]``."""
+    @functools.cached_property
+    def mass_inv(self) -> np.ndarray:
+        """Dense ``M^-1`` (n x n), computed once."""
+        return np.linalg.inv(self.contact_free_matrices().M)
+
+    def tyre_input(self, t) -> np.ndarray:
+        """``M^-1 b(t)``: the coordinates' response direction to the tyre force, shape
+        ``np.shape(t) + (n,)``."""
+        b, _ = self.contact_vector(t)
+        return b @ self.mass_inv.T
+
+    def state_space(self, t: float = 0.0) -> StateSpace:
+        """The first-order form at time ``t`` (:class:`StateSpace`)."""
         mats = self.matrices(t)
-        Minv = np.linalg.inv(mats.M)
-        n = self.n
+        return self._state_space(mats.C, mats.K, self.tyre_input(t),
+                                 self.mass_inv @ self.deterministic_force(t))
+
+    def contact_free_state_space(self) -> StateSpace:
+        """The first-order form without the tyre (vehicle and runway blocks only): the part of
+        :meth:`state_space` that does not depend on time; the tyre adds rank-one terms."""
+        free = self.contact_free_matrices()
+        zero = np.zeros(self.n)
+        return self._state_space(free.C, free.K, zero, zero)
+
+    def _state_space(self, C, K, tyre_input, load) -> StateSpace:
+        n, Minv = self.n, self.mass_inv
         A = np.zeros((2 * n, 2 * n))
-        A[:n, :n] = Minv @ mats.C
-        A[:n, n:] = Minv @ mats.K
-        A[n:, :n] = -np.eye(n)
-        return A
+        A[:n, n:] = np.eye(n)
+        A[n:, :n] = -(Minv @ K)
+        A[n:, n:] = -(Minv @ C)
+        lift = np.zeros(2 * n)
+        lift[n:] = load
+        u = np.zeros(2 * n)
+        u[n:] = tyre_input
+        return StateSpace(A=A, tyre_input=u, load=lift, tyre_stiffness=self.tyre_stiffness,
+                          tyre_damping=self.tyre_damping)
+
+    def structured_form(self) -> StructuredForm:
+        """The first-order form in the kernels' O(n_p) layout (:class:`StructuredForm`)."""
+        Minv = self.vehicle_mass_inv
+        return StructuredForm(
+            vehicle_damping=np.ascontiguousarray(Minv @ self.vehicle_damping),
+            vehicle_stiffness=np.ascontiguousarray(Minv @ self.vehicle_stiffness),
+            tyre_direction=np.ascontiguousarray(Minv[:, self.Z2]),
+            lift=Minv @ self.lift_vector,
+            runway_damping=self.runway_damping / self.runway_mass,
+            runway_stiffness=self.runway_stiffness / self.runway_mass,
+            runway_compliance=1.0 / self.runway_mass,
+            wavenumber=self.runway.wavenumber.copy())
+
+    def first_order_matrix(self, t: float = 0.0) -> np.ndarray:
+        """The paper's ``A`` (eq. 17) for ``p' + A p = P`` with ``p = [q', q]``: the negated
+        :meth:`state_space` matrix in the paper's state order."""
+        A = self.state_space(t).A
+        n = self.n
+        order = np.r_[n:2 * n, 0:n]
+        return -A[np.ix_(order, order)] + 0.0   # + 0.0: no negative zeros
 
     # ---------------------------------------------------------------------------------------
     # structured evaluation: O(n_p) per realisation

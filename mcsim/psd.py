@@ -21,10 +21,11 @@ from scipy.integrate import quad
 from scipy.interpolate import PchipInterpolator
 from scipy.special import erf, erfinv
 
-from .config import GaussianPSD, ISO8608PSD, ISO8608_CLASSES, ModulationSpec, TablePSD
 from .errors import CaseError
 
-__all__ = ["RoughnessPSD", "GaussianRoughness", "ISO8608Roughness", "TabulatedRoughness",
+ISO8608_CLASSES = "ABCDEFGH"
+
+__all__ = ["ISO8608_CLASSES", "RoughnessPSD", "GaussianRoughness", "ISO8608Roughness", "TabulatedRoughness",
            "psd_model", "Envelope", "iso8608_class_G0", "iso8608_class_range"]
 
 
@@ -268,23 +269,34 @@ class TabulatedRoughness(RoughnessPSD):
 
 
 def psd_model(spec) -> RoughnessPSD:
-    """The :class:`RoughnessPSD` of a ``[profile.psd]`` spec."""
-    if isinstance(spec, GaussianPSD):
+    """The :class:`RoughnessPSD` of a ``[profile.psd]`` spec (:mod:`mcsim.config`), by its ``kind``."""
+    kind = getattr(spec, "kind", None)
+    if kind == "gaussian":
         return GaussianRoughness(spec.A_r, spec.k_r)
-    if isinstance(spec, ISO8608PSD):
+    if kind == "iso8608":
         G0 = spec.G0 if spec.G0 is not None else iso8608_class_G0(spec.road_class)
         return ISO8608Roughness(G0, spec.waviness, spec.n0, spec.n_min, spec.n_max,
                                 road_class=None if spec.G0 is not None else spec.road_class)
-    if isinstance(spec, TablePSD):
+    if kind == "table":
         return TabulatedRoughness.from_file(spec.file, spec.convention)
     raise TypeError(f"not a PSD spec: {spec!r}")
+
+
+class _Unmodulated:
+    shape = "none"
+    factor = 1.0
+
+
+_UNMODULATED = _Unmodulated()
 
 
 class Envelope:
     """The modulation ``e(x)`` of a uniformly modulated profile, with its slope ``e'(x)``."""
 
-    def __init__(self, spec: ModulationSpec | None = None):
-        self.spec = spec or ModulationSpec()
+    def __init__(self, spec=None):
+        """``spec``: a ``[profile.modulation]`` spec (:class:`mcsim.config.ModulationSpec`);
+        ``None`` is the unmodulated profile, ``e = 1``."""
+        self.spec = spec if spec is not None else _UNMODULATED
         s = self.spec
         self._pchip = PchipInterpolator(np.asarray(s.x), np.asarray(s.e), extrapolate=False) \
             if s.shape == "table" else None

@@ -15,50 +15,115 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import MCSimError
 from .stats import mean_interval, variance_interval
 
-__all__ = ["EnsembleResult", "SCHEMA", "write_shared_layout", "read_shared_layout"]
-
-SCHEMA = "mcsim.ensemble/1"
+__all__ = ["Statistics", "EnsembleResult"]
 
 
-def write_shared_layout(f, result) -> None:
-    """The part of the layout every result file shares (Monte Carlo and analytic alike, so that
-    comparisons are array against array): ``t``, ``channels``, ``mean``, ``var``, ``cov/``,
-    ``cov2/`` and the attributes."""
-    import h5py
+class Statistics:
+    """Second-order statistics of named channels on a time grid, whatever produced them.
 
-    f.create_dataset("t", data=result.t)
-    f.create_dataset("channels", data=np.array(result.channels, dtype=h5py.string_dtype()))
-    f.create_dataset("mean", data=result.mean, fletcher32=True)
-    f.create_dataset("var", data=result.var, fletcher32=True)
-    if result.cov:
-        g = f.create_group("cov")
-        for k, v in result.cov.items():
-            g.create_dataset(k, data=v, fletcher32=True)
-    if result.cov2:
-        g = f.create_group("cov2")
-        g.create_dataset("t", data=result.cov2_t)
-        for k, v in result.cov2.items():
-            g.create_dataset(k, data=v, fletcher32=True)
-    for k, v in result.attrs.items():
-        f.attrs[k] = v
+    The Monte Carlo ensemble (:class:`EnsembleResult`) and the analytical methods
+    (:class:`mcsim.analytic.AnalyticResult`) share this type, its ``channel`` lookup and the
+    part of the HDF5 layout written by :meth:`to_hdf5`, so that comparisons are array against
+    array. Arrays are ``(n_ch, n_t)`` unless stated.
+
+    Attributes
+    ----------
+    t : (n_t,) output times (s)
+    channels : channel names (:mod:`mcsim.channels`)
+    mean, var : (n_ch, n_t)
+    cov : ``"a|b"`` -> (n_t,) equal-time covariance
+    cov2_t : (n_c,) times of the two-time covariance grid, or None
+    cov2 : ``"a|b"`` -> (n_c, n_c) two-time covariance ``K(t1, t2)``
+    attrs : provenance (case as TOML, method, versions, ...), written as HDF5 attributes
+    """
+
+    SCHEMA = "mcsim.statistics/1"
+    _EXTRA: tuple = ()   # further (n_ch, n_t) or 1-d datasets a subclass writes and reads
+
+    t: np.ndarray
+    channels: list
+    mean: np.ndarray
+    var: np.ndarray
+    cov: dict
+    cov2_t: np.ndarray | None
+    cov2: dict
+    attrs: dict
+
+    def channel(self, name: str) -> int:
+        """Row of channel ``name``; :class:`~mcsim.errors.MCSimError` naming the channels it has."""
+        try:
+            return self.channels.index(name)
+        except ValueError:
+            raise MCSimError(f"channel {name!r} is not in this result; it has {', '.join(self.channels)}") from None
+
+    # ------------------------------------------------------------------------------------
+    # HDF5
+
+    def _write_layout(self, f) -> None:
+        import h5py
+
+        f.create_dataset("t", data=self.t)
+        f.create_dataset("channels", data=np.array(self.channels, dtype=h5py.string_dtype()))
+        f.create_dataset("mean", data=self.mean, fletcher32=True)
+        f.create_dataset("var", data=self.var, fletcher32=True)
+        if self.cov:
+            g = f.create_group("cov")
+            for k, v in self.cov.items():
+                g.create_dataset(k, data=v, fletcher32=True)
+        if self.cov2:
+            g = f.create_group("cov2")
+            g.create_dataset("t", data=self.cov2_t)
+            for k, v in self.cov2.items():
+                g.create_dataset(k, data=v, fletcher32=True)
+        for k, v in self.attrs.items():
+            f.attrs[k] = v
+        for name in self._EXTRA:
+            f.create_dataset(name, data=getattr(self, name), fletcher32=True)
+
+    def _write_more(self, f) -> None:
+        """Datasets beyond the shared layout (subclasses)."""
+
+    @classmethod
+    def _read_more(cls, f, kw: dict) -> None:
+        """Fill ``kw`` with what :meth:`_write_more` wrote (subclasses)."""
+
+    def to_hdf5(self, path: str) -> None:
+        """Write the result atomically (temporary name, fsync, rename)."""
+        import h5py
+
+        from .io import atomic_path
+
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+            self._write_layout(f)
+            self._write_more(f)
+
+    @classmethod
+    def from_hdf5(cls, path: str):
+        """Read a file written by :meth:`to_hdf5`."""
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            kw = {"t": f["t"][...], "mean": f["mean"][...], "var": f["var"][...],
+                  "channels": [c.decode() if isinstance(c, bytes) else str(c) for c in f["channels"][...]],
+                  "cov": {k: f["cov"][k][...] for k in f["cov"]} if "cov" in f else {},
+                  "cov2": {k: f["cov2"][k][...] for k in f["cov2"] if k != "t"} if "cov2" in f else {},
+                  "cov2_t": f["cov2"]["t"][...] if "cov2" in f else None,
+                  "attrs": dict(f.attrs)}
+            kw.update({name: f[name][...] for name in cls._EXTRA})
+            cls._read_more(f, kw)
+        return cls(**kw)
 
 
-def read_shared_layout(f) -> dict:
-    """The keyword arguments of :func:`write_shared_layout`'s part of a result file."""
-    kw = {"t": f["t"][...], "mean": f["mean"][...], "var": f["var"][...],
-          "channels": [c.decode() if isinstance(c, bytes) else str(c) for c in f["channels"][...]],
-          "cov": {k: f["cov"][k][...] for k in f["cov"]} if "cov" in f else {},
-          "cov2": {k: f["cov2"][k][...] for k in f["cov2"] if k != "t"} if "cov2" in f else {},
-          "cov2_t": f["cov2"]["t"][...] if "cov2" in f else None,
-          "attrs": dict(f.attrs)}
-    return kw
+@dataclass(kw_only=True)
+class EnsembleResult(Statistics):
+    """Statistics of one Monte Carlo ensemble run, with their 95 % intervals, per-realisation
+    status and lift-off. Arrays are ``(n_ch, n_t)`` unless stated."""
 
-
-@dataclass
-class EnsembleResult:
-    """Statistics of one ensemble run. Arrays are ``(n_ch, n_t)`` unless stated."""
+    SCHEMA = "mcsim.ensemble/1"
+    _EXTRA = ("mean_lo", "mean_hi", "var_lo", "var_hi", "liftoff_fraction", "status")
 
     t: np.ndarray
     channels: list
@@ -73,9 +138,9 @@ class EnsembleResult:
     liftoff_fraction: np.ndarray
     lifted_fraction: float
     cov: dict = field(default_factory=dict)        # "a|b" -> (n_t,)
-    cov2_t: np.ndarray = None
+    cov2_t: np.ndarray | None = None
     cov2: dict = field(default_factory=dict)       # "a|b" -> (n_c, n_c)
-    trajectories: np.ndarray = None                # (M, n_ch, n_t)
+    trajectories: np.ndarray | None = None         # (M, n_ch, n_t)
     attrs: dict = field(default_factory=dict)
 
     @classmethod
@@ -90,7 +155,7 @@ class EnsembleResult:
         cov = {f"{a}|{b}": acc.cov[k].copy() for k, (a, b) in enumerate(plan.cov_pairs)}
         cov2 = {f"{a}|{b}": acc.cov2[k].copy() for k, (a, b) in enumerate(plan.cov2_pairs)}
         attrs = {
-            "schema": SCHEMA,
+            "schema": cls.SCHEMA,
             "case": prep.model.case.name,
             "case_toml": plan.case_toml,
             "seed": plan.seed,
@@ -111,49 +176,22 @@ class EnsembleResult:
                    cov=cov, cov2_t=prep.t[prep.coarse].copy() if len(prep.coarse) else None, cov2=cov2,
                    trajectories=acc.trajectories.copy() if plan.trajectories else None, attrs=attrs)
 
-    # ------------------------------------------------------------------------------------
-    def channel(self, name: str) -> int:
-        """Row of channel ``name``."""
-        try:
-            return self.channels.index(name)
-        except ValueError:
-            from .errors import MCSimError
-
-            raise MCSimError(f"channel {name!r} is not in this result; it has {', '.join(self.channels)}") from None
-
     @property
     def n_failed(self) -> int:
         return int(np.sum(self.status > 0))
 
-    def to_hdf5(self, path: str) -> None:
-        """Write the result atomically (temporary name, fsync, rename)."""
-        import h5py
-
-        from .io import atomic_path
-
-        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-            write_shared_layout(f, self)
-            for name in ("mean_lo", "mean_hi", "var_lo", "var_hi", "liftoff_fraction"):
-                f.create_dataset(name, data=getattr(self, name), fletcher32=True)
-            f.create_dataset("status", data=self.status, fletcher32=True)
-            f.create_dataset("n_realizations", data=self.n_realizations)
-            if self.trajectories is not None:
-                f.create_dataset("trajectories", data=self.trajectories, fletcher32=True,
-                                 chunks=(1,) + self.trajectories.shape[1:])
-            f.attrs["lifted_fraction"] = self.lifted_fraction
+    def _write_more(self, f) -> None:
+        f.create_dataset("n_realizations", data=self.n_realizations)
+        if self.trajectories is not None:
+            f.create_dataset("trajectories", data=self.trajectories, fletcher32=True,
+                             chunks=(1,) + self.trajectories.shape[1:])
+        f.attrs["lifted_fraction"] = self.lifted_fraction
 
     @classmethod
-    def from_hdf5(cls, path: str) -> "EnsembleResult":
-        import h5py
-
-        with h5py.File(path, "r") as f:
-            kw = read_shared_layout(f)
-            kw.update({name: f[name][...] for name in ("mean_lo", "mean_hi", "var_lo", "var_hi",
-                                                       "liftoff_fraction", "status")})
-            kw["n_realizations"] = int(f["n_realizations"][()])
-            kw["trajectories"] = f["trajectories"][...] if "trajectories" in f else None
-            kw["lifted_fraction"] = float(kw["attrs"].pop("lifted_fraction", 0.0))
-        return cls(**kw)
+    def _read_more(cls, f, kw: dict) -> None:
+        kw["n_realizations"] = int(f["n_realizations"][()])
+        kw["trajectories"] = f["trajectories"][...] if "trajectories" in f else None
+        kw["lifted_fraction"] = float(kw["attrs"].pop("lifted_fraction", 0.0))
 
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:
         """Mean and variance time histories of ``channels`` with their 95 % bands; ``reference``

@@ -164,8 +164,13 @@ def versions() -> dict:
 
 
 if __name__ == "__main__":
+    # python tests/golden.py [LABEL ...]: re-record everything, or only the entries named
     sys.path.insert(0, HERE)
-    digests = compute()
+    only = sys.argv[1:]
+    digests = compute(only or None)
+    if only:
+        with open(STORE) as fh:
+            digests = {**json.load(fh)["digests"], **digests}
     os.makedirs(os.path.dirname(STORE), exist_ok=True)
     with open(STORE, "w") as fh:
         json.dump({"versions": versions(), "digests": digests}, fh, indent=1, sort_keys=True)

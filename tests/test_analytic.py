@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.special import erfc
 
-from analytic import analytic_statistics, causal_block, covariance, mean, modal_system, phi, variance
+from mcsim.analytic import analytic_statistics, causal_block, covariance, mean, modal_system, phi, variance
 from mcsim import MCSimError, build_model, load_case, output_map
 from mcsim.engine import make_plan, run_ensemble
 from reference import deterministic
@@ -159,7 +159,7 @@ def test_cli_layout_matches_the_simulator(tmp_path, capsys):
 
 
 def test_published_error_table_generates():
-    from validation.published_error import table
+    from mcsim.validation.published_error import table
 
     text = table(("taxi-80",))
     assert "| tyre.force |" in text and "423.6" in text
@@ -222,7 +222,7 @@ def test_published_local_speed_mapping():
                             channels=["z1.disp"])
     with pytest.raises(MCSimError, match="pem"):
         analytic_statistics(case, "exact", channels=["z1.disp"])
-    from validation.validate import applicable_methods
+    from mcsim.validation.validate import applicable_methods
 
     assert applicable_methods(case) == ["published", "pem"]
 
@@ -241,7 +241,7 @@ def test_two_time_covariance_pem_against_exact(tmp_path):
     assert np.allclose(K, K.T, rtol=1e-10, atol=1e-14 * np.abs(K).max())
     path = tmp_path / "a.h5"
     ex.to_hdf5(str(path))
-    from analytic import AnalyticResult
+    from mcsim.analytic import AnalyticResult
 
     back = AnalyticResult.from_hdf5(str(path))
     assert np.array_equal(back.cov2["z1.disp|tyre.force"], ex.cov2["z1.disp|tyre.force"])

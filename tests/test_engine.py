@@ -115,7 +115,7 @@ def test_quarter_car_mean_and_variance_match_exact():
     case = load_case("taxi-60", QUARTER_CAR)
     plan, res, prep = _check_against_exact(case, 2000, 25, cov2=("z1.disp:z2.disp",))
     # the two-time covariance K(t1, t2) of z1 and z2 against the exact closed form
-    from analytic import covariance, modal_system
+    from mcsim.analytic import covariance, modal_system
 
     t2 = res.cov2_t
     assert np.allclose(t2, prep.t[prep.coarse]) and len(t2) >= 10

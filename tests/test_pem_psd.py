@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from analytic import analytic_statistics, modal_system
+from mcsim.analytic import analytic_statistics, modal_system
 from mcsim import build_model, load_case
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.psd import psd_model

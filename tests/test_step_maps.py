@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from analytic import analytic_statistics
-from analytic.pem import pem_statistics
+from mcsim.analytic import analytic_statistics
+from mcsim.analytic.pem import pem_statistics
 from mcsim import MCSimError, load_case
 from mcsim.psd import psd_model
 from mcsim.step_maps import pseudo_inputs, segment_maps, segment_points
@@ -137,7 +137,7 @@ def test_large_runway_mode_counts_take_the_per_node_runs():
 
 
 def test_non_finite_statistics_are_refused(monkeypatch):
-    import analytic.pem as pem
+    import mcsim.analytic.pem as pem
 
     real = pem.deterministic_mean
     monkeypatch.setattr(pem, "deterministic_mean", lambda *a, **k: real(*a, **k) * np.nan)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mcsim import MCSimError, load_case
-from validation.validate import applicable_methods, validate
+from mcsim.validation.validate import applicable_methods, validate
 
 
 def test_frozen_case_agrees_with_exact_and_pem_and_rejects_published(tmp_path):
@@ -47,7 +47,7 @@ def test_moving_case_uses_pem_only_and_refusals(tmp_path):
 
 
 def test_convergence_studies():
-    from validation.converge import dt_study, n_study, np_study
+    from mcsim.validation.converge import dt_study, n_study, np_study
 
     case = load_case("taxi-40", {"runway": {"coupling": "frozen"}, "duration": 2.0})
     N = n_study(case, counts=(125, 250, 500, 1000, 2000), replications=4)
@@ -67,7 +67,7 @@ def test_convergence_studies():
 
 
 def test_contact_model_form_study_runs_and_reports_liftoff():
-    from validation.model_form import contact_study
+    from mcsim.validation.model_form import contact_study
 
     rows = contact_study(("landing-1.2",), n=32)
     name, lin_fraction, peak_fraction, uni_fraction, change = rows[0]
@@ -76,7 +76,7 @@ def test_contact_model_form_study_runs_and_reports_liftoff():
 
 
 def test_coupling_model_form_study():
-    from validation.model_form import coupling_study
+    from mcsim.validation.model_form import coupling_study
 
     rows = {c: (end, peak) for c, end, peak in coupling_study()}
     assert abs(rows["z1.disp"][0]) < 1e-3 and abs(rows["runway.contact.disp"][0]) > 0.1
@@ -85,7 +85,7 @@ def test_coupling_model_form_study():
 def test_paper_statements_on_small_ensembles(tmp_path):
     """`mcsim paper` end to end on 16 realisations a case; one statement is decided by the
     linear model itself: the variance cannot depend on the sink velocity (superposition)."""
-    from validation.paper import paper
+    from mcsim.validation.paper import paper
 
     res = paper(str(tmp_path / "p"), n=16, seed=1, analytic="none")
     st = res["statements"]
@@ -102,9 +102,9 @@ def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishe
     acceleration variance nearly vanish at some output times; there the engine's RK4 differs from
     the sixth-order reference by far more than the sampling error. With its measured bias b(t)
     subtracted, Monte Carlo and pem agree; without it, the test flags the integrator."""
-    from analytic import analytic_statistics
+    from mcsim.analytic import analytic_statistics
     from mcsim.engine import make_plan, run_ensemble
-    from validation.validate import compare, integrator_bias
+    from mcsim.validation.validate import compare, integrator_bias
 
     case = load_case("takeoff-2.0", {"duration": 2.0})
     chans = ["wingL.3.acc", "z1.disp", "tyre.force"]

@@ -19,7 +19,7 @@ import os
 
 import numpy as np
 
-from analytic import analytic_statistics
+from mcsim.analytic import analytic_statistics
 from mcsim.config import Case
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
@@ -60,7 +60,7 @@ def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4",
     compared on its own output times."""
     import dataclasses
 
-    from analytic import mean, modal_system
+    from mcsim.analytic import mean, modal_system
     from mcsim.model import build_model
 
     base = dataclasses.replace(

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from analytic import analytic_statistics
+from mcsim.analytic import analytic_statistics
 from mcsim import load_case
 from mcsim.engine import make_plan, run_ensemble
 

@@ -35,7 +35,7 @@ CHANNELS = [f"{c}.{s}" for c in COORDS for s in ("disp", "vel", "acc")]
 
 def run_cases(n=500, seed=0, analytic="all", workers=None):
     """Monte Carlo (and pseudo-excitation) statistics of the nine cases."""
-    from analytic import analytic_statistics
+    from mcsim.analytic import analytic_statistics
 
     mc, an = {}, {}
     for group, (names, *_rest) in GROUPS.items():

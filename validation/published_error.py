@@ -11,7 +11,7 @@ import math
 import numpy as np
 from scipy.special import wofz
 
-from analytic import modal_system, variance
+from mcsim.analytic import modal_system, variance
 from mcsim import build_model, load_case
 
 CHANNELS = ["z1.disp", "z2.disp", "wingL.1.disp", "tyre.force", "runway.1.disp"]

@@ -26,7 +26,7 @@ import os
 import numpy as np
 from scipy.stats import norm
 
-from analytic import analytic_statistics
+from mcsim.analytic import analytic_statistics
 from mcsim.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
@@ -187,7 +187,7 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     standard error of an ``n``-member ensemble at that peak; ``(None, [])`` for an adaptive
     method (no fixed tableau to reproduce).
     """
-    from analytic.pem import pem_statistics
+    from mcsim.analytic.pem import pem_statistics
     from mcsim.tableaus import FIXED_METHODS
 
     if method not in FIXED_METHODS:
