@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from mcsim.applicability import applicability
+from mcsim.channels import default_channels
 from mcsim.config import Case, case_to_toml
-from mcsim.engine import DEFAULT_OUTPUT_DT, default_channels
 from mcsim.errors import MCSimError
+from mcsim.grid import output_grid
 from mcsim.model import build_model
 
 from .closed_form import METHODS, covariance, mean, variance
@@ -31,8 +33,7 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
 
     if method not in METHODS + ("pem",):
         raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS + ('pem',))}")
-    if output_dt is not None and not (math.isfinite(output_dt) and output_dt > 0):
-        raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 (s)")
+    grid = output_grid(case, output_dt)   # also checks output_dt
     if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
         raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
     model = build_model(case)
@@ -44,41 +45,26 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
 
         return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs,
                               cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)
-    if case.profile.modulation.shape != "none" and not (
-            case.profile.modulation.shape in ("patch", "touchdown") and case.profile.modulation.factor == 1.0):
-        raise MCSimError(f"case '{case.name}' has a modulated profile ({case.profile.modulation.shape}): "
-                         "the stationary closed forms do not apply")
+    reason = applicability(case, method)
+    if reason:
+        raise MCSimError(reason)
     variable = case.motion.acceleration != 0.0
-    if variable and method == "exact":
-        raise MCSimError(f"case '{case.name}' accelerates (motion.acceleration = {case.motion.acceleration:g}): "
-                         'method = "exact" holds at constant speed; use "pem" (or "published" for the '
-                         "paper's local-speed mapping)")
     ms = modal_system(model, names, variable_speed=variable)
-    dt_out = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
-    n_t = int(round(case.duration / dt_out)) + 1
-    t = np.linspace(0.0, case.duration, n_t)
+    t = grid.t
     speed = None
     if variable:
         # the paper's eq. (3): the constant-speed formula at the local speed V(t)
-        speed = case.forward_speed(t)
-        if np.any(speed <= 0.0):
-            t0 = float(t[np.argmax(speed <= 0.0)])
-            raise MCSimError(f'method = "published" with the local-speed mapping has no finite value where the '
-                             f"aircraft stands still (V = 0 at t = {t0:.6g} s): exp(k_r alpha^2 / V^2) overflows")
         from .pem import deterministic_mean
 
+        speed = case.forward_speed(t)
         mu = deterministic_mean(case, names, output_dt=output_dt)
-        if mu.shape[1] != t.size:
-            raise MCSimError("output grid mismatch between the mean and the variance; use an output_dt "
-                             "that is a multiple of the case's dt")
     else:
         mu = mean(ms, case, t)
     var = variance(ms, case.profile.psd, t, method, speed=speed)
     cov, cov2 = {}, {}
     cov2_t = None
     if cov2_pairs:
-        every = max(1, int(round(cov2_dt / (t[1] - t[0]))))
-        cov2_t = t[::every]
+        cov2_t = t[grid.coarse(cov2_dt)]
         T1, T2 = np.meshgrid(cov2_t, cov2_t, indexing="ij")
         for a, b in cov2_pairs:
             if variable:

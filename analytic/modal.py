@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mcsim.applicability import modal_reason
 from mcsim.channels import output_map
 from mcsim.errors import MCSimError
 
@@ -60,12 +61,9 @@ def modal_system(model, channels, *, variable_speed: bool = False) -> ModalSyste
     constant loads, lift among them, do, and are then not meaningful).
     """
     case = model.case
-    if not model.frozen:
-        raise MCSimError(f"case '{case.name}' has runway.coupling = \"moving\": the closed forms need "
-                         "the frozen (time-invariant) coupling; set runway.coupling = \"frozen\"")
-    if case.motion.acceleration != 0.0 and not variable_speed:
-        raise MCSimError(f"case '{case.name}' accelerates (motion.acceleration = {case.motion.acceleration:g}): "
-                         "the constant-speed closed forms do not apply")
+    reason = modal_reason(case, variable_speed=variable_speed)
+    if reason:
+        raise MCSimError(reason)
     ss = model.state_space(0.0)   # constant speed, frozen coupling: the loads are constant too
     A = ss.A
     lam, V = np.linalg.eig(A)

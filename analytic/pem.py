@@ -21,7 +21,7 @@ method at the case's step by default: some 3e-6 of the variances on taxi-60). Tw
 ways, chosen by the state size:
 
 * ``"maps"`` (up to :data:`MAPS_MAX_STATE` states): the tableau's step maps composed over each
-  output interval (:mod:`mcsim.step_maps`) propagate every node at once by matrix products,
+  output interval (:mod:`mcsim.rk_maps`) propagate every node at once by matrix products,
   and the state second moments ``sum_j w_j Re(Z_j Z_j^H)`` give all channel variances and
   covariances. Inputs are evaluated exactly at the stage times.
 * ``"runs"``: each node is two runs of the engine's kernel (cos and sin traces on a fine grid,
@@ -42,11 +42,12 @@ import numpy as np
 
 from mcsim.channels import output_map, parse_pairs
 from mcsim.config import Case
-from mcsim.engine import default_channels, integrate, make_plan, worker_inputs
+from mcsim.channels import default_channels
+from mcsim.engine import integrate, make_plan, worker_inputs
 from mcsim.errors import MCSimError
 from mcsim.model import build_model
 from mcsim.psd import Envelope, psd_model
-from mcsim.step_maps import pseudo_inputs, segment_maps, segment_points
+from mcsim.rk_maps import pseudo_inputs, segment_maps, segment_points
 from mcsim.tableaus import FIXED_METHODS
 
 from .result import AnalyticResult
@@ -147,13 +148,13 @@ class _RunsNodes:
 
 
 class _MapsNodes:
-    """All nodes of a batch through the composed step maps (:mod:`mcsim.step_maps`), in blocks
+    """All nodes of a batch through the composed step maps (:mod:`mcsim.rk_maps`), in blocks
     of nodes on parallel threads (single-threaded BLAS each: the products are small)."""
 
     def __init__(self, model, names, tab, inputs, envelope, pairs, pairs2, coarse, workers):
         case = model.case
         n, N = model.n, 2 * model.n
-        dt, stride, n_steps = inputs.dt, inputs.stride, inputs.n_steps
+        dt, stride, n_steps = inputs.grid.dt, inputs.grid.stride, inputs.grid.n_steps
         n_seg = n_steps // stride
         offs, point = segment_points(tab.c, stride)
         P = offs.size
@@ -336,8 +337,7 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     pair_idx = [(names.index(a), names.index(b)) for a, b in pairs]
     pair2_idx = [(names.index(a), names.index(b)) for a, b in pairs2]
     t_out = base_inputs.t
-    every = max(1, int(round(cov2_dt / (t_out[1] - t_out[0])))) if pairs2 else 1
-    coarse = np.arange(0, t_out.size, every) if pairs2 else np.zeros(0, dtype=np.int64)
+    coarse = base_inputs.grid.coarse(cov2_dt) if pairs2 else np.zeros(0, dtype=np.int64)
 
     lin_model = build_model(lin_case)
     if propagation == "auto":

@@ -80,7 +80,7 @@ def numpy_rk4_rate(case, block=256):
     n = model.n
     q0, qd0 = model.initial_state()
     x0, dx = inp.sampler.x[0], inp.sampler.dx
-    dt, steps = inp.dt, inp.n_steps
+    dt, steps = inp.grid.dt, inp.grid.n_steps
     y = np.tile(np.concatenate([q0, qd0])[:, None], (1, block))
 
     def f(t, y):

@@ -28,9 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["OutputMap", "OutputRows", "channel_names", "coordinate_channels", "physical_outputs",
-           "output_map", "parse_pairs", "select_channels", "SUFFIXES"]
+           "output_map", "parse_pairs", "default_channels", "select_channels", "SUFFIXES"]
 
 SUFFIXES = ("disp", "vel", "acc")
+
+# what the kernels record per channel (:meth:`OutputMap.program`)
+CH_DISP, CH_VEL, CH_ACC, CH_TYRE, CH_STRUT, CH_WEIGHTED, CH_CONTACT = range(7)
+_SUFFIX_KIND = {"disp": CH_DISP, "vel": CH_VEL, "acc": CH_ACC}
 
 
 def coordinate_channels(model) -> list[str]:
@@ -49,6 +53,17 @@ def physical_outputs(model) -> list[str]:
             names.append(f"{side}.root_moment")
     names.append("runway.contact.disp")
     return names
+
+
+def default_channels(model) -> list[str]:
+    """What a run records unless told: every vehicle coordinate's disp, vel, acc; the first three
+    runway modes'; all physical outputs."""
+    out = []
+    keep = set(model.coordinates[: model.n_vehicle]) | set(model.coordinates[model.n_vehicle:][:3])
+    for c in model.coordinates:
+        if c in keep:
+            out += [f"{c}.disp", f"{c}.vel", f"{c}.acc"]
+    return out + physical_outputs(model)
 
 
 def channel_names(model) -> list[str]:
@@ -110,6 +125,23 @@ class OutputMap:
     acc: np.ndarray        # (n_out, n)
     road: np.ndarray       # (n_out,)
     road_rate: np.ndarray  # (n_out,)
+    kinds: tuple = ()      # per name (kind code, coordinate index), from the one parse below
+
+    def program(self, n_vehicle: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kernels' recording program ``(kind, index, weights)``: coordinate channels by
+        index, the tyre, strut and contact forms by kind, and tip deflections and root moments
+        as weight rows on the ``n_vehicle`` vehicle coordinates (``weights[index]``)."""
+        kind, index, rows = [], [], []
+        for row, (code, coord) in enumerate(self.kinds):
+            kind.append(code)
+            if code == CH_WEIGHTED:
+                index.append(len(rows))
+                rows.append(self.disp[row, :n_vehicle])
+            else:
+                index.append(coord)
+        W = np.array(rows) if rows else np.zeros((0, n_vehicle))
+        return (np.array(kind, dtype=np.int64), np.array(index, dtype=np.int64),
+                W.reshape(-1, n_vehicle))
 
     def state_space(self, ss) -> "OutputRows":
         """The outputs in first-order form, ``y = C x + D h_c + E h_c' + y0`` with ``x = [q; q']``,
@@ -155,16 +187,21 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
     ac = model.case.aircraft
     b, db = model.contact_vector(t)
     psi, _ = model.contact(t)
+    kinds = []
     for row, name in enumerate(names):
         head, _, suffix = name.rpartition(".")
+        kinds.append((CH_WEIGHTED, 0))
         if head in coord_index and suffix in SUFFIXES:
             {"disp": D, "vel": V, "acc": A}[suffix][row, coord_index[head]] = 1.0
+            kinds[-1] = (_SUFFIX_KIND[suffix], coord_index[head])
         elif name == "tyre.force":
+            kinds[-1] = (CH_TYRE, 0)
             D[row] = model.tyre_stiffness * b + model.tyre_damping * db
             V[row] = model.tyre_damping * b
             road[row] = -model.tyre_stiffness
             road_rate[row] = -model.tyre_damping
         elif name == "strut.force":
+            kinds[-1] = (CH_STRUT, 0)
             D[row, 0], D[row, 1] = ac.strut_stiffness, -ac.strut_stiffness
             V[row, 0], V[row, 1] = ac.strut_damping, -ac.strut_damping
         elif name.endswith(".tip.disp"):
@@ -175,5 +212,7 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
             wm = model.wing_modes[side]
             D[row, model.wing_slices[side]] = wm.root_stiffness * wm.root_curvature
         elif name == "runway.contact.disp":
+            kinds[-1] = (CH_CONTACT, 0)
             D[row, model.runway_slice] = psi
-    return OutputMap(names=names, disp=D, vel=V, acc=A, road=road, road_rate=road_rate)
+    return OutputMap(names=names, disp=D, vel=V, acc=A, road=road, road_rate=road_rate,
+                     kinds=tuple(kinds))

@@ -33,6 +33,7 @@ from typing import Any
 
 from .builtin_cases import builtin_case_dict, builtin_case_names, deep_merge
 from .errors import CaseError
+from .kinematics import contact_kinematics
 from .psd import ISO8608_CLASSES, psd_model
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
@@ -346,13 +347,14 @@ class Case:
         return (("wingL", self.wing_left), ("wingR", self.wing_right))
 
     def contact_position(self, t):
-        """x_c(t) in m."""
+        """x_c(t) in m (:func:`mcsim.kinematics.contact_kinematics`)."""
         m = self.motion
-        return m.a0 + m.speed * t + 0.5 * m.acceleration * t * t
+        return contact_kinematics(t, m.a0, m.speed, m.acceleration)[0]
 
     def forward_speed(self, t):
-        """V(t) = dx_c/dt in m/s."""
-        return self.motion.speed + self.motion.acceleration * t
+        """V(t) = dx_c/dt in m/s (:func:`mcsim.kinematics.contact_kinematics`)."""
+        m = self.motion
+        return contact_kinematics(t, m.a0, m.speed, m.acceleration)[1]
 
     def contact_range(self) -> tuple[float, float]:
         """``(min, max)`` of ``x_c(t)`` over the run (m): its ends and any turning point."""

@@ -13,3 +13,12 @@ class MCSimError(ValueError):
 
 class CaseError(MCSimError):
     """A case (built-in name, TOML file or override) is malformed or out of range."""
+
+
+def check_int(name: str, value, lo: int, hint: str = "") -> int:
+    """``value`` as an int ``>= lo``, or a one-line :class:`MCSimError` naming ``name``."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < lo:
+        raise MCSimError(f"{name} = {value!r}: accepted an integer >= {lo}{hint}")
+    return int(value)

@@ -7,25 +7,110 @@ shapes at each stage (they depend on time only), which are computed once per sta
 and the loops over realisations vectorise. Per-realisation arithmetic is the same whatever B,
 so results do not depend on the block size.
 
-Model arrays (see :func:`mcsim.engine.kernel_arrays`):
-``MC = M_v^-1 C_v``, ``MK = M_v^-1 K_v``, ``mz2 = M_v^-1 e_z2``, ``ml = M_v^-1 l`` (vehicle);
-``rc = c_r/m_r``, ``rk = k_r/m_r``, ``rinv = 1/m_r``, ``kw`` = runway wavenumbers (runway);
-``scal = [K_us, C_us, W_load, W_gear, K_s, C_s, x_ref, a0, V0, acc, h_amp, h_k, h_0, tx0, tdx]``;
-``flags = [frozen, unilateral]``; ``hp``, ``hdp`` = mean-profile polynomial and its derivative.
+Inputs come as named tuples (built by :mod:`mcsim.engine.preparation`):
+
+* :class:`KernelModel` - the model's :class:`~mcsim.model.StructuredForm` with the tyre, strut,
+  motion and mean-profile constants;
+* :class:`RoadTraces` - the block's roughness traces and slopes on their grid;
+* :class:`Tableau` - a Butcher tableau (:mod:`mcsim.tableaus`);
+* :class:`OutputProgram` - what to record per channel (:func:`mcsim.channels.OutputMap.program`);
+* :class:`Recording` - the output arrays the kernels fill.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
-# channel program codes
-CH_DISP, CH_VEL, CH_ACC, CH_TYRE, CH_STRUT, CH_WEIGHTED, CH_CONTACT = range(7)
-# realisation status codes
-STATUS_OK, STATUS_NONFINITE, STATUS_MAX_STEPS = 0, 1, 2
+from .channels import CH_ACC, CH_CONTACT, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
+from .kinematics import contact_kinematics_kernel
+from .status import STATUS_MAX_STEPS, STATUS_NONFINITE, STATUS_OK
 
-_S_KUS, _S_CUS, _S_WLOAD, _S_WGEAR, _S_KS, _S_CS, _S_XREF, _S_A0, _S_V0, _S_ACC, _S_HAMP, \
-    _S_HK, _S_H0, _S_TX0, _S_TDX = range(15)
+__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "RunwayMaps",
+           "rhs_block", "integrate_fixed", "integrate_fixed_structured", "integrate_adaptive",
+           "chunk_moments_kernel"]
+
+
+class KernelModel(NamedTuple):
+    """The model in the kernels' layout (:meth:`mcsim.model.AircraftRunwayModel.structured_form`)."""
+
+    vehicle_damping: np.ndarray    # M_v^-1 C_v (nv, nv)
+    vehicle_stiffness: np.ndarray  # M_v^-1 K_v (nv, nv)
+    tyre_direction: np.ndarray     # M_v^-1 e_z2 (nv,)
+    lift: np.ndarray               # M_v^-1 l (nv,)
+    runway_damping: np.ndarray     # c_r / m_r (n_p,)
+    runway_stiffness: np.ndarray   # k_r / m_r (n_p,)
+    runway_compliance: np.ndarray  # 1 / m_r (n_p,)
+    wavenumber: np.ndarray         # runway mode wavenumbers (n_p,)
+    tyre_stiffness: float
+    tyre_damping: float
+    moving_load: float             # W_g on the runway, or 0
+    gear_load: float               # W_g: a larger linear tyre force pulls on the runway
+    strut_stiffness: float
+    strut_damping: float
+    x_ref: float                   # frozen contact point
+    a0: float                      # motion: x_c(t) = a0 + speed t + acceleration t^2 / 2
+    speed: float
+    acceleration: float
+    frozen: bool
+    unilateral: bool
+    mean_coefficients: np.ndarray        # h_m polynomial (x^0, x^1, ...)
+    mean_slope_coefficients: np.ndarray  # its derivative
+    mean_amplitude: float                # sinusoid amplitude and wavenumber
+    mean_wavenumber: float
+    mean_origin: float                   # h_m(a0): the input is measured from the start
+
+
+class RoadTraces(NamedTuple):
+    """The block's roughness on the grid ``x0 + dx i``: heights and slopes ``(nx, B)``."""
+
+    height: np.ndarray
+    slope: np.ndarray
+    x0: float
+    dx: float
+
+
+class Tableau(NamedTuple):
+    A: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+
+
+class OutputProgram(NamedTuple):
+    """Per channel a kind code (:mod:`mcsim.channels`), an index and, for weighted channels,
+    a row of ``weights`` on the vehicle coordinates."""
+
+    kind: np.ndarray
+    index: np.ndarray
+    weights: np.ndarray
+
+
+class Recording(NamedTuple):
+    """What the drivers fill: outputs ``Y`` (n_out, n_ch, B), per realisation ``status`` and
+    ``lifted`` (the linear tyre force exceeded the static load at some stage), and
+    ``liftoff[o, r]`` (lift-off at output ``o``)."""
+
+    Y: np.ndarray
+    status: np.ndarray
+    lifted: np.ndarray
+    liftoff: np.ndarray
+
+
+class RunwayMaps(NamedTuple):
+    """The tableau applied to each runway mode (:func:`mcsim.rk_maps.runway_maps`): stage states
+    ``M (s, n_p, 2, 2)`` from the step's start, ``W (s, s, n_p, 2)`` from earlier stage inputs;
+    the step ``P (n_p, 2, 2)`` and ``Q (s, n_p, 2)``."""
+
+    M: np.ndarray
+    W: np.ndarray
+    P: np.ndarray
+    Q: np.ndarray
+
+
+# ------------------------------------------------------------------------------------------
+# the model's pieces at one time
 
 
 @njit(cache=True, nogil=True)
@@ -37,11 +122,12 @@ def _polyval(p, x):
 
 
 @njit(cache=True, nogil=True)
-def _contact(t, kw, scal, frozen, psi, dpsi):
+def _contact(t, km, psi, dpsi):
     """Runway mode shapes at the contact and their rate; returns (x_c, V)."""
-    x = scal[_S_A0] + scal[_S_V0] * t + 0.5 * scal[_S_ACC] * t * t
-    V = scal[_S_V0] + scal[_S_ACC] * t
-    xs = scal[_S_XREF] if frozen else x
+    x, V = contact_kinematics_kernel(t, km.a0, km.speed, km.acceleration)
+    frozen = km.frozen
+    xs = km.x_ref if frozen else x
+    kw = km.wavenumber
     npr = kw.size
     if npr > 0:
         th = kw[0] * xs
@@ -56,18 +142,18 @@ def _contact(t, kw, scal, frozen, psi, dpsi):
 
 
 @njit(cache=True, nogil=True)
-def _road(t, hp, hdp, TR, TS, scal, h, hd):
+def _road(t, km, road, h, hd):
     """Road input at the contact for every realisation: ``h`` and its rate ``hd``; returns (x, V)."""
-    x = scal[_S_A0] + scal[_S_V0] * t + 0.5 * scal[_S_ACC] * t * t
-    V = scal[_S_V0] + scal[_S_ACC] * t
-    hk = scal[_S_HK]
-    hm = _polyval(hp, x) - scal[_S_H0]
-    hmp = _polyval(hdp, x)
-    if scal[_S_HAMP] != 0.0:
-        hm += scal[_S_HAMP] * np.sin(hk * x)
-        hmp += scal[_S_HAMP] * hk * np.cos(hk * x)
-    tdx = scal[_S_TDX]
-    u = (x - scal[_S_TX0]) / tdx
+    x, V = contact_kinematics_kernel(t, km.a0, km.speed, km.acceleration)
+    hk = km.mean_wavenumber
+    hm = _polyval(km.mean_coefficients, x) - km.mean_origin
+    hmp = _polyval(km.mean_slope_coefficients, x)
+    if km.mean_amplitude != 0.0:
+        hm += km.mean_amplitude * np.sin(hk * x)
+        hmp += km.mean_amplitude * hk * np.cos(hk * x)
+    TR, TS = road.height, road.slope
+    tdx = road.dx
+    u = (x - road.x0) / tdx
     nx = TR.shape[0]
     i0 = int(np.floor(u))
     if i0 < 0:
@@ -86,19 +172,47 @@ def _road(t, hp, hdp, TR, TS, scal, h, hd):
 
 
 @njit(cache=True, nogil=True)
-def rhs_block(t, y, dy, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-              psi, dpsi, h, hd, F, lifted):
-    """``dy = f(t, y)`` for a block ``y`` of shape ``(2n, B)`` (q then q')."""
+def _limit_tyre_force(f, gear_load, unilateral, r, lifted):
+    """The tyre force of realisation ``r``: flags a linear force that would pull on the runway,
+    and caps it at the static load under unilateral contact. (Scalars, not the model tuple: in
+    the per-realisation loop a tuple argument costs a factor of four.)"""
+    if f > gear_load:
+        lifted[r] = 1
+        if unilateral:
+            f = gear_load
+    return f
+
+
+@njit(cache=True, nogil=True)
+def _vehicle_acceleration(km, V, F, y, qv, qdv, out, ov):
+    """Vehicle rows of ``q''`` into ``out[ov:ov + nv]``: ``-M^-1 (C q' + K q) - M^-1 e_z2 F_t +
+    V^2 M^-1 l``, for a block whose vehicle ``q`` and ``q'`` start at rows ``qv`` and ``qdv`` of ``y``."""
+    MC, MK, mz2, ml = km.vehicle_damping, km.vehicle_stiffness, km.tyre_direction, km.lift
     nv = MC.shape[0]
-    npr = kw.size
+    B = F.size
+    V2 = V * V
+    for i in range(nv):
+        base = V2 * ml[i]
+        for r in range(B):
+            out[ov + i, r] = base - mz2[i] * F[r]
+        for k in range(nv):
+            a, b = MC[i, k], MK[i, k]
+            if a != 0.0 or b != 0.0:
+                for r in range(B):
+                    out[ov + i, r] -= a * y[qdv + k, r] + b * y[qv + k, r]
+
+
+@njit(cache=True, nogil=True)
+def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
+    """``dy = f(t, y)`` for a block ``y`` of shape ``(2n, B)`` (q then q'); the tyre force into ``F``."""
+    nv = km.vehicle_damping.shape[0]
+    npr = km.wavenumber.size
     n = nv + npr
     B = y.shape[1]
-    frozen = flags[0] != 0
-    unilateral = flags[1] != 0
-    _contact(t, kw, scal, frozen, psi, dpsi)
-    x, V = _road(t, hp, hdp, TR, TS, scal, h, hd)
+    _contact(t, km, psi, dpsi)
+    x, V = _road(t, km, road, h, hd)
     # tyre deflection and rate through the rank-one contact
-    kus, cus = scal[_S_KUS], scal[_S_CUS]
+    kus, cus = km.tyre_stiffness, km.tyre_damping
     for r in range(B):
         F[r] = y[1, r] - h[r]
         hd[r] = y[n + 1, r] - hd[r]
@@ -107,29 +221,15 @@ def rhs_block(t, y, dy, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
         for r in range(B):
             F[r] -= pj * y[nv + j, r]
             hd[r] -= pj * y[n + nv + j, r] + dj * y[nv + j, r]
-    wgear = scal[_S_WGEAR]
+    wgear, unilateral = km.gear_load, km.unilateral
     for r in range(B):
-        f = kus * F[r] + cus * hd[r]
-        if f > wgear:  # the linear tyre would pull on the runway
-            lifted[r] = 1
-            if unilateral:
-                f = wgear
-        F[r] = f
-    # q'' for the vehicle: -M^-1 (C q' + K q) - M^-1 e_z2 F_t + V^2 M^-1 l
-    V2 = V * V
+        F[r] = _limit_tyre_force(kus * F[r] + cus * hd[r], wgear, unilateral, r, lifted)
     for i in range(n):
         for r in range(B):
             dy[i, r] = y[n + i, r]
-    for i in range(nv):
-        base = V2 * ml[i]
-        for r in range(B):
-            dy[n + i, r] = base - mz2[i] * F[r]
-        for k in range(nv):
-            a, b = MC[i, k], MK[i, k]
-            if a != 0.0 or b != 0.0:
-                for r in range(B):
-                    dy[n + i, r] -= a * y[n + k, r] + b * y[k, r]
-    wload = scal[_S_WLOAD]
+    _vehicle_acceleration(km, V, F, y, 0, n, dy, n)
+    wload = km.moving_load
+    rc, rk, rinv = km.runway_damping, km.runway_stiffness, km.runway_compliance
     for j in range(npr):
         pj, cj, kj, mj = psi[j], rc[j], rk[j], rinv[j]
         for r in range(B):
@@ -137,13 +237,14 @@ def rhs_block(t, y, dy, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
 
 
 @njit(cache=True, nogil=True)
-def record(o, y, dy, F, psi, scal, ch_type, ch_idx, ch_w, Y):
+def record(o, y, dy, F, psi, km, program, Y):
     """Channel values of the block at output index ``o`` into ``Y[o, :, :]``."""
+    ch_w = program.weights
     nv = ch_w.shape[1]
     n = y.shape[0] // 2
     B = y.shape[1]
-    for c in range(ch_type.size):
-        kind, idx = ch_type[c], ch_idx[c]
+    for c in range(program.kind.size):
+        kind, idx = program.kind[c], program.index[c]
         for r in range(B):
             if kind == CH_DISP:
                 v = y[idx, r]
@@ -154,7 +255,7 @@ def record(o, y, dy, F, psi, scal, ch_type, ch_idx, ch_w, Y):
             elif kind == CH_TYRE:
                 v = F[r]
             elif kind == CH_STRUT:
-                v = scal[_S_KS] * (y[0, r] - y[1, r]) + scal[_S_CS] * (y[n, r] - y[n + 1, r])
+                v = km.strut_stiffness * (y[0, r] - y[1, r]) + km.strut_damping * (y[n, r] - y[n + 1, r])
             elif kind == CH_WEIGHTED:
                 v = 0.0
                 for k in range(nv):
@@ -178,81 +279,100 @@ def _initial_block(q0, qd0, B):
     return y
 
 
+class _Scratch(NamedTuple):
+    psi: np.ndarray
+    dpsi: np.ndarray
+    h: np.ndarray
+    hd: np.ndarray
+    F: np.ndarray
+    flag: np.ndarray
+
+
 @njit(cache=True, nogil=True)
-def _output(o, t, y, dy, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-            psi, dpsi, h, hd, F, flag, ch_type, ch_idx, ch_w, Y, status, lifted, liftoff):
+def _scratch(n_runway, B):
+    return _Scratch(np.empty(n_runway), np.empty(n_runway), np.empty(B), np.empty(B), np.empty(B),
+                    np.zeros(B, dtype=np.int8))
+
+
+@njit(cache=True, nogil=True)
+def _derivative(t, y, dy, km, road, sc, lifted):
+    """``dy = f(t, y)``, lift-off flags of this evaluation in ``sc.flag`` and ``lifted``."""
+    flag = sc.flag
+    for r in range(flag.size):
+        flag[r] = 0
+    rhs_block(t, y, dy, km, road, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
+    for r in range(flag.size):
+        if flag[r]:
+            lifted[r] = 1
+
+
+@njit(cache=True, nogil=True)
+def _output(o, t, y, dy, km, road, sc, psi, program, rec):
     """Derivative at ``(t, y)`` into ``dy``, channels into ``Y[o]``, lift-off flags, and the
-    non-finite check of each realisation's state."""
+    non-finite check of each realisation's state. ``psi`` receives the contact shapes."""
+    flag = sc.flag
     B = y.shape[1]
     for r in range(B):
         flag[r] = 0
-    rhs_block(t, y, dy, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-              psi, dpsi, h, hd, F, flag)
-    record(o, y, dy, F, psi, scal, ch_type, ch_idx, ch_w, Y)
+    rhs_block(t, y, dy, km, road, psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
+    record(o, y, dy, sc.F, psi, km, program, rec.Y)
     for r in range(B):
-        liftoff[o, r] = flag[r]
+        rec.liftoff[o, r] = flag[r]
         if flag[r]:
-            lifted[r] = 1
-        if status[r] == 0:
+            rec.lifted[r] = 1
+        if rec.status[r] == STATUS_OK:
             for m in range(y.shape[0]):
                 if not np.isfinite(y[m, r]):
-                    status[r] = 1
+                    rec.status[r] = STATUS_NONFINITE
                     break
 
 
-@njit(cache=True, nogil=True)
-def integrate_fixed(A, b, c, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-                    q0, qd0, dt, n_steps, stride, ch_type, ch_idx, ch_w, Y, status, lifted, liftoff):
-    """Fixed-step explicit Runge-Kutta over ``n_steps`` steps of ``dt`` for a block.
+# ------------------------------------------------------------------------------------------
+# the generic fixed-step driver (the reference the structured one is tested against)
 
-    Outputs every ``stride`` steps (and at t = 0) into ``Y`` (n_out, n_ch, B); per realisation
-    ``status`` (non-finite state at an output time) and ``lifted`` (the linear tyre force
-    exceeded the static load at some stage); ``liftoff[o, r]`` flags lift-off at output ``o``.
-    """
-    nv = MC.shape[0]
-    n = nv + kw.size
-    B = TR.shape[1]
+
+@njit(cache=True, nogil=True)
+def _stage_state(i, y, K, A, dt, yt):
+    """``yt = y + dt sum_j A[i, j] K[j]``, row by row so each row stays in cache."""
+    B = y.shape[1]
+    for m in range(y.shape[0]):
+        first = True
+        for j in range(i):
+            a = A[i, j]
+            if a != 0.0:
+                ha = dt * a
+                if first:
+                    for r in range(B):
+                        yt[m, r] = y[m, r] + ha * K[j, m, r]
+                    first = False
+                else:
+                    for r in range(B):
+                        yt[m, r] += ha * K[j, m, r]
+        if first:
+            for r in range(B):
+                yt[m, r] = y[m, r]
+
+
+@njit(cache=True, nogil=True)
+def integrate_fixed(tab, km, road, q0, qd0, dt, n_steps, stride, program, rec):
+    """Fixed-step explicit Runge-Kutta over ``n_steps`` steps of ``dt`` for a block, every stage
+    through :func:`rhs_block`. Outputs every ``stride`` steps (and at t = 0) into ``rec``."""
+    A, b, c = tab.A, tab.b, tab.c
+    n = km.vehicle_damping.shape[0] + km.wavenumber.size
+    B = road.height.shape[1]
     s = b.size
     y = _initial_block(q0, qd0, B)
     K = np.empty((s, 2 * n, B))
     yt = np.empty((2 * n, B))
-    psi = np.empty(kw.size)
-    dpsi = np.empty(kw.size)
-    h = np.empty(B)
-    hd = np.empty(B)
-    F = np.empty(B)
-    flag = np.zeros(B, dtype=np.int8)
+    sc = _scratch(km.wavenumber.size, B)
     # derivative at the start: it is both the first output's acceleration and stage 1 of step 1
-    _output(0, 0.0, y, K[0], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-            psi, dpsi, h, hd, F, flag, ch_type, ch_idx, ch_w, Y, status, lifted, liftoff)
+    _output(0, 0.0, y, K[0], km, road, sc, sc.psi, program, rec)
     o = 0
     for step in range(n_steps):
         t = step * dt
         for i in range(1, s):
-            # yt = y + dt sum_j A[i, j] K[j], row by row so each row stays in cache
-            for m in range(2 * n):
-                first = True
-                for j in range(i):
-                    a = A[i, j]
-                    if a != 0.0:
-                        ha = dt * a
-                        if first:
-                            for r in range(B):
-                                yt[m, r] = y[m, r] + ha * K[j, m, r]
-                            first = False
-                        else:
-                            for r in range(B):
-                                yt[m, r] += ha * K[j, m, r]
-                if first:
-                    for r in range(B):
-                        yt[m, r] = y[m, r]
-            for r in range(B):
-                flag[r] = 0
-            rhs_block(t + c[i] * dt, yt, K[i], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags,
-                      hp, hdp, TR, TS, psi, dpsi, h, hd, F, flag)
-            for r in range(B):
-                if flag[r]:
-                    lifted[r] = 1
+            _stage_state(i, y, K, A, dt, yt)
+            _derivative(t + c[i] * dt, yt, K[i], km, road, sc, rec.lifted)
         for m in range(2 * n):
             for i in range(s):
                 bi = dt * b[i]
@@ -262,67 +382,58 @@ def integrate_fixed(A, b, c, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp,
         # derivative at the new point: the next step's first stage, and the output's acceleration
         if (step + 1) % stride == 0:
             o += 1
-            _output(o, t + dt, y, K[0], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
-                    TR, TS, psi, dpsi, h, hd, F, flag, ch_type, ch_idx, ch_w, Y, status, lifted,
-                    liftoff)
+            _output(o, t + dt, y, K[0], km, road, sc, sc.psi, program, rec)
         else:
-            for r in range(B):
-                flag[r] = 0
-            rhs_block(t + dt, y, K[0], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
-                      TR, TS, psi, dpsi, h, hd, F, flag)
-            for r in range(B):
-                if flag[r]:
-                    lifted[r] = 1
+            _derivative(t + dt, y, K[0], km, road, sc, rec.lifted)
+
+
+# ------------------------------------------------------------------------------------------
+# the adaptive driver
 
 
 @njit(cache=True, nogil=True)
-def integrate_adaptive(A, b, e, c, fsal, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-                       q0, qd0, t_out, rtol, atol, h0, max_steps, ch_type, ch_idx, ch_w, Y, status,
-                       lifted, liftoff, n_steps_taken):
+def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol, atol, h0,
+                       max_steps, program, rec, n_steps_taken):
     """Adaptive embedded Runge-Kutta (FSAL pairs such as Dormand-Prince 5(4)), one realisation
     at a time, steps clipped to land on every output time ``t_out``.
 
     The error of each step is ``dt * sum_i e_i k_i`` (``e = b - b_low``), measured in the RMS
     norm of ``err / (atol + rtol max(|y|, |y_new|))``; the step controller is the standard one
-    (safety 0.9, factor in [0.2, 5], exponent 1/5). ``status`` becomes 2 if ``max_steps`` is
-    exceeded, 1 on a non-finite state.
+    (safety 0.9, factor in [0.2, 5], exponent 1/5). ``rec.status`` becomes ``STATUS_MAX_STEPS``
+    if ``max_steps`` is exceeded, ``STATUS_NONFINITE`` on a non-finite error.
     """
-    nv = MC.shape[0]
-    n = nv + kw.size
+    A, b, c, e = tab.A, tab.b, tab.c, error_weights
+    n = km.vehicle_damping.shape[0] + km.wavenumber.size
+    TR, TS = road.height, road.slope
     B = TR.shape[1]
     s = b.size
     n_out = t_out.size
-    psi = np.empty(kw.size)
-    dpsi = np.empty(kw.size)
-    h = np.empty(1)
-    hd = np.empty(1)
-    F = np.empty(1)
-    flag = np.zeros(1, dtype=np.int8)
+    sc = _scratch(km.wavenumber.size, 1)
+    flag = sc.flag
     y = np.empty((2 * n, 1))
     yn = np.empty((2 * n, 1))
     yt = np.empty((2 * n, 1))
     K = np.empty((s, 2 * n, 1))
     for r in range(B):
         # this realisation's trace as a one-column block
-        TRr = TR[:, r:r + 1]
-        TSr = TS[:, r:r + 1]
+        rr = RoadTraces(TR[:, r:r + 1], TS[:, r:r + 1], road.x0, road.dx)
+        Yr = rec.Y[:, :, r:r + 1]
         for i in range(n):
             y[i, 0] = q0[i]
             y[n + i, 0] = qd0[i]
         t = t_out[0]
         flag[0] = 0
-        rhs_block(t, y, K[0], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TRr, TSr,
-                  psi, dpsi, h, hd, F, flag)
-        record(0, y, K[0], F, psi, scal, ch_type, ch_idx, ch_w, Y[:, :, r:r + 1])
-        liftoff[0, r] = flag[0]
+        rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
+        record(0, y, K[0], sc.F, sc.psi, km, program, Yr)
+        rec.liftoff[0, r] = flag[0]
         if flag[0]:
-            lifted[r] = 1
+            rec.lifted[r] = 1
         dt_prop = h0  # the controller's step; a step may be clipped to land on an output time
         steps = 0
         o = 1
         while o < n_out:
             if steps >= max_steps:
-                status[r] = 2
+                rec.status[r] = STATUS_MAX_STEPS
                 break
             t_next = t_out[o]
             land = t + dt_prop >= t_next - 1e-12 * max(1.0, abs(t_next))
@@ -337,8 +448,7 @@ def integrate_adaptive(A, b, e, c, fsal, MC, MK, mz2, ml, rc, rk, rinv, kw, scal
                         for m in range(2 * n):
                             yt[m, 0] += hstep * a * K[j, m, 0]
                 flag[0] = 0
-                rhs_block(t + c[i] * hstep, yt, K[i], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags,
-                          hp, hdp, TRr, TSr, psi, dpsi, h, hd, F, flag)
+                rhs_block(t + c[i] * hstep, yt, K[i], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
                 anyflag |= flag[0]
             err = 0.0
             for m in range(2 * n):
@@ -348,13 +458,13 @@ def integrate_adaptive(A, b, e, c, fsal, MC, MK, mz2, ml, rc, rk, rinv, kw, scal
                     acc += b[i] * K[i, m, 0]
                     ea += e[i] * K[i, m, 0]
                 yn[m, 0] = y[m, 0] + hstep * acc
-                sc = atol[m] + rtol * max(abs(y[m, 0]), abs(yn[m, 0]))
-                q = hstep * ea / sc
+                scale = atol[m] + rtol * max(abs(y[m, 0]), abs(yn[m, 0]))
+                q = hstep * ea / scale
                 err += q * q
             err = np.sqrt(err / (2 * n))
             steps += 1
             if not np.isfinite(err):
-                status[r] = 1
+                rec.status[r] = STATUS_NONFINITE
                 break
             fac = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
             if err <= 1.0:
@@ -362,15 +472,14 @@ def integrate_adaptive(A, b, e, c, fsal, MC, MK, mz2, ml, rc, rk, rinv, kw, scal
                 for m in range(2 * n):
                     y[m, 0] = yn[m, 0]
                 if anyflag:
-                    lifted[r] = 1
+                    rec.lifted[r] = 1
                 if land or not fsal:
                     # evaluate at the new state to fill the output buffers (tyre force, shapes)
                     flag[0] = 0
-                    rhs_block(t, y, K[0], MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
-                              TRr, TSr, psi, dpsi, h, hd, F, flag)
+                    rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
                     if land:
-                        record(o, y, K[0], F, psi, scal, ch_type, ch_idx, ch_w, Y[:, :, r:r + 1])
-                        liftoff[o, r] = flag[0]
+                        record(o, y, K[0], sc.F, sc.psi, km, program, Yr)
+                        rec.liftoff[o, r] = flag[0]
                         o += 1
                 else:
                     for m in range(2 * n):  # first same as last
@@ -379,6 +488,209 @@ def integrate_adaptive(A, b, e, c, fsal, MC, MK, mz2, ml, rc, rk, rinv, kw, scal
             else:
                 dt_prop = hstep * fac
         n_steps_taken[r] = steps
+
+
+# ------------------------------------------------------------------------------------------
+# the production fixed-step driver: the runway by its exact per-mode recursion
+
+
+@njit(cache=True, nogil=True)
+def _projection_weights(i, psi, dpsi, rinv, maps, w, gq):
+    """Weights shared by the block for stage ``i``'s contact projections ``psi.q``, ``psi.q'``,
+    ``psi'.q``: ``w`` on the step's start state (``psi_ij RM[i, j]``), ``gq`` on earlier stage inputs."""
+    RM, RW = maps.M, maps.W
+    npr = psi.shape[1]
+    for j in range(npr):
+        p, d = psi[i, j], dpsi[i, j]
+        w[0, j] = p * RM[i, j, 0, 0]
+        w[1, j] = p * RM[i, j, 0, 1]
+        w[2, j] = p * RM[i, j, 1, 0]
+        w[3, j] = p * RM[i, j, 1, 1]
+        w[4, j] = d * RM[i, j, 0, 0]
+        w[5, j] = d * RM[i, j, 0, 1]
+    for l in range(i):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        for j in range(npr):
+            u = rinv[j] * psi[l, j]
+            a0 += psi[i, j] * RW[i, l, j, 0] * u
+            a1 += psi[i, j] * RW[i, l, j, 1] * u
+            a2 += dpsi[i, j] * RW[i, l, j, 0] * u
+        gq[0, l] = a0
+        gq[1, l] = a1
+        gq[2, l] = a2
+
+
+@njit(cache=True, nogil=True)
+def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq):
+    """Stage ``i``'s ``psi.q`` (``Sq``), ``psi.q'`` (``Sqd``) and ``psi'.q`` (``Sdq``) per realisation."""
+    npr = w.shape[1]
+    B = y.shape[1]
+    for r in range(B):
+        Sq[r] = 0.0
+        Sqd[r] = 0.0
+        Sdq[r] = 0.0
+    if frozen:
+        for j in range(npr):
+            w0, w1, w2, w3 = w[0, j], w[1, j], w[2, j], w[3, j]
+            for r in range(B):
+                qj = y[nv + j, r]
+                qdj = y[n + nv + j, r]
+                Sq[r] += w0 * qj + w1 * qdj
+                Sqd[r] += w2 * qj + w3 * qdj
+    else:
+        for j in range(npr):
+            w0, w1, w2, w3, w4, w5 = w[0, j], w[1, j], w[2, j], w[3, j], w[4, j], w[5, j]
+            for r in range(B):
+                qj = y[nv + j, r]
+                qdj = y[n + nv + j, r]
+                Sq[r] += w0 * qj + w1 * qdj
+                Sqd[r] += w2 * qj + w3 * qdj
+                Sdq[r] += w4 * qj + w5 * qdj
+    for l in range(i):
+        g0, g1, g2 = gq[0, l], gq[1, l], gq[2, l]
+        for r in range(B):
+            Sq[r] += g0 * G[l, r]
+            Sqd[r] += g1 * G[l, r]
+            Sdq[r] += g2 * G[l, r]
+
+
+@njit(cache=True, nogil=True)
+def _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv):
+    """The vehicle rows of stage ``i``'s state: ``yv = y_v + dt sum_l A[i, l] Kv[l]``."""
+    B = y.shape[1]
+    for m in range(nv):
+        for r in range(B):
+            yv[m, r] = y[m, r]
+            yv[nv + m, r] = y[n + m, r]
+    for l in range(i):
+        a = A[i, l]
+        if a != 0.0:
+            ha = dt * a
+            for m in range(2 * nv):
+                for r in range(B):
+                    yv[m, r] += ha * Kv[l, m, r]
+
+
+@njit(cache=True, nogil=True)
+def _advance_vehicle(y, Kv, b, dt, nv, n):
+    B = y.shape[1]
+    for m in range(nv):
+        for i in range(b.size):
+            bi = dt * b[i]
+            if bi != 0.0:
+                for r in range(B):
+                    y[m, r] += bi * Kv[i, m, r]
+                    y[n + m, r] += bi * Kv[i, nv + m, r]
+
+
+@njit(cache=True, nogil=True)
+def _advance_runway(y, G, psi, rinv, maps, nv, n, omq, omd):
+    """The runway modes over one step by their recursion ``z <- P z + sum_i Q_i u_i``."""
+    RP, RQ = maps.P, maps.Q
+    s, npr = psi.shape
+    B = y.shape[1]
+    for i in range(s):
+        for j in range(npr):
+            u = rinv[j] * psi[i, j]
+            omq[i, j] = RQ[i, j, 0] * u
+            omd[i, j] = RQ[i, j, 1] * u
+    for j in range(npr):
+        p00, p01, p10, p11 = RP[j, 0, 0], RP[j, 0, 1], RP[j, 1, 0], RP[j, 1, 1]
+        if s == 4:  # the common case in one pass (same sums, same order as the loop below)
+            a0, a1, a2, a3 = omq[0, j], omq[1, j], omq[2, j], omq[3, j]
+            b0, b1, b2, b3 = omd[0, j], omd[1, j], omd[2, j], omd[3, j]
+            for r in range(B):
+                qj = y[nv + j, r]
+                qdj = y[n + nv + j, r]
+                g0, g1, g2, g3 = G[0, r], G[1, r], G[2, r], G[3, r]
+                y[nv + j, r] = p00 * qj + p01 * qdj + a0 * g0 + a1 * g1 + a2 * g2 + a3 * g3
+                y[n + nv + j, r] = p10 * qj + p11 * qdj + b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
+        else:
+            for r in range(B):
+                qj = y[nv + j, r]
+                qdj = y[n + nv + j, r]
+                y[nv + j, r] = p00 * qj + p01 * qdj
+                y[n + nv + j, r] = p10 * qj + p11 * qdj
+            for i in range(s):
+                a1, b1 = omq[i, j], omd[i, j]
+                for r in range(B):
+                    y[nv + j, r] += a1 * G[i, r]
+                    y[n + nv + j, r] += b1 * G[i, r]
+
+
+@njit(cache=True, nogil=True)
+def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps, program, rec):
+    """Fixed-step explicit Runge-Kutta exploiting the runway's structure; the same scheme as
+    :func:`integrate_fixed`, reorganised.
+
+    Each runway mode is a linear oscillator driven only by ``u = psi_j (F_t - W) / m_j``, so the
+    tableau applied to it is an exact linear recursion with constant 2 x 2 blocks (``maps``,
+    :class:`RunwayMaps`). The tyre then needs only the three contact projections ``psi.q``,
+    ``psi.q'``, ``psi'.q`` at each stage: per realisation, dot products with weights shared by
+    the block. The vehicle rows take the generic stages.
+    """
+    A, b, c = tab.A, tab.b, tab.c
+    nv = km.vehicle_damping.shape[0]
+    npr = km.wavenumber.size
+    n = nv + npr
+    B = road.height.shape[1]
+    s = b.size
+    kus, cus, wload, wgear = km.tyre_stiffness, km.tyre_damping, km.moving_load, km.gear_load
+    unilateral = km.unilateral
+    lifted = rec.lifted
+    rinv = km.runway_compliance
+    y = _initial_block(q0, qd0, B)
+    Kv = np.empty((s, 2 * nv, B))
+    yv = np.empty((2 * nv, B))
+    G = np.empty((s, B))          # F_t - W at each stage
+    psi = np.empty((s, npr))
+    dpsi = np.empty((s, npr))
+    w = np.empty((6, npr))        # projection weights of the current stage
+    gq = np.empty((3, s))         # input couplings of the projections to earlier stages
+    Sq = np.empty(B)
+    Sqd = np.empty(B)
+    Sdq = np.empty(B)
+    sc = _scratch(npr, B)
+    h, hd, F = sc.h, sc.hd, sc.F
+    omq = np.empty((s, npr))
+    omd = np.empty((s, npr))
+    full = np.empty((2 * n, B))
+    _output(0, 0.0, y, full, km, road, sc, psi[0], program, rec)
+    o = 0
+    for step in range(n_steps):
+        t = step * dt
+        for i in range(s):
+            ti = t + c[i] * dt
+            _contact(ti, km, psi[i], dpsi[i])
+            _projection_weights(i, psi, dpsi, rinv, maps, w, gq)
+            _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq)
+            _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv)
+            x, V = _road(ti, km, road, h, hd)
+            for r in range(B):
+                # _limit_tyre_force written out: as a call it keeps this loop from vectorising
+                f = kus * (yv[1, r] - Sq[r] - h[r]) + cus * (yv[nv + 1, r] - Sqd[r] - Sdq[r] - hd[r])
+                if f > wgear:
+                    lifted[r] = 1
+                    if unilateral:
+                        f = wgear
+                F[r] = f
+                G[i, r] = f - wload
+            for m in range(nv):
+                for r in range(B):
+                    Kv[i, m, r] = yv[nv + m, r]
+            _vehicle_acceleration(km, V, F, yv, 0, nv, Kv[i], nv)
+        # the step: vehicle by the weights, runway by its recursion
+        _advance_vehicle(y, Kv, b, dt, nv, n)
+        _advance_runway(y, G, psi, rinv, maps, nv, n, omq, omd)
+        if (step + 1) % stride == 0:
+            o += 1
+            _output(o, t + dt, y, full, km, road, sc, psi[0], program, rec)
+
+
+# ------------------------------------------------------------------------------------------
+# statistics
 
 
 @njit(cache=True, nogil=True)
@@ -436,176 +748,3 @@ def chunk_moments_kernel(Y, a, b, ok, pairs, pairs2, coarse, mean, m2, co, co2):
                         s += (Y[oi, p, r] - mean[oi, p]) * (Y[oj, q, r] - mean[oj, q])
                 co2[k, i, j] = s
     return cnt
-
-
-@njit(cache=True, nogil=True)
-def integrate_fixed_structured(A, b, c, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
-                               TR, TS, q0, qd0, dt, n_steps, stride, RM, RW, RP, RQ,
-                               ch_type, ch_idx, ch_w, Y, status, lifted, liftoff):
-    """Fixed-step explicit Runge-Kutta exploiting the runway's structure; same scheme as
-    :func:`integrate_fixed`, reorganised.
-
-    Each runway mode is a linear oscillator driven only by ``u = psi_j (F_t - W) / m_j``, so the
-    tableau applied to it is an exact linear recursion with constant 2 x 2 blocks
-    (``RM[i, j]`` stage-from-start, ``RW[i, l, j]`` stage-from-input, ``RP[j]`` and ``RQ[i, j]``
-    for the step), built by :func:`mcsim.engine.runway_propagator`. The tyre then needs only the
-    three contact projections ``psi.q``, ``psi.q'``, ``psi'.q`` at each stage: per realisation,
-    dot products with weights shared by the block. The vehicle rows take the generic stages.
-    """
-    nv = MC.shape[0]
-    npr = kw.size
-    n = nv + npr
-    B = TR.shape[1]
-    s = b.size
-    frozen = flags[0] != 0
-    unilateral = flags[1] != 0
-    kus, cus, wload, wgear = scal[_S_KUS], scal[_S_CUS], scal[_S_WLOAD], scal[_S_WGEAR]
-    y = _initial_block(q0, qd0, B)
-    Kv = np.empty((s, 2 * nv, B))
-    yv = np.empty((2 * nv, B))
-    G = np.empty((s, B))          # F_t - W at each stage
-    psi = np.empty((s, npr))
-    dpsi = np.empty((s, npr))
-    w = np.empty((6, npr))        # projection weights of the current stage
-    gq = np.empty((3, s))         # input couplings of the projections to earlier stages
-    Sq = np.empty(B)
-    Sqd = np.empty(B)
-    Sdq = np.empty(B)
-    h = np.empty(B)
-    hd = np.empty(B)
-    F = np.empty(B)
-    flag = np.zeros(B, dtype=np.int8)
-    omq = np.empty((s, npr))
-    omd = np.empty((s, npr))
-    full = np.empty((2 * n, B))
-    _output(0, 0.0, y, full, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp, TR, TS,
-            psi[0], dpsi[0], h, hd, F, flag, ch_type, ch_idx, ch_w, Y, status, lifted, liftoff)
-    o = 0
-    for step in range(n_steps):
-        t = step * dt
-        for i in range(s):
-            ti = t + c[i] * dt
-            _contact(ti, kw, scal, frozen, psi[i], dpsi[i])
-            # shared weights: psi_i . (stage q) = sum_j psi_ij (RM[i,j,0,0] q_j + RM[i,j,0,1] qd_j) + ...
-            for j in range(npr):
-                p, d = psi[i, j], dpsi[i, j]
-                w[0, j] = p * RM[i, j, 0, 0]
-                w[1, j] = p * RM[i, j, 0, 1]
-                w[2, j] = p * RM[i, j, 1, 0]
-                w[3, j] = p * RM[i, j, 1, 1]
-                w[4, j] = d * RM[i, j, 0, 0]
-                w[5, j] = d * RM[i, j, 0, 1]
-            for l in range(i):
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                for j in range(npr):
-                    u = rinv[j] * psi[l, j]
-                    a0 += psi[i, j] * RW[i, l, j, 0] * u
-                    a1 += psi[i, j] * RW[i, l, j, 1] * u
-                    a2 += dpsi[i, j] * RW[i, l, j, 0] * u
-                gq[0, l] = a0
-                gq[1, l] = a1
-                gq[2, l] = a2
-            for r in range(B):
-                Sq[r] = 0.0
-                Sqd[r] = 0.0
-                Sdq[r] = 0.0
-            if frozen:
-                for j in range(npr):
-                    w0, w1, w2, w3 = w[0, j], w[1, j], w[2, j], w[3, j]
-                    for r in range(B):
-                        qj = y[nv + j, r]
-                        qdj = y[n + nv + j, r]
-                        Sq[r] += w0 * qj + w1 * qdj
-                        Sqd[r] += w2 * qj + w3 * qdj
-            else:
-                for j in range(npr):
-                    w0, w1, w2, w3, w4, w5 = w[0, j], w[1, j], w[2, j], w[3, j], w[4, j], w[5, j]
-                    for r in range(B):
-                        qj = y[nv + j, r]
-                        qdj = y[n + nv + j, r]
-                        Sq[r] += w0 * qj + w1 * qdj
-                        Sqd[r] += w2 * qj + w3 * qdj
-                        Sdq[r] += w4 * qj + w5 * qdj
-            for l in range(i):
-                g0, g1, g2 = gq[0, l], gq[1, l], gq[2, l]
-                for r in range(B):
-                    Sq[r] += g0 * G[l, r]
-                    Sqd[r] += g1 * G[l, r]
-                    Sdq[r] += g2 * G[l, r]
-            # vehicle stage state
-            for m in range(nv):
-                for r in range(B):
-                    yv[m, r] = y[m, r]
-                    yv[nv + m, r] = y[n + m, r]
-            for l in range(i):
-                a = A[i, l]
-                if a != 0.0:
-                    ha = dt * a
-                    for m in range(2 * nv):
-                        for r in range(B):
-                            yv[m, r] += ha * Kv[l, m, r]
-            x, V = _road(ti, hp, hdp, TR, TS, scal, h, hd)
-            for r in range(B):
-                f = kus * (yv[1, r] - Sq[r] - h[r]) + cus * (yv[nv + 1, r] - Sqd[r] - Sdq[r] - hd[r])
-                if f > wgear:
-                    lifted[r] = 1
-                    if unilateral:
-                        f = wgear
-                F[r] = f
-                G[i, r] = f - wload
-            # vehicle derivative
-            V2 = V * V
-            for m in range(nv):
-                for r in range(B):
-                    Kv[i, m, r] = yv[nv + m, r]
-            for m in range(nv):
-                base = V2 * ml[m]
-                for r in range(B):
-                    Kv[i, nv + m, r] = base - mz2[m] * F[r]
-                for k in range(nv):
-                    a1, b1 = MC[m, k], MK[m, k]
-                    if a1 != 0.0 or b1 != 0.0:
-                        for r in range(B):
-                            Kv[i, nv + m, r] -= a1 * yv[nv + k, r] + b1 * yv[k, r]
-        # the step: vehicle by the weights, runway by its propagator
-        for m in range(nv):
-            for i in range(s):
-                bi = dt * b[i]
-                if bi != 0.0:
-                    for r in range(B):
-                        y[m, r] += bi * Kv[i, m, r]
-                        y[n + m, r] += bi * Kv[i, nv + m, r]
-        for i in range(s):
-            for j in range(npr):
-                u = rinv[j] * psi[i, j]
-                omq[i, j] = RQ[i, j, 0] * u
-                omd[i, j] = RQ[i, j, 1] * u
-        for j in range(npr):
-            p00, p01, p10, p11 = RP[j, 0, 0], RP[j, 0, 1], RP[j, 1, 0], RP[j, 1, 1]
-            if s == 4:  # the common case in one pass (same sums, same order as the loop below)
-                a0, a1, a2, a3 = omq[0, j], omq[1, j], omq[2, j], omq[3, j]
-                b0, b1, b2, b3 = omd[0, j], omd[1, j], omd[2, j], omd[3, j]
-                for r in range(B):
-                    qj = y[nv + j, r]
-                    qdj = y[n + nv + j, r]
-                    g0, g1, g2, g3 = G[0, r], G[1, r], G[2, r], G[3, r]
-                    y[nv + j, r] = p00 * qj + p01 * qdj + a0 * g0 + a1 * g1 + a2 * g2 + a3 * g3
-                    y[n + nv + j, r] = p10 * qj + p11 * qdj + b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
-            else:
-                for r in range(B):
-                    qj = y[nv + j, r]
-                    qdj = y[n + nv + j, r]
-                    y[nv + j, r] = p00 * qj + p01 * qdj
-                    y[n + nv + j, r] = p10 * qj + p11 * qdj
-                for i in range(s):
-                    a1, b1 = omq[i, j], omd[i, j]
-                    for r in range(B):
-                        y[nv + j, r] += a1 * G[i, r]
-                        y[n + nv + j, r] += b1 * G[i, r]
-        if (step + 1) % stride == 0:
-            o += 1
-            _output(o, t + dt, y, full, MC, MK, mz2, ml, rc, rk, rinv, kw, scal, flags, hp, hdp,
-                    TR, TS, psi[0], dpsi[0], h, hd, F, flag, ch_type, ch_idx, ch_w, Y, status,
-                    lifted, liftoff)

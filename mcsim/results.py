@@ -147,6 +147,8 @@ class EnsembleResult(Statistics):
     def from_moments(cls, plan, prep, acc, *, wall_time: float = 0.0, steps: int = 0):
         from .io import provenance
 
+        grid = prep.inputs.grid
+        t = grid.t
         n = acc.count
         mean = acc.mean.T.copy()
         var = acc.var.T.copy()
@@ -162,18 +164,18 @@ class EnsembleResult(Statistics):
             "n_requested": plan.n,
             "method": plan.method,
             "contact": plan.contact,
-            "dt": prep.dt,
-            "output_dt": float(prep.t[1] - prep.t[0]) if prep.t.size > 1 else 0.0,
+            "dt": grid.dt,
+            "output_dt": float(t[1] - t[0]) if t.size > 1 else 0.0,
             "plan": plan.to_json(),
             "stream": "realisation k draws from numpy.random.default_rng(SeedSequence([k, seed]))",
             "wall_time": wall_time,
             "steps_total": steps,
             **provenance(),
         }
-        return cls(t=prep.t.copy(), channels=list(plan.channels), mean=mean, var=var, mean_lo=mlo,
+        return cls(t=t.copy(), channels=list(plan.channels), mean=mean, var=var, mean_lo=mlo,
                    mean_hi=mhi, var_lo=vlo, var_hi=vhi, n_realizations=n, status=acc.status.copy(),
                    liftoff_fraction=acc.liftoff / max(n, 1), lifted_fraction=acc.lifted / max(n, 1),
-                   cov=cov, cov2_t=prep.t[prep.coarse].copy() if len(prep.coarse) else None, cov2=cov2,
+                   cov=cov, cov2_t=t[prep.inputs.coarse].copy() if len(prep.inputs.coarse) else None, cov2=cov2,
                    trajectories=acc.trajectories.copy() if plan.trajectories else None, attrs=attrs)
 
     @property

@@ -21,30 +21,31 @@ class MeanProfile:
 
     def __init__(self, spec: MeanProfileSpec):
         self.spec = spec
-        # coefficients of x^0, x^1, ...: the slope is the x^1 term
+        # coefficients of x^0, x^1, ... (the slope is the x^1 term), of the slope, and the
+        # sinusoid's wavenumber (0 without one): what the kernels evaluate
         poly = np.zeros(max(2, len(spec.polynomial) + 1))
         poly[1] += spec.slope
         poly[1:len(spec.polynomial) + 1] += np.asarray(spec.polynomial, dtype=float)
-        self._poly = poly
-        self._dpoly = npoly.polyder(poly)
-        self._k = 2.0 * np.pi / spec.wavelength if spec.amplitude != 0.0 else 0.0
+        self.coefficients = poly
+        self.slope_coefficients = npoly.polyder(poly)
+        self.wavenumber = 2.0 * np.pi / spec.wavelength if spec.amplitude != 0.0 else 0.0
 
     @property
     def is_flat(self) -> bool:
-        return not np.any(self._poly) and self.spec.amplitude == 0.0
+        return not np.any(self.coefficients) and self.spec.amplitude == 0.0
 
     def height(self, x):
         """h_m(x) (m)."""
         x = np.asarray(x, dtype=float)
-        out = npoly.polyval(x, self._poly)
-        if self._k:
-            out = out + self.spec.amplitude * np.sin(self._k * x)
+        out = npoly.polyval(x, self.coefficients)
+        if self.wavenumber:
+            out = out + self.spec.amplitude * np.sin(self.wavenumber * x)
         return out
 
     def slope(self, x):
         """dh_m/dx."""
         x = np.asarray(x, dtype=float)
-        out = npoly.polyval(x, self._dpoly) + 0.0 * x
-        if self._k:
-            out = out + self.spec.amplitude * self._k * np.cos(self._k * x)
+        out = npoly.polyval(x, self.slope_coefficients) + 0.0 * x
+        if self.wavenumber:
+            out = out + self.spec.amplitude * self.wavenumber * np.cos(self.wavenumber * x)
         return out

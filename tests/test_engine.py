@@ -13,6 +13,7 @@ import pytest
 
 from mcsim import MCSimError, load_case, output_map
 from mcsim.engine import make_plan, prepare, run_ensemble
+from mcsim.status import Status
 from mcsim.results import EnsembleResult
 from mcsim.tableaus import DOPRI54, FIXED_METHODS, RK4, ButcherTableau, max_stable_step
 from reference import deterministic, random_response
@@ -230,7 +231,7 @@ def test_dask_local_cluster_equals_threads(reference_run):
 def test_nonfinite_realisations_are_never_success(monkeypatch):
     """With the stability guard switched off, an unstable dt diverges: every realisation is
     flagged non-finite and none enters the statistics."""
-    import mcsim.engine as engine
+    import mcsim.engine.preparation as engine
 
     monkeypatch.setattr(engine, "max_stable_step", lambda tab, lam: np.inf)
     engine._prepared.cache_clear()
@@ -241,7 +242,7 @@ def test_nonfinite_realisations_are_never_success(monkeypatch):
         plan = make_plan(case, n=32, seed=1)
     res = run_ensemble(plan, workers=1, progress=False)
     engine._prepared.cache_clear()
-    assert res.n_realizations == 0 and np.all(res.status == 1)
+    assert res.n_realizations == 0 and np.all(res.status == Status.NONFINITE)
     assert np.all(np.isnan(res.var))
 
 
@@ -380,17 +381,14 @@ def test_structured_runway_recursion_equals_generic_rk(over, method):
     Y1, st1, l1, lo1, _ = integrate(plan, np.arange(B), inp)
     Y1 = Y1.copy()
     h, hs = inp.sampler.sample(np.arange(B), 1)
-    a = inp.arrays
-    sc = a["scal"].copy()
-    sc[13], sc[14] = inp.sampler.x[0], inp.sampler.dx
-    ty, ix, W = inp.program
+    road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T),
+                              float(inp.sampler.x[0]), float(inp.sampler.dx))
     tab = FIXED_METHODS[method]
-    Y2 = np.empty_like(Y1)
-    st2, l2, lo2 = np.zeros(B, np.int8), np.zeros(B, np.int8), np.zeros_like(lo1)
-    kernels.integrate_fixed(tab.A, tab.b, tab.c, a["MC"], a["MK"], a["mz2"], a["ml"], a["rc"], a["rk"],
-                            a["rinv"], a["kw"], sc, a["flags"], a["hp"], a["hdp"],
-                            np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), inp.q0, inp.qd0,
-                            inp.dt, inp.n_steps, inp.stride, ty, ix, W, Y2, st2, l2, lo2)
+    rec = kernels.Recording(Y=np.empty_like(Y1), status=np.zeros(B, np.int8), lifted=np.zeros(B, np.int8),
+                            liftoff=np.zeros_like(lo1))
+    kernels.integrate_fixed(kernels.Tableau(tab.A, tab.b, tab.c), inp.model, road, inp.q0, inp.qd0,
+                            inp.grid.dt, inp.grid.n_steps, inp.grid.stride, inp.program, rec)
+    Y2, st2, l2, lo2 = rec
     scale = np.abs(Y2).max(axis=(0, 2))
     rel = np.abs(Y1 - Y2).max(axis=(0, 2)) / np.where(scale > 0, scale, 1.0)
     assert rel.max() < 1e-12
@@ -401,11 +399,11 @@ def test_large_model_stability_limit_matches_dense():
     """Beyond 400 coordinates the guard uses ARPACK plus a 40-mode reduced model; its limit must
     equal the one from all eigenvalues."""
     from mcsim import case_to_toml
-    from mcsim.engine import _DENSE_EIGEN_LIMIT, _eigenvalues, _model
+    from mcsim.engine import DENSE_EIGEN_LIMIT, model_of, stability_eigenvalues
 
     toml = case_to_toml(load_case("taxi-60", {"runway": {"n_modes": 600}}))
-    assert _model(toml).n > _DENSE_EIGEN_LIMIT
-    dense = _model(toml).frozen_eigenvalues()
+    assert model_of(toml).n > DENSE_EIGEN_LIMIT
+    dense = model_of(toml).frozen_eigenvalues()
     for method in ("rk4", "rk3"):
         tab = FIXED_METHODS[method]
-        assert max_stable_step(tab, _eigenvalues(toml)) == pytest.approx(max_stable_step(tab, dense), rel=1e-6)
+        assert max_stable_step(tab, stability_eigenvalues(toml)) == pytest.approx(max_stable_step(tab, dense), rel=1e-6)

@@ -20,6 +20,7 @@ import os
 import numpy as np
 
 from mcsim.analytic import analytic_statistics
+from mcsim.applicability import applicability
 from mcsim.config import Case
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
@@ -31,8 +32,8 @@ N_CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "run
 
 
 def _reference(case: Case, channels):
-    frozen = case.runway.coupling == "frozen" and case.motion.acceleration == 0.0
-    return analytic_statistics(case, "exact" if frozen else "pem", channels=channels)
+    return analytic_statistics(case, "exact" if applicability(case, "exact") is None else "pem",
+                               channels=channels)
 
 
 def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, seed=1000,

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.stats import norm
 
 from mcsim.analytic import analytic_statistics
+from mcsim.applicability import METHODS, applicability, applicable_methods
 from mcsim.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
@@ -38,19 +39,6 @@ DEFAULT_CHANNELS = [f"{c}.{s}" for c in ("z1", "z2", "wingL.1", "wingL.2", "wing
                                           "runway.2", "runway.3") for s in ("disp", "vel", "acc")] + \
     ["tyre.force", "wingL.tip.disp", "wingL.root_moment"]
 FAMILY_ALPHA = 0.01
-
-
-def applicable_methods(case: Case) -> list[str]:
-    """The analytical methods whose assumptions the case meets."""
-    methods = []
-    gaussian = case.profile.psd.kind == "gaussian"
-    homogeneous = case.profile.modulation.shape == "none"
-    if gaussian and homogeneous and case.runway.coupling == "frozen":
-        if case.motion.acceleration == 0.0:
-            methods.append("exact")
-        methods.append("published")  # at variable speed with the paper's local-speed mapping
-    methods.append("pem")   # any linear case, any PSD
-    return methods
 
 
 def _standard_errors(var, N: int):
@@ -149,7 +137,7 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
     plan = make_plan(case, n=n, seed=seed, channels=chosen)
     mc = run_ensemble(plan, workers=workers, progress=progress)
     analytics = {}
-    notes = []
+    notes = [f"{m}: {applicability(case, m)}" for m in METHODS if m not in methods]
     for m in methods:
         try:
             analytics[m] = analytic_statistics(case, m, channels=chosen)

@@ -1,4 +1,15 @@
-"""Runge-Kutta step maps of the input-linear model, for propagating many inputs at once.
+"""The linear algebra of explicit Runge-Kutta steps, in one place.
+
+An explicit Runge-Kutta step of a linear system is a linear map of the state and of the inputs at
+the stage times. Two specialisations are built from that fact, both tested against the plain
+NumPy composition :func:`step_map_reference`:
+
+* :func:`runway_maps` - per-stage maps of each runway mode (a 2 x 2 oscillator driven by the tyre
+  force), which the Monte Carlo kernel uses to advance thousands of modes in O(n_p);
+* :func:`segment_maps` - step maps of the dense input-linear model composed over each output
+  interval, which the pseudo-excitation method applies to all wavenumber nodes at once.
+
+Runge-Kutta step maps of the input-linear model, for propagating many inputs at once.
 
 An explicit Runge-Kutta step applied to a linear system ``y' = A(t) y + beta(t) u(t)`` is a
 linear map of the state and of the input values at the stage times:
@@ -26,7 +37,62 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["segment_points", "segment_maps", "pseudo_inputs"]
+__all__ = ["step_map_reference", "runway_maps", "segment_points", "segment_maps", "pseudo_inputs"]
+
+
+def step_map_reference(tab, A_of_t, beta_of_t, t0: float, dt: float):
+    """One Runge-Kutta step of ``y' = A(t) y + beta(t) u`` as a map, by plain NumPy: returns
+    ``(R, g)`` with ``y_1 = R y_0 + sum_i g[:, i] u(t0 + c_i dt)``.
+
+    Stage ``i``'s state is ``Y_i = P_i y_0 + sum_l Q_il u_l`` and its derivative
+    ``k_i = A(t_i) Y_i + beta(t_i) u_i``; the step is ``y_0 + dt sum_i b_i k_i``. The reference
+    every specialisation in this module is tested against.
+    """
+    s = tab.stages
+    times = t0 + tab.c * dt
+    N = np.asarray(A_of_t(times[0])).shape[0]
+    kY = np.zeros((s, N, N))          # k_i = kY_i y_0 + sum_l kU[i, l] u_l
+    kU = np.zeros((s, s, N))
+    for i in range(s):
+        P = np.eye(N) + dt * np.einsum("j,jab->ab", tab.A[i, :i], kY[:i])
+        Q = dt * np.einsum("j,jla->la", tab.A[i, :i], kU[:i]) if i else np.zeros((s, N))
+        Ai = np.asarray(A_of_t(times[i]))
+        kY[i] = Ai @ P
+        kU[i] = Q @ Ai.T
+        kU[i, i] += np.asarray(beta_of_t(times[i]))
+    R = np.eye(N) + dt * np.einsum("i,iab->ab", tab.b, kY)
+    g = dt * np.einsum("i,ila->al", tab.b, kU)
+    return R, g
+
+
+def runway_maps(tab, dt: float, rk: np.ndarray, rc: np.ndarray):
+    """The tableau applied to each runway mode ``z' = A_j z + e u`` (``A_j = [[0, 1], [-k_j, -c_j]]``,
+    ``e = [0, 1]``): stage states ``z_i = M_i z_n + sum_{l<i} W_il u_l`` and the step
+    ``z_{n+1} = P z_n + sum_i Q_i u_i``. Returns ``(M (s,np,2,2), W (s,s,np,2), P (np,2,2), Q (s,np,2))``.
+    """
+    s, n_p = tab.stages, rk.size
+    Aj = np.zeros((n_p, 2, 2))
+    Aj[:, 0, 1] = 1.0
+    Aj[:, 1, 0] = -rk
+    Aj[:, 1, 1] = -rc
+    e = np.array([0.0, 1.0])
+    M = np.zeros((s, n_p, 2, 2))
+    W = np.zeros((s, s, n_p, 2))
+    kM = np.zeros((s, n_p, 2, 2))     # stage derivative k_i = kM_i z_n + sum_l kW_il u_l + e u_i
+    kW = np.zeros((s, s, n_p, 2))
+    eye = np.broadcast_to(np.eye(2), (n_p, 2, 2))
+    for i in range(s):
+        M[i] = eye + dt * np.einsum("l,ljab->jab", tab.A[i, :i], kM[:i]) if i else eye
+        for l in range(i):
+            W[i, l] = dt * (np.einsum("m,mjb->jb", tab.A[i, l + 1:i], kW[l + 1:i, l]) + tab.A[i, l] * e)
+        kM[i] = Aj @ M[i]
+        for l in range(i):
+            kW[i, l] = np.einsum("jab,jb->ja", Aj, W[i, l])
+    P = eye + dt * np.einsum("i,ijab->jab", tab.b, kM)
+    Q = np.zeros((s, n_p, 2))
+    for l in range(s):
+        Q[l] = dt * (np.einsum("i,ijb->jb", tab.b[l + 1:], kW[l + 1:, l]) + tab.b[l] * e)
+    return M, W, P, Q
 
 
 def segment_points(c: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,26 @@
+"""Monte Carlo ensembles, split as a solver is split from its driver:
+
+* :mod:`.plan` - :class:`RunPlan`, the complete, picklable description of a run, and
+  :func:`make_plan`, which validates it;
+* :mod:`.prepare` - per-process preparation (model, stability guard, kernel inputs), cached;
+* :mod:`.worker` - :func:`run_block`: draw a block's traces (realisation ``k`` from its own
+  stream ``SeedSequence([k, seed])``), integrate them in one kernel call, reduce to chunk moments;
+* :mod:`.executors` - threads or a Dask cluster;
+* :mod:`.checkpoint` - the checkpoint backend interface, with HDF5 and memory implementations;
+* :mod:`.driver` - :func:`run_ensemble`: blocks folded strictly in index order, checkpoints, resume.
+"""
+
+from ..channels import default_channels
+from ..grid import DEFAULT_OUTPUT_DT
+from .checkpoint import CheckpointBackend, HDF5Checkpoint, MemoryCheckpoint, read_checkpoint, write_checkpoint
+from .driver import run_ensemble
+from .plan import CONTACTS, METHODS, RunPlan, make_plan
+from .preparation import (DENSE_EIGEN_LIMIT, MCSimWarning, Prepared, WorkerInputs, kernel_model, model_of,
+                      prepare, stability_eigenvalues, worker_inputs)
+from .worker import BlockResult, integrate, run_block
+
+__all__ = ["RunPlan", "make_plan", "prepare", "run_block", "run_ensemble", "integrate", "default_channels",
+           "MCSimWarning", "CONTACTS", "METHODS", "DEFAULT_OUTPUT_DT", "WorkerInputs", "Prepared",
+           "worker_inputs", "model_of", "stability_eigenvalues", "kernel_model", "DENSE_EIGEN_LIMIT",
+           "BlockResult", "CheckpointBackend", "HDF5Checkpoint", "MemoryCheckpoint", "read_checkpoint",
+           "write_checkpoint"]

@@ -1,0 +1,142 @@
+"""The driver: schedule blocks on an executor, fold their chunk moments strictly in index order,
+checkpoint every few blocks, and resume from a checkpoint to the numbers of an uninterrupted
+run, bit for bit."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ..errors import MCSimError
+from ..stats import CHUNK, EnsembleMoments
+from .checkpoint import CheckpointBackend, HDF5Checkpoint
+from .executors import executor
+from .preparation import prepare, worker_inputs
+from .worker import BlockResult
+
+__all__ = ["run_ensemble"]
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool):
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, unit="real", dynamic_ncols=True, smoothing=0.1,
+                                file=sys.stderr)
+            except ImportError:  # pragma: no cover
+                self.bar = None
+
+    def update(self, k):
+        if self.bar is not None:
+            self.bar.update(k)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_ensemble(plan, *, workers: int | None = None, dask: str | None = None,
+                 checkpoint: str | CheckpointBackend | None = None, resume: bool = False,
+                 checkpoint_every: float = 30.0, progress: bool | None = None,
+                 stop_after_blocks: int | None = None):
+    """Run the ensemble of ``plan`` and return its :class:`~mcsim.results.EnsembleResult`.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Threads in this process (default: all cores). Ignored with ``dask``.
+    dask : str, optional
+        ``"local:K"`` starts a local cluster of K worker processes; otherwise the address of an
+        existing scheduler.
+    checkpoint : str or CheckpointBackend, optional
+        Where the fold is kept (a path is an :class:`HDF5Checkpoint`), rewritten at most every
+        ``checkpoint_every`` s.
+    resume : bool
+        Continue from ``checkpoint`` (verified in full) instead of starting afresh.
+    progress : bool, optional
+        Progress bar on standard error; default only when it is a terminal.
+    stop_after_blocks : int, optional
+        Stop (with a checkpoint) after this many blocks and return None: used to test resumption.
+    """
+    from ..results import EnsembleResult
+
+    backend = HDF5Checkpoint(checkpoint) if isinstance(checkpoint, (str, bytes)) or \
+        hasattr(checkpoint, "__fspath__") else checkpoint
+    prep = prepare(plan, warn=False)
+    n_ch = len(plan.channels)
+    acc = EnsembleMoments(n_out=prep.inputs.t.size, n_ch=n_ch, pairs=prep.inputs.pairs,
+                          pairs2=prep.inputs.pairs2, coarse=prep.inputs.coarse, n_total=plan.n,
+                          n_trajectories=plan.trajectories)
+    if resume:
+        if backend is None or not backend.exists():
+            raise MCSimError(f"resume: no checkpoint '{checkpoint}' to continue from")
+        backend.read(plan, acc)
+    chunks_per_block = plan.block // CHUNK
+    if acc.chunks_done % chunks_per_block and acc.chunks_done != -(-plan.n // CHUNK):
+        raise MCSimError(f"checkpoint '{checkpoint}' is not at a block boundary; delete it to start afresh")
+    first = acc.chunks_done // chunks_per_block
+    blocks = list(range(first, plan.n_blocks))
+    progress = sys.stderr.isatty() if progress is None else progress
+    bar = _Progress(plan.n, progress)
+    bar.update(min(plan.n, first * plan.block))
+    t0 = time.perf_counter()
+    last_ckpt = time.perf_counter()
+    done_blocks = 0
+    next_block = first
+    steps_total = 0
+
+    def fold(res: BlockResult):
+        nonlocal steps_total
+        for ch in res.chunks:
+            acc.fold(ch)
+        idx = plan.block_indices(res.block)
+        acc.status[idx] = res.status
+        keep = idx[idx < plan.trajectories]
+        if len(keep):
+            acc.trajectories[keep] = res.trajectories
+        steps_total += int(res.steps.sum())
+        bar.update(len(idx))
+
+    runner = None
+    interrupted = False
+    consistent = True
+    try:
+        runner = executor(plan, worker_inputs(plan), workers=workers, dask=dask)
+        # a bounded window of blocks in flight; results fold strictly in block order
+        futures = {b: runner.submit(b) for b in blocks[:runner.window]}
+        upcoming = iter(blocks[runner.window:])
+        while next_block < plan.n_blocks:
+            res = futures.pop(next_block).result()
+            consistent = False  # a fold interrupted half-way must not be checkpointed
+            fold(res)
+            consistent = True
+            next_block += 1
+            done_blocks += 1
+            b = next(upcoming, None)
+            if b is not None:
+                futures[b] = runner.submit(b)
+            stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks \
+                and next_block < plan.n_blocks
+            if backend is not None and (stop or time.perf_counter() - last_ckpt > checkpoint_every):
+                backend.write(plan, acc)
+                last_ckpt = time.perf_counter()
+            if stop:
+                interrupted = True
+                for f in futures.values():
+                    f.cancel()
+                break
+    except KeyboardInterrupt:
+        if backend is not None and consistent:
+            backend.write(plan, acc)
+        raise
+    finally:
+        bar.close()
+        if runner is not None:
+            runner.close()
+    wall = time.perf_counter() - t0
+    if interrupted:
+        return None
+    return EnsembleResult.from_moments(plan, prep, acc, wall_time=wall, steps=steps_total)

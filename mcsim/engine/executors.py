@@ -1,0 +1,69 @@
+"""Where blocks run: threads in this process, or a Dask cluster. Both take ``run_block`` calls
+and hand back futures; the driver folds their results in block order, so the numbers do not
+depend on the executor."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+from ..errors import MCSimError, check_int
+from .worker import run_block
+
+__all__ = ["ThreadBlocks", "DaskBlocks", "executor"]
+
+
+class ThreadBlocks:
+    """Blocks on ``workers`` threads (the kernels release the GIL)."""
+
+    def __init__(self, plan, inputs, workers: int | None = None):
+        workers = (os.cpu_count() or 1) if workers is None else check_int("workers", workers, 1)
+        self.plan, self.inputs = plan, inputs
+        self.pool = ThreadPoolExecutor(max_workers=workers)
+        self.window = 2 * workers
+
+    def submit(self, b: int):
+        return self.pool.submit(run_block, self.plan, b, self.inputs)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskBlocks:
+    """Blocks on a Dask cluster: ``"local:K"`` starts K local worker processes; otherwise the
+    address of a running scheduler. The inputs are scattered once to every worker."""
+
+    def __init__(self, plan, inputs, address: str):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise MCSimError("--dask needs the 'distributed' package: pip install 'mcsim[dask]'") from None
+        self.cluster = None
+        if address.startswith("local:"):
+            try:
+                k = int(address.split(":", 1)[1])
+            except ValueError:
+                k = 0
+            if k < 1:
+                raise MCSimError(f"dask = {address!r}: accepted local:K with K >= 1, or a scheduler address")
+            self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
+                                        dashboard_address=None)
+            self.client = Client(self.cluster)
+        else:
+            self.client = Client(address)
+        self.plan = plan
+        self.shared = self.client.scatter(inputs, broadcast=True)
+        self.window = max(4, 2 * len(self.client.scheduler_info().get("workers", {})))
+
+    def submit(self, b: int):
+        return self.client.submit(run_block, self.plan, b, self.shared, pure=False)
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def executor(plan, inputs, *, workers: int | None = None, dask: str | None = None):
+    """The executor a run asked for."""
+    return DaskBlocks(plan, inputs, dask) if dask else ThreadBlocks(plan, inputs, workers)

@@ -1,0 +1,201 @@
+"""Per-process preparation of a run: the model, the stability guard, the workers' inputs.
+
+Everything here is computed once per plan by the driver (cached) and shipped to workers as
+plain arrays and named tuples: workers never rebuild the model, so no LAPACK result (whose last
+bits depend on the BLAS thread count) can differ between processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import loads_case
+from ..errors import MCSimError
+from ..grid import OutputGrid, output_grid
+from ..kernels import KernelModel, OutputProgram, RunwayMaps
+from ..model import AircraftRunwayModel, build_model, frozen_variant
+from ..profiles import case_sampler
+from ..rk_maps import runway_maps
+from ..tableaus import FIXED_METHODS, max_stable_step
+
+__all__ = ["MCSimWarning", "WorkerInputs", "Prepared", "prepare", "worker_inputs", "model_of",
+           "stability_eigenvalues", "kernel_model", "DENSE_EIGEN_LIMIT"]
+
+_INPUT_RESOLUTION = 0.63  # warn beyond omega_in dt: fewer than 10 steps per shortest input period
+DENSE_EIGEN_LIMIT = 400   # coordinates; beyond, a dense eigen-decomposition takes seconds to minutes
+
+
+class MCSimWarning(UserWarning):
+    """A run that will proceed but whose numbers the user should doubt."""
+
+
+@functools.lru_cache(maxsize=8)
+def model_of(case_toml: str) -> AircraftRunwayModel:
+    """The model of a resolved case's TOML text (cached per process)."""
+    return build_model(loads_case(case_toml))
+
+
+@functools.lru_cache(maxsize=8)
+def stability_eigenvalues(case_toml: str) -> np.ndarray:
+    """Eigenvalues that decide the fixed-step stability limit (frozen system at x_ref).
+
+    Up to :data:`DENSE_EIGEN_LIMIT` coordinates: all of them. Beyond: the 16 of largest
+    magnitude of the full system (ARPACK on the structured O(n) operator) together with all
+    eigenvalues of the same model truncated to 40 runway modes, which holds the vehicle's
+    lightly damped modes near the imaginary axis.
+    """
+    from scipy.sparse.linalg import LinearOperator, eigs
+
+    model = model_of(case_toml)
+    if model.n <= DENSE_EIGEN_LIMIT:
+        return model.frozen_eigenvalues()
+    frozen = frozen_variant(model)
+    n = model.n
+    base = frozen.acceleration(0.0, np.zeros(n), np.zeros(n))  # the constant loads
+
+    def matvec(x):
+        x = np.asarray(x).ravel()
+        return np.concatenate([x[n:], frozen.acceleration(0.0, x[:n], x[n:]) - base])
+
+    op = LinearOperator((2 * n, 2 * n), matvec=matvec, dtype=float)
+    big = eigs(op, k=16, which="LM", return_eigenvectors=False, tol=1e-8)
+    case = model.case
+    reduced = dataclasses.replace(case, runway=dataclasses.replace(case.runway, n_modes=40,
+                                                                   x_ref=model.x_ref))
+    small = build_model(reduced).frozen_eigenvalues()
+    return np.concatenate([big, small])
+
+
+def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
+    """The model in the kernels' layout: its structured form and the scalar constants."""
+    case = model.case
+    mp = model.mean_profile
+    m = case.motion
+    ac = case.aircraft
+    return KernelModel(*model.structured_form(),
+                       tyre_stiffness=model.tyre_stiffness, tyre_damping=model.tyre_damping,
+                       moving_load=model.moving_load, gear_load=model.gear_load,
+                       strut_stiffness=ac.strut_stiffness, strut_damping=ac.strut_damping,
+                       x_ref=model.x_ref, a0=m.a0, speed=m.speed, acceleration=m.acceleration,
+                       frozen=bool(model.frozen), unilateral=contact == "unilateral",
+                       mean_coefficients=np.asarray(mp.coefficients, dtype=float),
+                       mean_slope_coefficients=np.asarray(mp.slope_coefficients, dtype=float),
+                       mean_amplitude=float(case.profile.mean.amplitude),
+                       mean_wavenumber=float(mp.wavenumber), mean_origin=float(mp.height(m.a0)))
+
+
+@dataclass(frozen=True)
+class WorkerInputs:
+    """What a worker needs beyond the plan: plain arrays, named tuples and the profile sampler."""
+
+    model: KernelModel
+    program: OutputProgram
+    sampler: object
+    grid: OutputGrid
+    q0: np.ndarray
+    qd0: np.ndarray
+    pairs: np.ndarray
+    pairs2: np.ndarray
+    coarse: np.ndarray
+    runway_maps: RunwayMaps | None   # fixed-step methods only
+    first_step: float                # the adaptive stepper's first step: the case's dt
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.grid.t
+
+    @property
+    def n_state(self) -> int:
+        return 2 * self.q0.size
+
+
+@dataclass
+class Prepared:
+    """The driver's preparation: the model, the workers' inputs and the warnings to issue."""
+
+    model: AircraftRunwayModel
+    inputs: WorkerInputs
+    warnings: list = field(default_factory=list)
+
+    @property
+    def grid(self) -> OutputGrid:
+        return self.inputs.grid
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.inputs.grid.t
+
+    @property
+    def sampler(self):
+        return self.inputs.sampler
+
+    @property
+    def coarse(self) -> np.ndarray:
+        return self.inputs.coarse
+
+
+@functools.lru_cache(maxsize=8)
+def _prepared(plan) -> Prepared:
+    model = model_of(plan.case_toml)
+    case = model.case
+    grid = output_grid(case, plan.output_dt)
+    dt = grid.dt
+    notes = []
+    if plan.method in FIXED_METHODS:
+        lam = stability_eigenvalues(plan.case_toml)
+        limit = max_stable_step(FIXED_METHODS[plan.method], lam)
+        if dt > limit:
+            raise MCSimError(
+                f"dt = {case.dt:g} s is beyond the stability limit of {plan.method} for this case's "
+                f"fastest eigenvalue (|lambda| = {np.abs(lam).max():.6g} 1/s); accepted dt <= {limit:.6g} s")
+    # the contact stretch the traces must cover
+    x_lo, x_hi = case.contact_range()
+    sampler = case_sampler(case, x_start=x_lo, x_end=x_hi)
+    if sampler.n < 2:
+        sampler = case_sampler(case, x_start=x_lo, x_end=x_lo + sampler.dx)
+    T = case.duration
+    v_max = max(abs(case.forward_speed(0.0)), abs(case.forward_speed(T)))   # V is linear in t
+    omega_in = v_max * sampler.band
+    if plan.method in FIXED_METHODS and sampler.psd.variance > 0 and omega_in * dt > _INPUT_RESOLUTION:
+        notes.append(f"dt = {dt:.4g} s under-resolves the road input: at {v_max:.4g} m/s the band "
+                     f"carrying 99.9% of the roughness reaches {omega_in:.4g} rad/s (omega dt = "
+                     f"{omega_in * dt:.2f} > {_INPUT_RESOLUTION}); take dt <= {_INPUT_RESOLUTION / omega_in:.3g} s")
+    q0, qd0 = model.initial_state()
+    names = list(plan.channels)
+
+    def index_pairs(pairs):
+        return np.array([[names.index(a), names.index(b)] for a, b in pairs], dtype=np.int64).reshape(-1, 2)
+
+    coarse = grid.coarse(plan.cov2_dt) if plan.cov2_pairs else np.zeros(0, dtype=np.int64)
+    km = kernel_model(model, plan.contact)
+    maps = None
+    if plan.method in FIXED_METHODS:
+        maps = RunwayMaps(*runway_maps(FIXED_METHODS[plan.method], dt, km.runway_stiffness,
+                                       km.runway_damping))
+    from ..channels import output_map
+
+    program = OutputProgram(*output_map(model, 0.0, names).program(model.n_vehicle))
+    inputs = WorkerInputs(model=km, program=program, sampler=sampler, grid=grid, q0=q0, qd0=qd0,
+                          pairs=index_pairs(plan.cov_pairs), pairs2=index_pairs(plan.cov2_pairs),
+                          coarse=coarse, runway_maps=maps, first_step=case.dt)
+    return Prepared(model=model, inputs=inputs, warnings=notes)
+
+
+def worker_inputs(plan) -> WorkerInputs:
+    """The worker-side inputs of ``plan`` (cached in the driver)."""
+    return _prepared(plan).inputs
+
+
+def prepare(plan, *, warn: bool = True) -> Prepared:
+    """The driver-side preparation of ``plan`` (model, arrays, sampler, grids), cached; its
+    warnings are issued when ``warn`` (:func:`mcsim.engine.make_plan` issues them once per plan)."""
+    prep = _prepared(plan)
+    if warn:
+        for note in prep.warnings:
+            warnings.warn(note, MCSimWarning, stacklevel=2)
+    return prep

@@ -1,0 +1,49 @@
+"""The output grid of a run, one rule for the Monte Carlo engine and every analytical method.
+
+Outputs fall on whole numbers of integration steps: ``output_dt`` is rounded to ``stride``
+steps of the case's ``dt`` and the step is then shrunk so that whole output intervals fill the
+duration exactly. The closed forms and the pseudo-excitation method evaluate on the same times,
+so that comparisons are array against array.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MCSimError
+
+__all__ = ["OutputGrid", "output_grid", "DEFAULT_OUTPUT_DT"]
+
+DEFAULT_OUTPUT_DT = 0.01  # s
+
+
+@dataclass(frozen=True)
+class OutputGrid:
+    """``t`` (n_out,) output times; ``dt`` the integration step actually used, ``n_steps`` steps
+    in all, an output every ``stride`` steps."""
+
+    t: np.ndarray
+    dt: float
+    n_steps: int
+    stride: int
+
+    def coarse(self, cov2_dt: float) -> np.ndarray:
+        """Output indices of the two-time covariance grid of spacing about ``cov2_dt``."""
+        every = max(1, int(round(cov2_dt / (self.stride * self.dt))))
+        return np.arange(0, self.t.size, every, dtype=np.int64)
+
+
+def output_grid(case, output_dt: float | None = None) -> OutputGrid:
+    """The output grid of ``case`` for ``output_dt`` (s; default :data:`DEFAULT_OUTPUT_DT`)."""
+    output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
+    if isinstance(output_dt, bool) or not isinstance(output_dt, (int, float, np.floating)) \
+            or not (math.isfinite(output_dt) and output_dt > 0):
+        raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 (s)")
+    T = case.duration
+    stride = max(1, int(round(output_dt / case.dt)))
+    n_steps = stride * int(math.ceil(T / (stride * case.dt) - 1e-9))
+    return OutputGrid(t=np.linspace(0.0, T, n_steps // stride + 1), dt=T / n_steps,
+                      n_steps=n_steps, stride=stride)
