@@ -19,5 +19,16 @@ from .modal import ModalSystem, modal_system
 from .pem import pem_statistics
 from .result import AnalyticResult
 
-__all__ = ["AnalyticResult", "analytic_statistics", "METHODS", "causal_block", "covariance", "mean",
-           "phi", "variance", "ModalSystem", "modal_system", "pem_statistics"]
+__all__ = [
+    "AnalyticResult",
+    "analytic_statistics",
+    "METHODS",
+    "causal_block",
+    "covariance",
+    "mean",
+    "phi",
+    "variance",
+    "ModalSystem",
+    "modal_system",
+    "pem_statistics",
+]

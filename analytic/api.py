@@ -18,8 +18,9 @@ from .result import AnalyticResult
 __all__ = ["AnalyticResult", "analytic_statistics"]
 
 
-def analytic_statistics(case: Case, method: str = "exact", *, channels=None, output_dt=None,
-                        cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1) -> AnalyticResult:
+def analytic_statistics(
+    case: Case, method: str = "exact", *, channels=None, output_dt=None, cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1
+) -> AnalyticResult:
     """Mean and variance of ``channels`` (default: the simulator's default channels) on the
     simulator's output grid, by the closed form ``method`` ("exact" or "published").
 
@@ -33,7 +34,7 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
 
     if method not in METHODS + ("pem",):
         raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS + ('pem',))}")
-    grid = output_grid(case, output_dt)   # also checks output_dt
+    grid = output_grid(case, output_dt)  # also checks output_dt
     if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
         raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
     model = build_model(case)
@@ -43,8 +44,7 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
     if method == "pem":
         from .pem import pem_statistics
 
-        return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs,
-                              cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)
+        return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs, cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)
     reason = applicability(case, method)
     if reason:
         raise MCSimError(reason)
@@ -68,15 +68,19 @@ def analytic_statistics(case: Case, method: str = "exact", *, channels=None, out
         T1, T2 = np.meshgrid(cov2_t, cov2_t, indexing="ij")
         for a, b in cov2_pairs:
             if variable:
-                raise MCSimError("two-time covariances at variable speed: use method = \"pem\"")
+                raise MCSimError('two-time covariances at variable speed: use method = "pem"')
             k = covariance(ms, case.profile.psd, names.index(a), names.index(b), T1.ravel(), T2.ravel(), method)
             cov2[f"{a}|{b}"] = k.real.reshape(T1.shape)
     for a, b in cov_pairs:
-        cov[f"{a}|{b}"] = covariance(ms, case.profile.psd, names.index(a), names.index(b), t, t, method,
-                                     speed=speed).real
-    attrs = {"schema": AnalyticResult.SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": method,
-             "speed_mapping": "local (eq. 3)" if variable else "constant",
-             "modal_reconstruction_error": ms.reconstruction_error, "modal_condition": ms.condition,
-             **provenance()}
-    return AnalyticResult(t=t, channels=names, mean=mu, var=var, cov=cov, cov2=cov2, cov2_t=cov2_t,
-                          attrs=attrs)
+        cov[f"{a}|{b}"] = covariance(ms, case.profile.psd, names.index(a), names.index(b), t, t, method, speed=speed).real
+    attrs = {
+        "schema": AnalyticResult.SCHEMA,
+        "case": case.name,
+        "case_toml": case_to_toml(case),
+        "method": method,
+        "speed_mapping": "local (eq. 3)" if variable else "constant",
+        "modal_reconstruction_error": ms.reconstruction_error,
+        "modal_condition": ms.condition,
+        **provenance(),
+    }
+    return AnalyticResult(t=t, channels=names, mean=mu, var=var, cov=cov, cov2=cov2, cov2_t=cov2_t, attrs=attrs)

@@ -94,7 +94,7 @@ def mean(ms: ModalSystem, case, t) -> np.ndarray:
     # the felt input h(s) = h_m(a0 + V s) - h_m(a0): a polynomial in s plus a sinusoid
     coeffs = np.zeros(len(pm.polynomial) + 2)
     coeffs[1] += pm.slope
-    coeffs[1:len(pm.polynomial) + 1] += pm.polynomial
+    coeffs[1 : len(pm.polynomial) + 1] += pm.polynomial
     poly = Polynomial(coeffs)(Polynomial([a0, V])) - Polynomial(coeffs)(a0)
     dpoly = poly.deriv()
     lam = ms.lam
@@ -168,8 +168,7 @@ def _R(tau, sigma2, theta, order):
     return (tau * tau / theta**4 - 1.0 / theta**2) * g
 
 
-def covariance(ms: ModalSystem, psd: GaussianPSD, a: int, b: int, t1, t2, method="exact",
-               speed=None):
+def covariance(ms: ModalSystem, psd: GaussianPSD, a: int, b: int, t1, t2, method="exact", speed=None):
     """``Cov(y_a(t1), y_b(t2))`` for time arrays ``t1``, ``t2`` of equal length (pairs).
 
     With ``X(s) = x0 + x1 s + sum_i xr_i / (s - lam_i)`` and ``Y`` likewise, the pairing
@@ -196,14 +195,14 @@ def covariance(ms: ModalSystem, psd: GaussianPSD, a: int, b: int, t1, t2, method
     else:
         th = math.sqrt(2.0 * psd.k_r) / np.asarray(speed, dtype=float)
     ca, cb = ms.C_modal[a], ms.C_modal[b]
-    ra = ca * (ms.g + ms.e * lam)           # residues of the stationary response at lam_i
+    ra = ca * (ms.g + ms.e * lam)  # residues of the stationary response at lam_i
     rb = cb * (ms.g + ms.e * lam)
     x0, x1 = ms.D[a] + ca @ ms.e, ms.E[a]
     y0, y1 = ms.D[b] + cb @ ms.e, ms.E[b]
-    ta, tb = ca * ms.e, cb * ms.e            # constant parts of the transient terms
+    ta, tb = ca * ms.e, cb * ms.e  # constant parts of the transient terms
     inv = 1.0 / (lam[:, None] + lam[None, :])
-    Sa = inv.T @ ra                          # sum_i ra_i / (lam_i + lam_k), indexed by k
-    Sb = inv @ rb                            # sum_k rb_k / (lam_i + lam_k), indexed by i
+    Sa = inv.T @ ra  # sum_i ra_i / (lam_i + lam_k), indexed by k
+    Sb = inv @ rb  # sum_k rb_k / (lam_i + lam_k), indexed by i
 
     def block(tau):
         return causal_block(lam, tau, s2, th, method)
@@ -213,35 +212,50 @@ def covariance(ms: ModalSystem, psd: GaussianPSD, a: int, b: int, t1, t2, method
 
     # stationary x stationary, tau = t1 - t2
     tau = t1 - t2
-    out = (R(tau, 0) * (x0 * y0 - y1 * ra.sum() - x1 * rb.sum()) + R(tau, 1) * (x1 * y0 - x0 * y1)
-           - R(tau, 2) * x1 * y1
-           + ((ra * (y0 - y1 * lam - Sb))[:, None] * block(tau)).sum(axis=0)
-           + ((rb * (x0 - x1 * lam - Sa))[:, None] * block(-tau)).sum(axis=0))
+    out = (
+        R(tau, 0) * (x0 * y0 - y1 * ra.sum() - x1 * rb.sum())
+        + R(tau, 1) * (x1 * y0 - x0 * y1)
+        - R(tau, 2) * x1 * y1
+        + ((ra * (y0 - y1 * lam - Sb))[:, None] * block(tau)).sum(axis=0)
+        + ((rb * (x0 - x1 * lam - Sa))[:, None] * block(-tau)).sum(axis=0)
+    )
     eA = np.exp(np.multiply.outer(lam, t1))  # (m, T)
     eB = np.exp(np.multiply.outer(lam, t2))
     # stationary a x transient b (mode k), tau = t1: Y-part (tb_k, 0, rb_k at k)
-    Ia = ra[:, None] * block(t1)             # (m_i, T)
-    term = (R(t1, 0)[None, :] * (x0 * tb - x1 * rb)[:, None] + R(t1, 1)[None, :] * (x1 * tb)[:, None]
-            + tb[:, None] * Ia.sum(axis=0)[None, :] - rb[:, None] * (inv.T @ Ia)
-            + (rb * (x0 - x1 * lam - Sa))[:, None] * block(-t1))
+    Ia = ra[:, None] * block(t1)  # (m_i, T)
+    term = (
+        R(t1, 0)[None, :] * (x0 * tb - x1 * rb)[:, None]
+        + R(t1, 1)[None, :] * (x1 * tb)[:, None]
+        + tb[:, None] * Ia.sum(axis=0)[None, :]
+        - rb[:, None] * (inv.T @ Ia)
+        + (rb * (x0 - x1 * lam - Sa))[:, None] * block(-t1)
+    )
     out = out - (eB * term).sum(axis=0)
     # transient a (mode i) x stationary b, tau = -t2: X-part (ta_i, 0, ra_i at i)
-    Ib = rb[:, None] * block(t2)             # I(lam_k, -tau) = I(lam_k, t2)
-    term = (R(-t2, 0)[None, :] * (ta * y0 - y1 * ra)[:, None] - R(-t2, 1)[None, :] * (ta * y1)[:, None]
-            + (ra * (y0 - y1 * lam - Sb))[:, None] * block(-t2)
-            + ta[:, None] * Ib.sum(axis=0)[None, :] - ra[:, None] * (inv @ Ib))
+    Ib = rb[:, None] * block(t2)  # I(lam_k, -tau) = I(lam_k, t2)
+    term = (
+        R(-t2, 0)[None, :] * (ta * y0 - y1 * ra)[:, None]
+        - R(-t2, 1)[None, :] * (ta * y1)[:, None]
+        + (ra * (y0 - y1 * lam - Sb))[:, None] * block(-t2)
+        + ta[:, None] * Ib.sum(axis=0)[None, :]
+        - ra[:, None] * (inv @ Ib)
+    )
     out = out - (eA * term).sum(axis=0)
     # transient x transient, tau = 0 (theta may vary with time under the local-speed mapping)
     if np.ndim(th):
-        I0 = block(np.zeros(t1.size))                                      # (m, T)
-        Q = (s2 * np.outer(ta, tb)[:, :, None]
-             + (ra[:, None] * I0)[:, None, :] * (tb[None, :] - rb[None, :] * inv)[:, :, None]
-             + (rb[:, None] * I0)[None, :, :] * (ta[:, None] - ra[:, None] * inv)[:, :, None])
+        I0 = block(np.zeros(t1.size))  # (m, T)
+        Q = (
+            s2 * np.outer(ta, tb)[:, :, None]
+            + (ra[:, None] * I0)[:, None, :] * (tb[None, :] - rb[None, :] * inv)[:, :, None]
+            + (rb[:, None] * I0)[None, :, :] * (ta[:, None] - ra[:, None] * inv)[:, :, None]
+        )
         return out + np.einsum("it,ikt,kt->t", eA, Q, eB)
     I0 = block(np.zeros(1))[:, 0]
-    Q = (R(np.zeros(1), 0)[0] * np.outer(ta, tb)
-         + (ra * I0)[:, None] * (tb[None, :] - rb[None, :] * inv)
-         + (rb * I0)[None, :] * (ta[:, None] - ra[:, None] * inv))
+    Q = (
+        R(np.zeros(1), 0)[0] * np.outer(ta, tb)
+        + (ra * I0)[:, None] * (tb[None, :] - rb[None, :] * inv)
+        + (rb * I0)[None, :] * (ta[:, None] - ra[:, None] * inv)
+    )
     return out + np.einsum("it,ik,kt->t", eA, Q, eB)
 
 
@@ -261,9 +275,12 @@ def variance(ms: ModalSystem, psd: GaussianPSD, t, method="exact", speed=None) -
             raise MCSimError(
                 f"method = {method!r} has no finite value for channel {ms.channels[a]} at t = {t[bad]:.6g} s "
                 f"(the factor exp(k_r alpha^2 / V^2) overflows for the modes with the largest |alpha|); "
-                f"use method = \"exact\"")
+                f'use method = "exact"'
+            )
         if np.max(np.abs(v.imag)) > 1e-6 * max(scale, 1e-300):
-            raise MCSimError(f"method = {method!r}: the variance of {ms.channels[a]} is not real "
-                             f"(imaginary part {np.max(np.abs(v.imag)):.3g}); the closed form does not hold here")
+            raise MCSimError(
+                f"method = {method!r}: the variance of {ms.channels[a]} is not real "
+                f"(imaginary part {np.max(np.abs(v.imag)):.3g}); the closed form does not hold here"
+            )
         out[a] = v.real
     return out

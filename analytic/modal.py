@@ -64,15 +64,27 @@ def modal_system(model, channels, *, variable_speed: bool = False) -> ModalSyste
     reason = modal_reason(case, variable_speed=variable_speed)
     if reason:
         raise MCSimError(reason)
-    ss = model.state_space(0.0)   # constant speed, frozen coupling: the loads are constant too
+    ss = model.state_space(0.0)  # constant speed, frozen coupling: the loads are constant too
     A = ss.A
     lam, V = np.linalg.eig(A)
     Vinv = np.linalg.inv(V)
     recon = np.linalg.norm(V @ np.diag(lam) @ Vinv - A) / np.linalg.norm(A)
     rows = output_map(model, 0.0, channels).state_space(ss)
     q0, qd0 = model.initial_state()
-    return ModalSystem(lam=lam, V=V, Vinv=Vinv, g=Vinv @ ss.road, e=Vinv @ ss.road_rate,
-                       phi0=Vinv @ ss.load, channels=list(channels), C_modal=rows.C @ V, D=rows.D,
-                       E=rows.E, y0=rows.y0,
-                       reconstruction_error=float(recon), condition=float(np.linalg.cond(V)),
-                       x0=np.concatenate([q0, qd0]), speed=case.motion.speed)
+    return ModalSystem(
+        lam=lam,
+        V=V,
+        Vinv=Vinv,
+        g=Vinv @ ss.road,
+        e=Vinv @ ss.road_rate,
+        phi0=Vinv @ ss.load,
+        channels=list(channels),
+        C_modal=rows.C @ V,
+        D=rows.D,
+        E=rows.E,
+        y0=rows.y0,
+        reconstruction_error=float(recon),
+        condition=float(np.linalg.cond(V)),
+        x0=np.concatenate([q0, qd0]),
+        speed=case.motion.speed,
+    )

@@ -40,9 +40,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from mcsim.channels import output_map, parse_pairs
+from mcsim.channels import default_channels, output_map, parse_pairs
 from mcsim.config import Case
-from mcsim.channels import default_channels
 from mcsim.engine import integrate, make_plan, worker_inputs
 from mcsim.errors import MCSimError
 from mcsim.model import build_model
@@ -54,9 +53,9 @@ from .result import AnalyticResult
 
 __all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX_STATE", "PROPAGATIONS"]
 
-MAPS_MAX_STATE = 160     # beyond, the dense maps cost more than O(n_p) runs
+MAPS_MAX_STATE = 160  # beyond, the dense maps cost more than O(n_p) runs
 PROPAGATIONS = ("auto", "maps", "runs")
-_NODE_BLOCK = 1024       # nodes propagated together by "maps" (memory ~ 40 kB per node)
+_NODE_BLOCK = 1024  # nodes propagated together by "maps" (memory ~ 40 kB per node)
 
 
 class PseudoExcitation:
@@ -87,16 +86,16 @@ def _runs(case: Case, channels, n_real: int, dt: float, method: str = "rk4"):
     return make_plan(c, n=max(2, n_real), seed=0, block=64, channels=channels, method=method)
 
 
-def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int = 1,
-                       integrator: str = "rk6") -> np.ndarray:
+def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int = 1, integrator: str = "rk6") -> np.ndarray:
     """The mean response for any motion and coupling: the full deterministic model (mean profile,
     loads, initial state) without roughness, by the engine's kernel (``integrator`` at
     ``dt / step_divisor``).
     Returns ``(n_ch, n_t)`` on the engine's output grid."""
     from mcsim.config import GaussianPSD
 
-    flat = dataclasses.replace(case, profile=dataclasses.replace(
-        case.profile, psd=GaussianPSD(A_r=0.0, k_r=1.0)))    # no roughness, whatever the case's PSD
+    flat = dataclasses.replace(
+        case, profile=dataclasses.replace(case.profile, psd=GaussianPSD(A_r=0.0, k_r=1.0))
+    )  # no roughness, whatever the case's PSD
     plan = _runs(flat, list(names), 2, case.dt / step_divisor, integrator)
     if output_dt is not None:
         plan = dataclasses.replace(plan, output_dt=float(output_dt))
@@ -112,8 +111,7 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
 class _RunsNodes:
     """Each node as two runs (cos, sin) of the engine's kernel."""
 
-    def __init__(self, lin_case, names, dt, integrator, output_dt, sampler, envelope, W_max, workers,
-                 pairs, pairs2, coarse):
+    def __init__(self, lin_case, names, dt, integrator, output_dt, sampler, envelope, W_max, workers, pairs, pairs2, coarse):
         self.args = (lin_case, names, dt, integrator, output_dt)
         self.sampler = sampler
         self.dx = min(self.sampler.dx, math.pi / (8.0 * W_max))
@@ -132,19 +130,23 @@ class _RunsNodes:
         blocks = [np.arange(a, min(n_real, a + plan.block)) for a in range(0, n_real, plan.block)]
         pairs, pairs2, coarse = self.pairs, self.pairs2, self.coarse
 
-        def reduce(idx):   # memory: one block per thread whatever the node count
+        def reduce(idx):  # memory: one block per thread whatever the node count
             Y = integrate(plan, idx, inp)[0]
-            c, s = Y[:, :, 0::2], Y[:, :, 1::2]                  # blocks hold whole (cos, sin) pairs
-            wb = w[idx[0] // 2: idx[0] // 2 + c.shape[2]]
+            c, s = Y[:, :, 0::2], Y[:, :, 1::2]  # blocks hold whole (cos, sin) pairs
+            wb = w[idx[0] // 2 : idx[0] // 2 + c.shape[2]]
             power = np.einsum("ocj,j->co", c * c + s * s, wb)
             cross = np.array([np.einsum("oj,j->o", c[:, a] * c[:, b] + s[:, a] * s[:, b], wb) for a, b in pairs])
-            two = np.array([np.einsum("ij,kj,j->ik", c[coarse, a], c[coarse, b], wb)
-                            + np.einsum("ij,kj,j->ik", s[coarse, a], s[coarse, b], wb) for a, b in pairs2])
+            two = np.array(
+                [
+                    np.einsum("ij,kj,j->ik", c[coarse, a], c[coarse, b], wb) + np.einsum("ij,kj,j->ik", s[coarse, a], s[coarse, b], wb)
+                    for a, b in pairs2
+                ]
+            )
             return power, cross.reshape(len(pairs), Y.shape[0]), two.reshape(len(pairs2), coarse.size, coarse.size)
 
         with ThreadPoolExecutor(max_workers=self.workers) as pool:
             parts = list(pool.map(reduce, blocks))
-        return tuple(np.sum([p[i] for p in parts], axis=0) for i in range(3))   # fixed order
+        return tuple(np.sum([p[i] for p in parts], axis=0) for i in range(3))  # fixed order
 
 
 class _MapsNodes:
@@ -168,9 +170,14 @@ class _MapsNodes:
         A0 = model.contact_free_state_space().A
         MK0, MC0 = np.ascontiguousarray(-A0[n:, :n]), np.ascontiguousarray(-A0[n:, n:])
         cuts = np.linspace(0, n_seg, workers + 1).astype(int)
-        with ThreadPoolExecutor(workers) as pool:   # nogil kernel: intervals split across threads
-            parts = list(pool.map(lambda a, z: segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct,
-                                                            mb[a:z], b[a:z], db[a:z]), cuts[:-1], cuts[1:]))
+        with ThreadPoolExecutor(workers) as pool:  # nogil kernel: intervals split across threads
+            parts = list(
+                pool.map(
+                    lambda a, z: segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb[a:z], b[a:z], db[a:z]),
+                    cuts[:-1],
+                    cuts[1:],
+                )
+            )
         R = np.concatenate([p[0] for p in parts])
         G = np.concatenate([p[1] for p in parts])
         # input u = K_us h + C_us h' with h = e E, h' = V (e' + i W e) E, E = exp(i W x_c):
@@ -181,7 +188,7 @@ class _MapsNodes:
         M = np.zeros((n_seg, N, N + 2 * P))
         M[:, :, :N] = R
         M[:, :, N::2] = G * (kt * e + ct * V * de)[:, None, :]
-        M[:, :, N + 1::2] = G * (ct * V * e)[:, None, :]
+        M[:, :, N + 1 :: 2] = G * (ct * V * e)[:, None, :]
         self.M, self.x, self.x_end = M, np.ascontiguousarray(x), np.array([x[-1, -1]])
         # outputs y = L [y; E; i W E] at each output time (t = 0 and the interval ends)
         t_out = np.arange(n_seg + 1) * stride * dt
@@ -214,15 +221,15 @@ class _MapsNodes:
                 Yc[coarse[k]] = self.L[k, self.sel] @ Zv
 
         pseudo_inputs(self.x[0], groups, root, X[0][N:])
-        record(0, X[0][:N + 2])
+        record(0, X[0][: N + 2])
         for k in range(n_out - 1):
             src, dst = X[k % 2], X[(k + 1) % 2]
             np.matmul(M[k], src.view(np.float64), out=dst[:N].view(np.float64))
             if k + 2 < n_out:
                 pseudo_inputs(self.x[k + 1], groups, root, dst[N:])
             else:
-                pseudo_inputs(self.x_end, groups, root, dst[N:N + 2])
-            record(k + 1, dst[:N + 2])
+                pseudo_inputs(self.x_end, groups, root, dst[N : N + 2])
+            record(k + 1, dst[: N + 2])
         for q, (a, b) in enumerate(self.pairs2):
             two[q] += Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T
 
@@ -230,14 +237,14 @@ class _MapsNodes:
         from threadpoolctl import threadpool_limits
 
         count = w.size
-        n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))   # equal shares per thread
+        n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))  # equal shares per thread
         size = -(-count // n_blocks)
         starts = list(range(0, count, size))
         root = np.sqrt(w)
         n_c = self.coarse.size
         ends = np.cumsum(groups[:, 2]).astype(int)
 
-        def part(j0, j1):   # the groups' pieces inside columns [j0, j1)
+        def part(j0, j1):  # the groups' pieces inside columns [j0, j1)
             out, first = [], 0
             for (W0, dW, _), last in zip(groups, ends):
                 lo, hi = max(j0, first), min(j1, last)
@@ -246,10 +253,10 @@ class _MapsNodes:
                 first = last
             return np.array(out, dtype=float)
 
-        def share(r):       # thread r takes blocks r, r + workers, ... in order: deterministic sums
+        def share(r):  # thread r takes blocks r, r + workers, ... in order: deterministic sums
             S = np.zeros((self.L.shape[0], self.N + 2, self.N + 2))
             two = np.zeros((len(self.pairs2), n_c, n_c))
-            for j0 in starts[r::self.workers]:
+            for j0 in starts[r :: self.workers]:
                 j1 = min(count, j0 + size)
                 self._block(part(j0, j1), root[j0:j1], S, two)
             return S, two
@@ -263,10 +270,22 @@ class _MapsNodes:
         return var, cross.reshape(len(self.pairs), S.shape[0]), two
 
 
-def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1e-4,
-                   max_nodes: int = 65536, workers: int | None = None, step_divisor: int = 1,
-                   integrator: str = "rk6", cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1,
-                   propagation: str = "auto", first_level: int | None = None):
+def pem_statistics(
+    case: Case,
+    *,
+    channels=None,
+    output_dt=None,
+    rtol: float = 1e-4,
+    max_nodes: int = 65536,
+    workers: int | None = None,
+    step_divisor: int = 1,
+    integrator: str = "rk6",
+    cov_pairs=(),
+    cov2_pairs=(),
+    cov2_dt: float = 0.1,
+    propagation: str = "auto",
+    first_level: int | None = None,
+):
     """Mean and variance of ``channels`` by the pseudo-excitation method.
 
     Parameters
@@ -313,14 +332,16 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     model = build_model(case)
     names = list(channels) if channels else default_channels(model)
     dt = case.dt / step_divisor
-    mean = deterministic_mean(case, names, output_dt=output_dt, step_divisor=step_divisor,
-                              integrator=integrator)
+    mean = deterministic_mean(case, names, output_dt=output_dt, step_divisor=step_divisor, integrator=integrator)
     # the random part: input-linear model (no loads, flat mean) from rest
     lin_case = dataclasses.replace(
-        case, aero=dataclasses.replace(case.aero, lift=False),
+        case,
+        aero=dataclasses.replace(case.aero, lift=False),
         runway=dataclasses.replace(case.runway, moving_weight=False, x_ref=model.x_ref),
-        profile=dataclasses.replace(case.profile, mean=dataclasses.replace(
-            case.profile.mean, slope=0.0, amplitude=0.0, polynomial=())))
+        profile=dataclasses.replace(
+            case.profile, mean=dataclasses.replace(case.profile.mean, slope=0.0, amplitude=0.0, polynomial=())
+        ),
+    )
     psd = psd_model(case.profile.psd)
     if case.profile.psd.kind == "gaussian":
         W_max = psd.band(1.0 - 1e-10)  # the tail beyond carries 1e-10 of the variance
@@ -343,11 +364,11 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     if propagation == "auto":
         propagation = "maps" if 2 * lin_model.n <= MAPS_MAX_STATE else "runs"
     if propagation == "maps":
-        nodes = _MapsNodes(lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope,
-                           pair_idx, pair2_idx, coarse, workers)
+        nodes = _MapsNodes(lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope, pair_idx, pair2_idx, coarse, workers)
     else:
-        nodes = _RunsNodes(lin_case, names, dt, integrator, output_dt, base_inputs.sampler, envelope,
-                           W_max, workers, pair_idx, pair2_idx, coarse)
+        nodes = _RunsNodes(
+            lin_case, names, dt, integrator, output_dt, base_inputs.sampler, envelope, W_max, workers, pair_idx, pair2_idx, coarse
+        )
 
     def batch(groups, w):
         """Weighted sums over the nodes of ``groups`` (rows ``(W0, dW, count)``), the psd included."""
@@ -358,9 +379,20 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
 
     x_lo, x_hi = case.contact_range()
     travelled = x_hi - x_lo
-    common = dict(case=case, names=names, t_out=t_out, mean=mean, pairs=pairs, pairs2=pairs2,
-                  coarse=coarse, W_max=W_max, rtol=rtol, dt=dt, integrator=integrator,
-                  propagation=propagation)
+    common = dict(
+        case=case,
+        names=names,
+        t_out=t_out,
+        mean=mean,
+        pairs=pairs,
+        pairs2=pairs2,
+        coarse=coarse,
+        W_max=W_max,
+        rtol=rtol,
+        dt=dt,
+        integrator=integrator,
+        propagation=propagation,
+    )
     if case.profile.psd.kind != "gaussian":
         return _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **common)
     # first level at the spacing the travelled stretch needs (module docstring)
@@ -369,8 +401,10 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     if first_level is not None:
         level = int(first_level)
     if 2 * level + 1 > max_nodes:
-        raise MCSimError(f"method = \"pem\": the {travelled:.6g} m travelled need {2 * level + 1} wavenumber "
-                         f"nodes, beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run")
+        raise MCSimError(
+            f'method = "pem": the {travelled:.6g} m travelled need {2 * level + 1} wavenumber '
+            f"nodes, beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run"
+        )
     dW = W_max / level
     wts = np.ones(level + 1)
     wts[0] = wts[-1] = 0.5
@@ -381,8 +415,9 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
     changes = []
     while True:
         if 2 * total_nodes - 1 > max_nodes:
-            raise MCSimError(f"method = \"pem\": {total_nodes} wavenumber nodes did not reach rtol = {rtol:g}; "
-                             "raise max_nodes or shorten the run")
+            raise MCSimError(
+                f'method = "pem": {total_nodes} wavenumber nodes did not reach rtol = {rtol:g}; raise max_nodes or shorten the run'
+            )
         more = batch([(dW / 2, dW, total_nodes - 1)], np.ones(total_nodes - 1))
         sums = tuple(a + b for a, b in zip(sums, more))
         dW /= 2
@@ -394,8 +429,7 @@ def pem_statistics(case: Case, *, channels=None, output_dt=None, rtol: float = 1
             break
     cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(pairs)}
     cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}
-    return _assemble(var=var, cov=cov, cov2=cov2, nodes=total_nodes, changes=changes,
-                     quadrature="trapezoid", **common)
+    return _assemble(var=var, cov=cov, cov2=cov2, nodes=total_nodes, changes=changes, quadrature="trapezoid", **common)
 
 
 def _change(new, old) -> float:
@@ -404,9 +438,9 @@ def _change(new, old) -> float:
     return float(np.max(np.abs(new - old) / peak))
 
 
-_GL_POINTS = 32     # Gauss-Legendre points per panel
-_GL_HALF_PHASE = 40.0   # D * panel / 2: J_64(40) ~ 1e-9, so exp(i D W) is integrated to ~1e-9
-_GL_GROWTH = 1.25       # panels grow by this factor from level to level
+_GL_POINTS = 32  # Gauss-Legendre points per panel
+_GL_HALF_PHASE = 40.0  # D * panel / 2: J_64(40) ~ 1e-9, so exp(i D W) is integrated to ~1e-9
+_GL_GROWTH = 1.25  # panels grow by this factor from level to level
 
 
 def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **common):
@@ -428,16 +462,18 @@ def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **comm
     while True:
         groups, weights = [], []
         for (a, b), m in zip(segments, base):
-            M = m if level == 0 else max(m + level, int(math.ceil(m * _GL_GROWTH ** level)))
+            M = m if level == 0 else max(m + level, int(math.ceil(m * _GL_GROWTH**level)))
             step = (b - a) / M
             for k in range(_GL_POINTS):
                 groups.append((a + step * 0.5 * (xi[k] + 1.0), step, M))
                 weights.append(np.full(M, 0.5 * step * om[k]))
         weights = np.concatenate(weights)
         if weights.size > max_nodes:
-            raise MCSimError(f"method = \"pem\": {weights.size} wavenumber nodes "
-                             f"{'would be needed' if prev is None else f'did not reach rtol = {rtol:g}'}"
-                             f", beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run")
+            raise MCSimError(
+                f'method = "pem": {weights.size} wavenumber nodes '
+                f"{'would be needed' if prev is None else f'did not reach rtol = {rtol:g}'}"
+                f", beyond max_nodes = {max_nodes}; raise max_nodes or shorten the run"
+            )
         sums = batch(groups, weights)
         var = 2.0 * sums[0]
         if prev is not None:
@@ -448,24 +484,64 @@ def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **comm
     pairs, pairs2 = common["pairs"], common["pairs2"]
     cov = {f"{a}|{b}": 2.0 * sums[1][k] for k, (a, b) in enumerate(pairs)}
     cov2 = {f"{a}|{b}": 2.0 * sums[2][k] for k, (a, b) in enumerate(pairs2)}
-    return _assemble(var=var, cov=cov, cov2=cov2, nodes=weights.size, changes=changes,
-                     quadrature=f"Gauss-Legendre, {_GL_POINTS} points per panel", **common)
+    return _assemble(
+        var=var,
+        cov=cov,
+        cov2=cov2,
+        nodes=weights.size,
+        changes=changes,
+        quadrature=f"Gauss-Legendre, {_GL_POINTS} points per panel",
+        **common,
+    )
 
 
-def _assemble(*, case, names, t_out, mean, pairs, pairs2, coarse, W_max, rtol, dt, integrator,
-              propagation, var, cov, cov2, nodes, changes, quadrature):
+def _assemble(
+    *,
+    case,
+    names,
+    t_out,
+    mean,
+    pairs,
+    pairs2,
+    coarse,
+    W_max,
+    rtol,
+    dt,
+    integrator,
+    propagation,
+    var,
+    cov,
+    cov2,
+    nodes,
+    changes,
+    quadrature,
+):
     from mcsim.config import case_to_toml
     from mcsim.io import provenance
 
     for what, arr in (("mean", mean), ("variance", var)):
         if not np.all(np.isfinite(arr)):
             bad = names[int(np.argmax(~np.all(np.isfinite(arr), axis=1)))]
-            raise MCSimError(f"method = \"pem\": the {what} of channel '{bad}' is not finite; "
-                             "the case's integration diverged (check dt against its eigenvalues)")
+            raise MCSimError(
+                f"method = \"pem\": the {what} of channel '{bad}' is not finite; "
+                "the case's integration diverged (check dt against its eigenvalues)"
+            )
     t = np.linspace(0.0, case.duration, t_out.size)
-    attrs = {"schema": AnalyticResult.SCHEMA, "case": case.name, "case_toml": case_to_toml(case), "method": "pem",
-             "wavenumber_nodes": int(nodes), "quadrature": quadrature, "W_max": W_max, "rtol": rtol,
-             "quadrature_changes": np.array(changes), "time_step": dt, "integrator": integrator,
-             "propagation": propagation, **provenance()}
-    return AnalyticResult(t=t, channels=names, mean=mean, var=var, cov=cov, cov2=cov2,
-                          cov2_t=t[coarse] if pairs2 else None, attrs=attrs)
+    attrs = {
+        "schema": AnalyticResult.SCHEMA,
+        "case": case.name,
+        "case_toml": case_to_toml(case),
+        "method": "pem",
+        "wavenumber_nodes": int(nodes),
+        "quadrature": quadrature,
+        "W_max": W_max,
+        "rtol": rtol,
+        "quadrature_changes": np.array(changes),
+        "time_step": dt,
+        "integrator": integrator,
+        "propagation": propagation,
+        **provenance(),
+    }
+    return AnalyticResult(
+        t=t, channels=names, mean=mean, var=var, cov=cov, cov2=cov2, cov2_t=t[coarse] if pairs2 else None, attrs=attrs
+    )

@@ -23,6 +23,6 @@ class AnalyticResult(Statistics):
     mean: np.ndarray
     var: np.ndarray
     cov: dict = field(default_factory=dict)
-    cov2: dict = field(default_factory=dict)     # "a|b" -> (n_c, n_c), two-time K(t1, t2)
+    cov2: dict = field(default_factory=dict)  # "a|b" -> (n_c, n_c), two-time K(t1, t2)
     cov2_t: np.ndarray | None = None
     attrs: dict = field(default_factory=dict)

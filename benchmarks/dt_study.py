@@ -13,8 +13,7 @@ from mcsim.engine import make_plan, run_ensemble
 def study(steps=(1 / 400, 1 / 800, 1 / 1200, 1 / 1600), n=200, seed=7):
     rows = []
     for dt in steps:
-        runs = [run_ensemble(make_plan(load_case("taxi-60", {"dt": h}), n=n, seed=seed), progress=False)
-                for h in (dt, dt / 4)]
+        runs = [run_ensemble(make_plan(load_case("taxi-60", {"dt": h}), n=n, seed=seed), progress=False) for h in (dt, dt / 4)]
         rel = np.abs(runs[0].var - runs[1].var).max(axis=1) / runs[1].var.max(axis=1)
         worst = int(np.argmax(rel))
         rows.append((dt, rel.max(), runs[0].channels[worst]))

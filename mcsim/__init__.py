@@ -11,7 +11,6 @@ The physical model is defined once here and consumed by both the simulator and :
 """
 
 from ._version import __version__
-
 from .builtin_cases import DEFAULT_CASE, builtin_case_names
 from .channels import OutputMap, channel_names, output_map
 from .config import Case, case_to_toml, load_case
@@ -21,7 +20,22 @@ from .runway import RunwayModes, runway_modes
 from .wing import WingModes, wing_modes
 
 __all__ = [
-    "DEFAULT_CASE", "builtin_case_names", "OutputMap", "channel_names", "output_map", "Case",
-    "case_to_toml", "load_case", "CaseError", "MCSimError", "AircraftRunwayModel", "Matrices",
-    "build_model", "RunwayModes", "runway_modes", "WingModes", "wing_modes", "__version__",
+    "DEFAULT_CASE",
+    "builtin_case_names",
+    "OutputMap",
+    "channel_names",
+    "output_map",
+    "Case",
+    "case_to_toml",
+    "load_case",
+    "CaseError",
+    "MCSimError",
+    "AircraftRunwayModel",
+    "Matrices",
+    "build_model",
+    "RunwayModes",
+    "runway_modes",
+    "WingModes",
+    "wing_modes",
+    "__version__",
 ]

@@ -14,51 +14,57 @@ METHODS = ("exact", "published", "pem")
 
 def _frozen(case):
     if case.runway.coupling != "frozen":
-        return (f"case '{case.name}' has runway.coupling = \"moving\": the closed forms need the frozen "
-                "(time-invariant) coupling; set runway.coupling = \"frozen\"")
+        return (
+            f"case '{case.name}' has runway.coupling = \"moving\": the closed forms need the frozen "
+            '(time-invariant) coupling; set runway.coupling = "frozen"'
+        )
     return None
 
 
 def _constant_speed(case):
     if case.motion.acceleration != 0.0:
-        return (f"case '{case.name}' accelerates (motion.acceleration = {case.motion.acceleration:g}): "
-                'method = "exact" holds at constant speed; use "pem" (or "published" for the '
-                "paper's local-speed mapping)")
+        return (
+            f"case '{case.name}' accelerates (motion.acceleration = {case.motion.acceleration:g}): "
+            'method = "exact" holds at constant speed; use "pem" (or "published" for the '
+            "paper's local-speed mapping)"
+        )
     return None
 
 
 def _gaussian(case):
     if case.profile.psd.kind != "gaussian":
-        return (f"case '{case.name}' has profile.psd.kind = \"{case.profile.psd.kind}\": the closed forms "
-                'hold for the Gaussian PSD; use "pem"')
+        return (
+            f"case '{case.name}' has profile.psd.kind = \"{case.profile.psd.kind}\": the closed forms "
+            'hold for the Gaussian PSD; use "pem"'
+        )
     return None
 
 
 def _homogeneous(case):
     mod = case.profile.modulation
     if mod.shape != "none" and not (mod.shape in ("patch", "touchdown") and mod.factor == 1.0):
-        return (f"case '{case.name}' has a modulated profile ({mod.shape}): the stationary closed forms "
-                'do not apply; use "pem"')
+        return f"case '{case.name}' has a modulated profile ({mod.shape}): the stationary closed forms do not apply; use \"pem\""
     return None
 
 
 def _moving_aircraft(case):
     m = case.motion
     if m.acceleration != 0.0:
-        for t in (0.0, case.duration):   # V is linear in t: its extremes are the ends
+        for t in (0.0, case.duration):  # V is linear in t: its extremes are the ends
             if case.forward_speed(t) <= 0.0:
-                return ('method = "published" with the local-speed mapping has no finite value where the '
-                        f"aircraft stands still (V = 0 at t = {t:.6g} s): exp(k_r alpha^2 / V^2) overflows")
+                return (
+                    'method = "published" with the local-speed mapping has no finite value where the '
+                    f"aircraft stands still (V = 0 at t = {t:.6g} s): exp(k_r alpha^2 / V^2) overflows"
+                )
     elif m.speed <= 0.0:
-        return (f"case '{case.name}' stands still (motion.speed_kmh = 0): the closed forms need V > 0; "
-                'use "pem"')
+        return f"case '{case.name}' stands still (motion.speed_kmh = 0): the closed forms need V > 0; use \"pem\""
     return None
 
 
 _REQUIRES = {
     "exact": (_gaussian, _homogeneous, _frozen, _constant_speed, _moving_aircraft),
     "published": (_gaussian, _homogeneous, _frozen, _moving_aircraft),
-    "pem": (),     # any linear case, any motion, coupling, PSD and modulation
+    "pem": (),  # any linear case, any motion, coupling, PSD and modulation
 }
 
 

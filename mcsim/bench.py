@@ -60,12 +60,12 @@ def solve_ivp_rate(case, count=2, rtol=1e-6):
     x0, dx = inp.sampler.x[0], inp.sampler.dx
     t0 = time.perf_counter()
     for k in range(count):
+
         def rhs(t, y, k=k):
             x = case.contact_position(t)
             hm, hmd = model.mean_input(t)
             hr, hrp = hermite_evaluate(x0, dx, h[k], hs[k], x)
-            return np.concatenate([y[n:], model.acceleration(t, y[:n], y[n:], hm + hr,
-                                                             hmd + case.forward_speed(t) * hrp)])
+            return np.concatenate([y[n:], model.acceleration(t, y[:n], y[n:], hm + hr, hmd + case.forward_speed(t) * hrp)])
 
         solve_ivp(rhs, (0.0, case.duration), np.concatenate([q0, qd0]), method="RK45", rtol=rtol)
     return count / (time.perf_counter() - t0)
@@ -87,8 +87,7 @@ def numpy_rk4_rate(case, block=256):
         x = case.contact_position(t)
         hm, hmd = model.mean_input(t)
         hr, hrp = hermite_evaluate(x0, dx, h, hs, x)
-        return np.concatenate([y[n:], model.acceleration(t, y[:n], y[n:], hm + hr,
-                                                         hmd + case.forward_speed(t) * hrp)])
+        return np.concatenate([y[n:], model.acceleration(t, y[:n], y[n:], hm + hr, hmd + case.forward_speed(t) * hrp)])
 
     t0 = time.perf_counter()
     for i in range(steps):
@@ -120,11 +119,16 @@ def memory_study(base="taxi-60", counts=(1000, 100000), duration=1.0):
             toml = os.path.join(tmp, "case.toml")
             with open(toml, "w") as fh:
                 fh.write(f'base = "{base}"\nduration = {duration}\n')
-            code = ("import resource, sys\nfrom mcsim.cli import main\n"
-                    "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
-                    "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
-            proc = subprocess.run([sys.executable, "-c", code, "run", toml, "--n", str(n), "-o",
-                                   os.path.join(tmp, f"r{n}.h5"), "-q"], capture_output=True, text=True)
+            code = (
+                "import resource, sys\nfrom mcsim.cli import main\n"
+                "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+                "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+            )
+            proc = subprocess.run(
+                [sys.executable, "-c", code, "run", toml, "--n", str(n), "-o", os.path.join(tmp, f"r{n}.h5"), "-q"],
+                capture_output=True,
+                text=True,
+            )
             if proc.returncode != 0:
                 raise RuntimeError(proc.stderr)
             out[n] = int(proc.stdout.strip().splitlines()[-1]) / 1024.0
@@ -139,11 +143,11 @@ def pem_study(cases=None, baseline_duration=20.0) -> dict:
 
     from .builtin_cases import builtin_case_names
 
-    pem_statistics(load_case("taxi-60", {"duration": 0.2}))        # compile the kernels first
+    pem_statistics(load_case("taxi-60", {"duration": 0.2}))  # compile the kernels first
     out = {"pem_seconds": {}, "pem_nodes": {}}
     iso = {"profile": {"psd": {"kind": "iso8608", "road_class": "C"}}}
     runs = [(name, {}) for name in (cases or builtin_case_names())]
-    if cases is None:   # the Gauss-Legendre quadrature of the ISO 8608 roads, short and long
+    if cases is None:  # the Gauss-Legendre quadrature of the ISO 8608 roads, short and long
         runs += [(f"{name}/iso-C", iso) for name in ("taxi-60", "landing-1.2")]
     for label, over in runs:
         t0 = time.perf_counter()
@@ -161,14 +165,18 @@ def pem_study(cases=None, baseline_duration=20.0) -> dict:
     return out
 
 
-def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memory=False,
-              pem=False) -> dict:
+def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memory=False, pem=False) -> dict:
     """All benchmark figures as a dictionary (see the module docstring)."""
     full = load_case("taxi-60")
     short = load_case("taxi-60", {"duration": baseline_duration})
     scale = baseline_duration / full.duration
-    res = {"case": "taxi-60", "duration": full.duration, "dt": full.dt, "cores": os.cpu_count(),
-           "baseline_duration": baseline_duration}
+    res = {
+        "case": "taxi-60",
+        "duration": full.duration,
+        "dt": full.dt,
+        "cores": os.cpu_count(),
+        "baseline_duration": baseline_duration,
+    }
     res["engine_rate"] = _engine_rate(full, n, workers)
     res["engine_rate_short"] = _engine_rate(short, n, workers) * scale
     res["solve_ivp_rate"] = solve_ivp_rate(short) * scale
@@ -188,27 +196,32 @@ def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memo
 
 
 def format_table(res: dict) -> str:
-    lines = [f"mcsim bench: {res['case']}, {res['duration']:g} s at dt = {res['dt']:g} s, "
-             f"{res['cores']} cores (baselines on {res['baseline_duration']:g} s, scaled to full runs)",
-             f"  engine (all cores)         {res['engine_rate']:10.1f} realisations/s",
-             f"  engine, short run          {res['engine_rate_short']:10.1f} realisations/s",
-             f"  (a) solve_ivp RK45 1e-6    {res['solve_ivp_rate']:10.4f} realisations/s   "
-             f"engine is {res['speedup_vs_solve_ivp']:9.0f} x faster",
-             f"  (b) numpy RK4, block 256   {res['numpy_rk4_rate']:10.3f} realisations/s   "
-             f"engine is {res['speedup_vs_numpy_rk4']:9.1f} x faster"]
+    lines = [
+        f"mcsim bench: {res['case']}, {res['duration']:g} s at dt = {res['dt']:g} s, "
+        f"{res['cores']} cores (baselines on {res['baseline_duration']:g} s, scaled to full runs)",
+        f"  engine (all cores)         {res['engine_rate']:10.1f} realisations/s",
+        f"  engine, short run          {res['engine_rate_short']:10.1f} realisations/s",
+        f"  (a) solve_ivp RK45 1e-6    {res['solve_ivp_rate']:10.4f} realisations/s   "
+        f"engine is {res['speedup_vs_solve_ivp']:9.0f} x faster",
+        f"  (b) numpy RK4, block 256   {res['numpy_rk4_rate']:10.3f} realisations/s   "
+        f"engine is {res['speedup_vs_numpy_rk4']:9.1f} x faster",
+    ]
     if "cost_ratio_vs_np3" in res:
         lines.append("  cost per realisation (2 s runs) by runway modes n_p:")
         for k, v in res["cost_ratio_vs_np3"].items():
             lines.append(f"    n_p = {k:>5}: {1e3 * res['cost_per_realisation_s'][k]:9.3f} ms   {v:6.2f} x n_p = 3")
     if "peak_rss_mib" in res:
-        lines.append("  peak memory of `mcsim run` (1 s runs): " +
-                     ", ".join(f"N = {k}: {v:.0f} MiB" for k, v in res["peak_rss_mib"].items()))
+        lines.append(
+            "  peak memory of `mcsim run` (1 s runs): " + ", ".join(f"N = {k}: {v:.0f} MiB" for k, v in res["peak_rss_mib"].items())
+        )
     if "pem_seconds" in res:
-        lines.append("  method = \"pem\" (default channels), wall time and wavenumber nodes:")
+        lines.append('  method = "pem" (default channels), wall time and wavenumber nodes:')
         for k, v in res["pem_seconds"].items():
             lines.append(f"    {k:<18} {v:7.1f} s   {res['pem_nodes'][k]:6d} nodes")
-        lines.append(f"  pem step maps vs per-node runs ({res['pem_baseline_duration']:g} s taxi-60): "
-                     f"{res['pem_maps_speedup_vs_runs']:.1f} x faster")
+        lines.append(
+            f"  pem step maps vs per-node runs ({res['pem_baseline_duration']:g} s taxi-60): "
+            f"{res['pem_maps_speedup_vs_runs']:.1f} x faster"
+        )
     return "\n".join(lines)
 
 

@@ -67,23 +67,31 @@ _LANDING_DECELERATION = 1.5
 
 
 def _taxi(speed_kmh: float) -> tuple[str, dict]:
-    return (f"taxi run at a constant {speed_kmh:g} km/h for 20 s",
-            {"motion": {"speed_kmh": speed_kmh, "acceleration": 0.0}, "duration": 20.0})
+    return (
+        f"taxi run at a constant {speed_kmh:g} km/h for 20 s",
+        {"motion": {"speed_kmh": speed_kmh, "acceleration": 0.0}, "duration": 20.0},
+    )
 
 
 def _takeoff(acc: float) -> tuple[str, dict]:
     t_end = _TAKEOFF_SPEED_KMH / 3.6 / acc
-    return (f"take-off from rest at {acc:g} m/s^2 until {_TAKEOFF_SPEED_KMH:g} km/h ({t_end:.4g} s)",
-            {"motion": {"speed_kmh": 0.0, "acceleration": acc}, "duration": t_end})
+    return (
+        f"take-off from rest at {acc:g} m/s^2 until {_TAKEOFF_SPEED_KMH:g} km/h ({t_end:.4g} s)",
+        {"motion": {"speed_kmh": 0.0, "acceleration": acc}, "duration": t_end},
+    )
 
 
 def _landing(sink: float) -> tuple[str, dict]:
     t_end = _TOUCHDOWN_SPEED_KMH / 3.6 / _LANDING_DECELERATION
-    return (f"landing at {sink:g} m/s sink, touchdown at {_TOUCHDOWN_SPEED_KMH:g} km/h, "
-            f"braking {_LANDING_DECELERATION:g} m/s^2 to a stop ({t_end:.4g} s)",
-            {"motion": {"speed_kmh": _TOUCHDOWN_SPEED_KMH, "acceleration": -_LANDING_DECELERATION},
-             "initial": {"state": "touchdown", "sink_velocity": sink},
-             "duration": t_end})
+    return (
+        f"landing at {sink:g} m/s sink, touchdown at {_TOUCHDOWN_SPEED_KMH:g} km/h, "
+        f"braking {_LANDING_DECELERATION:g} m/s^2 to a stop ({t_end:.4g} s)",
+        {
+            "motion": {"speed_kmh": _TOUCHDOWN_SPEED_KMH, "acceleration": -_LANDING_DECELERATION},
+            "initial": {"state": "touchdown", "sink_velocity": sink},
+            "duration": t_end,
+        },
+    )
 
 
 _CASES: dict[str, tuple[str, dict]] = {

@@ -27,8 +27,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OutputMap", "OutputRows", "channel_names", "coordinate_channels", "physical_outputs",
-           "output_map", "parse_pairs", "default_channels", "select_channels", "SUFFIXES"]
+__all__ = [
+    "OutputMap",
+    "OutputRows",
+    "channel_names",
+    "coordinate_channels",
+    "physical_outputs",
+    "output_map",
+    "parse_pairs",
+    "default_channels",
+    "select_channels",
+    "SUFFIXES",
+]
 
 SUFFIXES = ("disp", "vel", "acc")
 
@@ -59,7 +69,7 @@ def default_channels(model) -> list[str]:
     """What a run records unless told: every vehicle coordinate's disp, vel, acc; the first three
     runway modes'; all physical outputs."""
     out = []
-    keep = set(model.coordinates[: model.n_vehicle]) | set(model.coordinates[model.n_vehicle:][:3])
+    keep = set(model.coordinates[: model.n_vehicle]) | set(model.coordinates[model.n_vehicle :][:3])
     for c in model.coordinates:
         if c in keep:
             out += [f"{c}.disp", f"{c}.vel", f"{c}.acc"]
@@ -98,8 +108,7 @@ def parse_pairs(pairs, names, what: str = "covariance") -> tuple:
         if isinstance(p, str):
             p = tuple(p.split(":"))
         if len(p) != 2 or p[0] not in names or p[1] not in names:
-            raise MCSimError(f"{what} pair {p!r}: accepted 'a:b' with a, b among the channels "
-                             f"({', '.join(names)})")
+            raise MCSimError(f"{what} pair {p!r}: accepted 'a:b' with a, b among the channels ({', '.join(names)})")
         out.append((p[0], p[1]))
     return tuple(out)
 
@@ -109,10 +118,10 @@ class OutputRows:
     """Output channels in first-order form: ``y = C x + D h_c + E h_c' + y0``, ``x = [q; q']``."""
 
     names: list
-    C: np.ndarray          # (n_out, 2n)
-    D: np.ndarray          # (n_out,)
-    E: np.ndarray          # (n_out,)
-    y0: np.ndarray         # (n_out,) from the constant loads (accelerations only)
+    C: np.ndarray  # (n_out, 2n)
+    D: np.ndarray  # (n_out,)
+    E: np.ndarray  # (n_out,)
+    y0: np.ndarray  # (n_out,) from the constant loads (accelerations only)
 
 
 @dataclass(frozen=True)
@@ -120,18 +129,20 @@ class OutputMap:
     """``y = disp q + vel q' + acc q'' + road h_c + road_rate h_c'`` for the named outputs."""
 
     names: list
-    disp: np.ndarray       # (n_out, n)
-    vel: np.ndarray        # (n_out, n)
-    acc: np.ndarray        # (n_out, n)
-    road: np.ndarray       # (n_out,)
+    disp: np.ndarray  # (n_out, n)
+    vel: np.ndarray  # (n_out, n)
+    acc: np.ndarray  # (n_out, n)
+    road: np.ndarray  # (n_out,)
     road_rate: np.ndarray  # (n_out,)
-    kinds: tuple = ()      # per name (kind code, coordinate index), from the one parse below
+    kinds: tuple = ()  # per name (kind code, coordinate index), from the one parse below
 
     def program(self, n_vehicle: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kernels' recording program ``(kind, index, weights)``: coordinate channels by
         index, the tyre, strut and contact forms by kind, and tip deflections and root moments
         as weight rows on the ``n_vehicle`` vehicle coordinates (``weights[index]``)."""
-        kind, index, rows = [], [], []
+        kind: list[int] = []
+        index: list[int] = []
+        rows: list[np.ndarray] = []
         for row, (code, coord) in enumerate(self.kinds):
             kind.append(code)
             if code == CH_WEIGHTED:
@@ -140,10 +151,9 @@ class OutputMap:
             else:
                 index.append(coord)
         W = np.array(rows) if rows else np.zeros((0, n_vehicle))
-        return (np.array(kind, dtype=np.int64), np.array(index, dtype=np.int64),
-                W.reshape(-1, n_vehicle))
+        return (np.array(kind, dtype=np.int64), np.array(index, dtype=np.int64), W.reshape(-1, n_vehicle))
 
-    def state_space(self, ss) -> "OutputRows":
+    def state_space(self, ss) -> OutputRows:
         """The outputs in first-order form, ``y = C x + D h_c + E h_c' + y0`` with ``x = [q; q']``,
         for the model's :class:`~mcsim.model.StateSpace` ``ss`` at the same time (``q''``
         eliminated through the equations of motion)."""
@@ -151,8 +161,13 @@ class OutputMap:
         A = ss.A
         C = np.hstack([self.disp + self.acc @ A[n:, :n], self.vel + self.acc @ A[n:, n:]])
         acc_u = self.acc @ ss.tyre_input[n:]
-        return OutputRows(names=self.names, C=C, D=ss.tyre_stiffness * acc_u + self.road,
-                          E=ss.tyre_damping * acc_u + self.road_rate, y0=self.acc @ ss.load[n:])
+        return OutputRows(
+            names=self.names,
+            C=C,
+            D=ss.tyre_stiffness * acc_u + self.road,
+            E=ss.tyre_damping * acc_u + self.road_rate,
+            y0=self.acc @ ss.load[n:],
+        )
 
     def __call__(self, q, qd, qdd, h=0.0, h_dot=0.0):
         """Evaluate for states of shape ``(n,)`` or ``(n, B)``."""
@@ -214,5 +229,4 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
         elif name == "runway.contact.disp":
             kinds[-1] = (CH_CONTACT, 0)
             D[row, model.runway_slice] = psi
-    return OutputMap(names=names, disp=D, vel=V, acc=A, road=road, road_rate=road_rate,
-                     kinds=tuple(kinds))
+    return OutputMap(names=names, disp=D, vel=V, acc=A, road=road, road_rate=road_rate, kinds=tuple(kinds))

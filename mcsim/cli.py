@@ -61,9 +61,11 @@ def modes_summary(model) -> dict:
     return {
         "case": model.case.name,
         "wing": wings,
-        "runway": {"omega": model.runway.omega.tolist(),
-                   "modal_mass": model.runway.modal_mass.tolist(),
-                   "damping_rate": float(model.runway.foundation_damping / model.case.runway.mass_per_length)},
+        "runway": {
+            "omega": model.runway.omega.tolist(),
+            "modal_mass": model.runway.modal_mass.tolist(),
+            "damping_rate": float(model.runway.foundation_damping / model.case.runway.mass_per_length),
+        },
         "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
         "eigenvalue_convention": "lambda of p' = -A p (paper's alpha = -lambda), frozen at x_ref",
         "x_ref": model.x_ref,
@@ -84,27 +86,24 @@ def modes_cmd(case, as_json):
     click.echo(f"case {model.case.name}: {model.case.description}")
     for key in ("L", "R"):
         w = data["wing"][key]
-        click.echo(f"wing {key}: {len(w['omega'])} modes, mass {w['total_mass']:.2f} kg, "
-                   f"{w['fe_elements']} elements")
+        click.echo(f"wing {key}: {len(w['omega'])} modes, mass {w['total_mass']:.2f} kg, {w['fe_elements']} elements")
         for k, om in enumerate(w["omega"]):
-            click.echo(f"  mode {k + 1}: omega {om:12.6f} rad/s  f {om / (2 * np.pi):10.5f} Hz  "
-                       f"M_g {w['generalised_mass'][k]:10.4f} kg")
-    click.echo(f"runway: {len(data['runway']['omega'])} modes, damping rate "
-               f"{data['runway']['damping_rate']:.4f} 1/s")
+            click.echo(
+                f"  mode {k + 1}: omega {om:12.6f} rad/s  f {om / (2 * np.pi):10.5f} Hz  M_g {w['generalised_mass'][k]:10.4f} kg"
+            )
+    click.echo(f"runway: {len(data['runway']['omega'])} modes, damping rate {data['runway']['damping_rate']:.4f} 1/s")
     for k, om in enumerate(data["runway"]["omega"][:10]):
         click.echo(f"  mode {k + 1}: omega {om:12.6f} rad/s")
     if len(data["runway"]["omega"]) > 10:
         click.echo(f"  ... {len(data['runway']['omega']) - 10} more")
-    click.echo(f"frozen first-order system at x_ref = {model.x_ref:.3f} m ({2 * model.n} eigenvalues, "
-               f"lambda = -alpha):")
+    click.echo(f"frozen first-order system at x_ref = {model.x_ref:.3f} m ({2 * model.n} eigenvalues, lambda = -alpha):")
     for re, im in data["eigenvalues"]:
         if im < 0:
             continue  # conjugates
         mag = float(np.hypot(re, im))
         zeta = -re / mag if mag else 0.0
         kind = "real" if im == 0 else f"omega_d {im:11.5f} rad/s"
-        click.echo(f"  {re:13.6f} {'+' if im >= 0 else '-'} {abs(im):11.6f}j   |lambda| {mag:11.5f}  "
-                   f"zeta {zeta:8.5f}  {kind}")
+        click.echo(f"  {re:13.6f} {'+' if im >= 0 else '-'} {abs(im):11.6f}j   |lambda| {mag:11.5f}  zeta {zeta:8.5f}  {kind}")
 
 
 @cli.command("profiles")
@@ -121,10 +120,14 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, plot):
     """Sample random runway profiles of CASE's roughness PSD (and modulation)."""
     from .profiles import write_profiles
 
-    sampler = write_profiles(load_case(case), output, count=count, seed=seed, length=length, dx=dx,
-                             slope=slope, csv_dir=csv_dir, plot=plot)
-    click.echo(f"wrote {count} traces x {sampler.n} points (dx = {sampler.dx:.5g} m) to {output}"
-               + (f", CSV in {csv_dir}" if csv_dir else "") + (f", figure {plot}" if plot else ""))
+    sampler = write_profiles(
+        load_case(case), output, count=count, seed=seed, length=length, dx=dx, slope=slope, csv_dir=csv_dir, plot=plot
+    )
+    click.echo(
+        f"wrote {count} traces x {sampler.n} points (dx = {sampler.dx:.5g} m) to {output}"
+        + (f", CSV in {csv_dir}" if csv_dir else "")
+        + (f", figure {plot}" if plot else "")
+    )
 
 
 def _split(values):
@@ -139,13 +142,23 @@ def _split(values):
 @click.option("--n", "n", type=int, required=True, help="number of realisations (>= 2)")
 @click.option("--seed", "-s", type=int, default=0, show_default=True, help="master seed (>= 0)")
 @click.option("-o", "--output", required=True, help="HDF5 result file")
-@click.option("--block", type=int, default=64, show_default=True,
-              help="realisations per block (rounded up to a multiple of 16); results do not depend on it")
+@click.option(
+    "--block",
+    type=int,
+    default=64,
+    show_default=True,
+    help="realisations per block (rounded up to a multiple of 16); results do not depend on it",
+)
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
 @click.option("--dask", default=None, help="scheduler address, or local:K for a local cluster of K workers")
 @click.option("--contact", type=str, default="linear", show_default=True, help="linear or unilateral")
-@click.option("--method", type=str, default="rk4", show_default=True,
-              help="rk4, rk3, heun2, rk6 (fixed step = the case's dt) or dopri54 (adaptive)")
+@click.option(
+    "--method",
+    type=str,
+    default="rk4",
+    show_default=True,
+    help="rk4, rk3, heun2, rk6 (fixed step = the case's dt) or dopri54 (adaptive)",
+)
 @click.option("--channels", multiple=True, help="channels or patterns, comma-separated (default: see docs)")
 @click.option("--output-dt", type=float, default=None, help="output interval (s), a multiple of dt; default 0.01")
 @click.option("--cov", "cov", multiple=True, help="equal-time covariance pairs a:b, comma-separated")
@@ -155,12 +168,34 @@ def _split(values):
 @click.option("--rtol", type=float, default=1e-7, show_default=True, help="dopri54 relative tolerance")
 @click.option("--atol", type=float, default=1e-10, show_default=True, help="dopri54 absolute tolerance")
 @click.option("--resume", is_flag=True, help="continue a killed run from OUTPUT.ckpt")
-@click.option("--checkpoint-every", type=float, default=30.0, show_default=True,
-              help="seconds between checkpoints (0: after every block)")
+@click.option(
+    "--checkpoint-every", type=float, default=30.0, show_default=True, help="seconds between checkpoints (0: after every block)"
+)
 @click.option("--plot", default=None, help="also write a PNG: mean and variance with 95% bands of a few channels")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar")
-def run_cmd(case, n, seed, output, block, workers, dask, contact, method, channels, output_dt, cov,
-            cov2, cov2_dt, trajectories, rtol, atol, resume, checkpoint_every, plot, quiet):
+def run_cmd(
+    case,
+    n,
+    seed,
+    output,
+    block,
+    workers,
+    dask,
+    contact,
+    method,
+    channels,
+    output_dt,
+    cov,
+    cov2,
+    cov2_dt,
+    trajectories,
+    rtol,
+    atol,
+    resume,
+    checkpoint_every,
+    plot,
+    quiet,
+):
     """Monte Carlo ensemble of CASE: statistics of every channel, in HDF5."""
     import os
     import warnings
@@ -176,32 +211,59 @@ def run_cmd(case, n, seed, output, block, workers, dask, contact, method, channe
         raise MCSimError(f"an unfinished run left '{ckpt}': add --resume to continue it, or delete it")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MCSimWarning)
-        plan = make_plan(load_case(case), n=n, seed=seed, block=block, method=method, contact=contact,
-                         channels=_split(channels) or None, output_dt=output_dt, cov_pairs=_split(cov),
-                         cov2_pairs=_split(cov2), cov2_dt=cov2_dt, trajectories=trajectories,
-                         rtol=rtol, atol=atol)
+        plan = make_plan(
+            load_case(case),
+            n=n,
+            seed=seed,
+            block=block,
+            method=method,
+            contact=contact,
+            channels=_split(channels) or None,
+            output_dt=output_dt,
+            cov_pairs=_split(cov),
+            cov2_pairs=_split(cov2),
+            cov2_dt=cov2_dt,
+            trajectories=trajectories,
+            rtol=rtol,
+            atol=atol,
+        )
     for w in caught:
         if issubclass(w.category, MCSimWarning):
             click.echo(f"mcsim: warning: {w.message}", err=True)
-    result = run_ensemble(plan, workers=workers, dask=dask, checkpoint=ckpt, resume=resume,
-                          checkpoint_every=checkpoint_every, progress=False if quiet else None)
+    result = run_ensemble(
+        plan,
+        workers=workers,
+        dask=dask,
+        checkpoint=ckpt,
+        resume=resume,
+        checkpoint_every=checkpoint_every,
+        progress=False if quiet else None,
+    )
     result.to_hdf5(output)
     if os.path.exists(ckpt):
         os.remove(ckpt)
     if plot:
-        shown = [c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp")
-                 if c in result.channels] or result.channels[:4]
+        shown = [
+            c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
+        ] or result.channels[:4]
         result.plot(shown, plot)
     wall = result.attrs["wall_time"]
-    click.echo(f"{plan.n} realisations of {result.attrs['case']} ({result.n_failed} failed) in "
-               f"{wall:.2f} s, {plan.n / max(wall, 1e-9):.1f} per second; {len(plan.channels)} channels x "
-               f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}% -> {output}")
+    click.echo(
+        f"{plan.n} realisations of {result.attrs['case']} ({result.n_failed} failed) in "
+        f"{wall:.2f} s, {plan.n / max(wall, 1e-9):.1f} per second; {len(plan.channels)} channels x "
+        f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}% -> {output}"
+    )
 
 
 @cli.command("analytic")
 @click.argument("case", metavar="CASE")
-@click.option("--method", type=str, default="exact", show_default=True,
-              help="exact or published (frozen coupling, constant speed, Gaussian PSD), or pem (any case)")
+@click.option(
+    "--method",
+    type=str,
+    default="exact",
+    show_default=True,
+    help="exact or published (frozen coupling, constant speed, Gaussian PSD), or pem (any case)",
+)
 @click.option("-o", "--output", required=True, help="HDF5 file (the simulator's layout)")
 @click.option("--channels", multiple=True, help="channels or patterns, comma-separated (default: as mcsim run)")
 @click.option("--output-dt", type=float, default=None, help="output interval (s); default 0.01")
@@ -221,11 +283,14 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
     c = load_case(case)
     chosen = select_channels(build_model(c), _split(channels)) if channels else None
     t0 = time.perf_counter()
-    res = analytic_statistics(c, method, channels=chosen, output_dt=output_dt, cov_pairs=_split(cov),
-                              cov2_pairs=_split(cov2), cov2_dt=cov2_dt)
+    res = analytic_statistics(
+        c, method, channels=chosen, output_dt=output_dt, cov_pairs=_split(cov), cov2_pairs=_split(cov2), cov2_dt=cov2_dt
+    )
     res.to_hdf5(output)
-    click.echo(f"{method} statistics of {c.name}: {len(res.channels)} channels x {res.t.size} times in "
-               f"{time.perf_counter() - t0:.2f} s -> {output}")
+    click.echo(
+        f"{method} statistics of {c.name}: {len(res.channels)} channels x {res.t.size} times in "
+        f"{time.perf_counter() - t0:.2f} s -> {output}"
+    )
 
 
 @cli.command("validate")
@@ -246,15 +311,17 @@ def validate_cmd(case, n, seed, output, channels, workers):
     summary = validate(c, n=n, seed=seed, out_dir=out, channels=_split(channels) or None, workers=workers)
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
-        click.echo(f"{m:>9}: {sum(r['agrees'] for r in rs)} of {len(rs)} comparisons agree "
-                   f"(max |z| {max(r['max_abs_z'] for r in rs):.3g})")
+        click.echo(
+            f"{m:>9}: {sum(r['agrees'] for r in rs)} of {len(rs)} comparisons agree (max |z| {max(r['max_abs_z'] for r in rs):.3g})"
+        )
     if summary["integrator"]:
         worst, below = integrator_summary(summary["integrator"])
-        click.echo(f"integrator: {worst['method']} bias up to {worst['var_bias_of_peak']:.2g} of a channel's peak "
-                   f"variance ({worst['channel']}), subtracted; {below} of {len(summary['integrator'])} "
-                   "channels below one standard error")
-    click.echo(f"wrote {os.path.join(out, 'summary.json')}, report.md and figures in "
-               f"{summary['wall_time']:.1f} s")
+        click.echo(
+            f"integrator: {worst['method']} bias up to {worst['var_bias_of_peak']:.2g} of a channel's peak "
+            f"variance ({worst['channel']}), subtracted; {below} of {len(summary['integrator'])} "
+            "channels below one standard error"
+        )
+    click.echo(f"wrote {os.path.join(out, 'summary.json')}, report.md and figures in {summary['wall_time']:.1f} s")
 
 
 @cli.command("converge")
@@ -280,8 +347,12 @@ def converge_cmd(case, output, max_n, replications, workers):
     click.echo(f"N study: slope {res['n_study']['slope']:.3f} (expected -0.5) against {res['n_study']['reference']}")
     click.echo(f"dt study: observed order {res['dt_study']['slope']:.2f} ({res['dt_study']['method']})")
     rows = res["np_study"]["rows"]
-    click.echo("n_p study: " + ", ".join(f"n_p {r['n_p']}: contact {100 * r['contact_mean_rel']:+.1f}% "
-                                          f"tyre var {100 * r['tyre_var_rel']:+.2f}%" for r in rows[:-1]))
+    click.echo(
+        "n_p study: "
+        + ", ".join(
+            f"n_p {r['n_p']}: contact {100 * r['contact_mean_rel']:+.1f}% tyre var {100 * r['tyre_var_rel']:+.2f}%" for r in rows[:-1]
+        )
+    )
     click.echo(f"wrote {out}/converge.json and three figures")
 
 
@@ -289,8 +360,9 @@ def converge_cmd(case, output, max_n, replications, workers):
 @click.option("-o", "--output", default="paper", show_default=True, help="output folder")
 @click.option("--n", "n", type=int, default=500, show_default=True, help="realisations per case")
 @click.option("--seed", "-s", type=int, default=0, show_default=True)
-@click.option("--analytic", type=str, default="all", show_default=True,
-              help="pseudo-excitation lines for: all cases (about 70 s), taxi, none")
+@click.option(
+    "--analytic", type=str, default="all", show_default=True, help="pseudo-excitation lines for: all cases (about 70 s), taxi, none"
+)
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
 def paper_cmd(output, n, seed, analytic, workers):
     """The paper's Figures 2-7 with Monte Carlo bands, and its section 3 checked."""
@@ -309,8 +381,13 @@ def paper_cmd(output, n, seed, analytic, workers):
 @click.option("--json", "as_json", is_flag=True, help="print JSON instead of a table")
 @click.option("--n", "n", type=int, default=2000, show_default=True, help="engine realisations")
 @click.option("--workers", type=int, default=None, help="engine threads (default: all cores)")
-@click.option("--baseline-duration", type=float, default=1.0, show_default=True,
-              help="simulated seconds for the slow baselines (rates are scaled to full runs)")
+@click.option(
+    "--baseline-duration",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="simulated seconds for the slow baselines (rates are scaled to full runs)",
+)
 @click.option("--no-scaling", is_flag=True, help="skip the n_p = 3 ... 1000 study")
 @click.option("--memory", is_flag=True, help="also measure peak memory at N = 1e3 and 1e5")
 @click.option("--pem", is_flag=True, help="also time method=pem on every built-in case (about 2 min)")
@@ -320,13 +397,16 @@ def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem):
 
     if n < 16:
         raise MCSimError(f"n = {n}: accepted an integer >= 16")
-    res = run_bench(n=n, baseline_duration=baseline_duration, workers=workers,
-                    scaling=not no_scaling, memory=memory, pem=pem)
+    res = run_bench(n=n, baseline_duration=baseline_duration, workers=workers, scaling=not no_scaling, memory=memory, pem=pem)
     click.echo(main_json(res) if as_json else format_table(res))
 
 
 def main(argv=None):
     """Entry point: run the CLI, turning input errors into one line and exit status 2."""
+    import os
+
+    # the application, not the library, picks the backend: files only, never a window
+    os.environ.setdefault("MPLBACKEND", "Agg")
     try:
         cli.main(args=argv, prog_name="mcsim", standalone_mode=False)
     except MCSimError as exc:

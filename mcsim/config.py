@@ -49,8 +49,7 @@ def _param(default: Any = dataclasses.MISSING, *, check: str, unit: str = "", do
 
 
 def _list_param(default_factory, *, check: str, unit: str = "", doc: str = ""):
-    return field(default_factory=default_factory,
-                 metadata={"check": check, "unit": unit, "doc": doc})
+    return field(default_factory=default_factory, metadata={"check": check, "unit": unit, "doc": doc})
 
 
 _RANGE_TEXT = {
@@ -158,8 +157,9 @@ class AircraftSpec:
     strut_damping: float = _param(check="nonneg", unit="N s/m", doc="linearised strut C_s")
     tyre_stiffness: float = _param(check="positive", unit="N/m", doc="tyre K_us")
     tyre_damping: float = _param(check="nonneg", unit="N s/m", doc="tyre C_us")
-    gravity: float = _param(STANDARD_GRAVITY, check="positive", unit="m/s^2",
-                            doc="gravity for the static gear load and the landing initial state")
+    gravity: float = _param(
+        STANDARD_GRAVITY, check="positive", unit="m/s^2", doc="gravity for the static gear load and the landing initial state"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -181,8 +181,7 @@ class InitialSpec:
     """Initial state (SPEC section 5): ``static`` for taxi and take-off, ``touchdown`` for landing."""
 
     state: str = _param("static", check="choice:static|touchdown")
-    sink_velocity: float = _param(0.0, check="nonneg", unit="m/s",
-                                  doc="vertical speed at touchdown (state = touchdown)")
+    sink_velocity: float = _param(0.0, check="nonneg", unit="m/s", doc="vertical speed at touchdown (state = touchdown)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,14 +200,13 @@ class WingSpec:
     semi_span: float = _param(check="positive", unit="m", doc="L_w")
     root_stiffness: float = _param(check="positive", unit="N m^2", doc="E_w I_w(0)")
     root_mass: float = _param(check="positive", unit="kg/m", doc="rho_w A_w(0)")
-    mass_poly: tuple = _list_param(lambda: (1.0,), check="poly",
-                                   doc="Q(xi): m(s) = root_mass * Q(s / L_w), coefficients of xi^0, xi^1, ...")
-    stiffness_poly: tuple = _list_param(lambda: (1.0,), check="poly",
-                                        doc="P(xi): EI(s) = root_stiffness * P(s / L_w)")
+    mass_poly: tuple = _list_param(
+        lambda: (1.0,), check="poly", doc="Q(xi): m(s) = root_mass * Q(s / L_w), coefficients of xi^0, xi^1, ..."
+    )
+    stiffness_poly: tuple = _list_param(lambda: (1.0,), check="poly", doc="P(xi): EI(s) = root_stiffness * P(s / L_w)")
     damping_rate: float = _param(check="nonneg", unit="1/s", doc="D = c_w(0) / (rho_w A_w(0))")
     stores: tuple = _list_param(tuple, check="stores")
-    fe_elements: int = _param(160, check="count1",
-                              doc="cubic Hermite elements of the modal analysis")
+    fe_elements: int = _param(160, check="count1", doc="cubic Hermite elements of the modal analysis")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -222,8 +220,9 @@ class RunwaySpec:
     foundation_stiffness: float = _param(check="positive", unit="N/m^2", doc="k_f")
     foundation_damping_ratio: float = _param(check="nonneg", doc="xi_f: c_f = 2 xi_f sqrt(k_f m_p)")
     coupling: str = _param("moving", check="choice:moving|frozen")
-    x_ref: float | None = _param(None, check="optional_nonneg", unit="m",
-                                 doc="frozen contact point; default the contact position at mid-run")
+    x_ref: float | None = _param(
+        None, check="optional_nonneg", unit="m", doc="frozen contact point; default the contact position at mid-run"
+    )
     moving_weight: bool = _param(True, check="bool", doc="include the static gear load on the runway")
 
 
@@ -302,8 +301,7 @@ class MeanProfileSpec:
     slope: float = _param(0.0, check="finite", unit="m/m")
     amplitude: float = _param(0.0, check="finite", unit="m")
     wavelength: float = _param(0.0, check="nonneg", unit="m", doc="required > 0 when amplitude != 0")
-    polynomial: tuple = _list_param(tuple, check="polyx",
-                                    doc="coefficients of x^1, x^2, ... (m^(1-i)); added to the above")
+    polynomial: tuple = _list_param(tuple, check="polyx", doc="coefficients of x^1, x^2, ... (m^(1-i)); added to the above")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -400,7 +398,8 @@ def _build_wing(raw: dict, key: str) -> WingSpec:
                 raise CaseError(
                     f"case key '{key}.{name}' = {list(coeffs)!r}: accepted polynomial coefficients "
                     f"in s/L_w whose value is > 0 on the whole span 0 <= s/L_w <= 1 "
-                    f"(it is {_polyval(coeffs, xi):.6g} at s/L_w = {xi:.4g})")
+                    f"(it is {_polyval(coeffs, xi):.6g} at s/L_w = {xi:.4g})"
+                )
     if wing.fe_elements < 8:
         raise _fail(f"{key}.fe_elements", wing.fe_elements, "an integer >= 8")
     return wing
@@ -421,8 +420,7 @@ def _check_case(case: Case) -> None:
         raise _fail("dt", case.dt, f"a finite number in (0, duration = {case.duration:g}]", "s")
     mean = case.profile.mean
     if mean.amplitude != 0.0 and not mean.wavelength > 0.0:
-        raise _fail("profile.mean.wavelength", mean.wavelength,
-                    "a finite number > 0 when profile.mean.amplitude != 0", "m")
+        raise _fail("profile.mean.wavelength", mean.wavelength, "a finite number > 0 when profile.mean.amplitude != 0", "m")
     _check_profile(case.profile)
     m = case.motion
     L = case.runway.length
@@ -435,14 +433,16 @@ def _check_case(case: Case) -> None:
         t_stop = m.speed / -m.acceleration
         raise CaseError(
             f"case key 'duration' = {T!r}: the aircraft stops at t = {t_stop:.6g} s and would reverse; "
-            f"accepted 0 < duration <= {t_stop:.6g} s for this motion")
+            f"accepted 0 < duration <= {t_stop:.6g} s for this motion"
+        )
     xs = case.contact_range()
     if max(xs) > L * (1 + 1e-12) or min(xs) < 0.0:
         t_out = (L - m.a0) / m.speed if m.acceleration == 0 and m.speed > 0 else None
         hint = f" (it reaches the far end at t = {t_out:.6g} s)" if t_out else ""
         raise CaseError(
             f"case key 'duration' = {T!r}: the run would leave the runway, x_c(t) reaches "
-            f"{max(xs):.6g} m > runway.length = {L:g} m{hint}; accepted runs stay on 0 <= x_c <= {L:g} m")
+            f"{max(xs):.6g} m > runway.length = {L:g} m{hint}; accepted runs stay on 0 <= x_c <= {L:g} m"
+        )
     if case.runway.x_ref is not None and case.runway.x_ref > L:
         raise _fail("runway.x_ref", case.runway.x_ref, f"a position 0 <= x_ref <= runway.length = {L:g}", "m")
 
@@ -453,12 +453,10 @@ def _check_profile(profile: ProfileSpec) -> None:
         raise _fail("profile.psd.n_max", psd.n_max, f"a number > profile.psd.n_min = {psd.n_min:g}", "cycles/m")
     mod = profile.modulation
     if mod.shape == "patch" and not mod.start < mod.end:
-        raise _fail("profile.modulation.end", mod.end,
-                    f"a position > profile.modulation.start = {mod.start:g}", "m")
+        raise _fail("profile.modulation.end", mod.end, f"a position > profile.modulation.start = {mod.start:g}", "m")
     if mod.shape == "table":
         if len(mod.x) < 2 or len(mod.x) != len(mod.e):
-            raise _fail("profile.modulation.x", list(mod.x),
-                        "at least two positions, as many as profile.modulation.e", "m")
+            raise _fail("profile.modulation.x", list(mod.x), "at least two positions, as many as profile.modulation.e", "m")
         if any(b <= a for a, b in zip(mod.x, mod.x[1:])):
             raise _fail("profile.modulation.x", list(mod.x), "strictly increasing positions", "m")
         if any(v < 0 for v in mod.e):
@@ -467,8 +465,7 @@ def _check_profile(profile: ProfileSpec) -> None:
     psd_model(psd)
 
 
-_TOP_KEYS = {"name", "base", "description", "duration", "dt", "aircraft", "motion", "initial",
-             "wing", "runway", "profile", "aero"}
+_TOP_KEYS = {"name", "base", "description", "duration", "dt", "aircraft", "motion", "initial", "wing", "runway", "profile", "aero"}
 
 
 def case_from_dict(data: dict, *, name: str | None = None) -> Case:
@@ -476,8 +473,7 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
     unknown = set(data) - _TOP_KEYS
     if unknown:
         key = sorted(unknown)[0]
-        raise CaseError(f"unknown case key '{key}': accepted top-level keys and sections are "
-                        + ", ".join(sorted(_TOP_KEYS)))
+        raise CaseError(f"unknown case key '{key}': accepted top-level keys and sections are " + ", ".join(sorted(_TOP_KEYS)))
     for key in ("duration", "dt"):
         if key not in data:
             raise CaseError(f"case key '{key}' is missing")
@@ -494,8 +490,7 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
         raise CaseError(f"case section 'profile' must be a table, got {profile!r}")
     for key in profile:
         if key not in ("psd", "mean", "modulation"):
-            raise CaseError(f"unknown case key 'profile.{key}': accepted sections are "
-                            "profile.psd, profile.mean, profile.modulation")
+            raise CaseError(f"unknown case key 'profile.{key}': accepted sections are profile.psd, profile.mean, profile.modulation")
     psd_raw = profile.get("psd", {})
     kind = psd_raw.get("kind", "gaussian") if isinstance(psd_raw, dict) else None
     if kind not in PSD_KINDS:
@@ -512,10 +507,11 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
         wing_left=_build_wing(wing.get("left", {}), "wing.left"),
         wing_right=_build_wing(wing.get("right", {}), "wing.right"),
         runway=_build(RunwaySpec, data.get("runway", {}), "runway"),
-        profile=ProfileSpec(psd=_build(PSD_KINDS[kind], psd_raw, "profile.psd"),
-                            mean=_build(MeanProfileSpec, profile.get("mean", {}), "profile.mean"),
-                            modulation=_build(ModulationSpec, profile.get("modulation", {}),
-                                              "profile.modulation")),
+        profile=ProfileSpec(
+            psd=_build(PSD_KINDS[kind], psd_raw, "profile.psd"),
+            mean=_build(MeanProfileSpec, profile.get("mean", {}), "profile.mean"),
+            modulation=_build(ModulationSpec, profile.get("modulation", {}), "profile.modulation"),
+        ),
         aero=_build(AeroSpec, data.get("aero", {}), "aero"),
     )
     _check_case(case)
@@ -563,12 +559,10 @@ def _apply_layer(full: dict, layer: dict) -> dict:
 def resolve_dict(over: dict, *, where: str = "case") -> dict:
     """Merge a user dictionary onto its named built-in ``base`` case (see :func:`_apply_layer`)."""
     if "base" not in over:
-        raise CaseError(f"{where}: key 'base' is missing; accepted: a built-in case name "
-                        f"({', '.join(builtin_case_names())})")
+        raise CaseError(f"{where}: key 'base' is missing; accepted: a built-in case name ({', '.join(builtin_case_names())})")
     base_name = over["base"]
     if base_name not in builtin_case_names():
-        raise CaseError(f"case key 'base' = {base_name!r}: accepted a built-in case name ("
-                        + ", ".join(builtin_case_names()) + ")")
+        raise CaseError(f"case key 'base' = {base_name!r}: accepted a built-in case name (" + ", ".join(builtin_case_names()) + ")")
     merged = _apply_layer(builtin_case_dict(base_name), over)
     merged["base"] = base_name
     return merged
@@ -606,8 +600,9 @@ def load_case(spec: str | os.PathLike, overrides: dict | None = None) -> Case:
             with open(spec, "rb") as fh:
                 data = tomllib.load(fh)
         except FileNotFoundError:
-            raise CaseError(f"case file '{spec}' does not exist; accepted: a built-in case name "
-                            f"({', '.join(builtin_case_names())}) or a TOML file") from None
+            raise CaseError(
+                f"case file '{spec}' does not exist; accepted: a built-in case name ({', '.join(builtin_case_names())}) or a TOML file"
+            ) from None
         except OSError as exc:
             raise CaseError(f"case file '{spec}' cannot be read: {exc.strerror or exc}") from None
         except tomllib.TOMLDecodeError as exc:
@@ -619,8 +614,7 @@ def load_case(spec: str | os.PathLike, overrides: dict | None = None) -> Case:
         if isinstance(psd, dict) and isinstance(psd.get("file"), str) and not os.path.isabs(psd["file"]):
             psd["file"] = os.path.join(os.path.dirname(os.path.abspath(spec)), psd["file"])
     else:
-        raise CaseError(f"case '{spec}' is neither a built-in case ("
-                        + ", ".join(builtin_case_names()) + ") nor a TOML file")
+        raise CaseError(f"case '{spec}' is neither a built-in case (" + ", ".join(builtin_case_names()) + ") nor a TOML file")
     merged = resolve_dict(data, where=spec)
     if spec not in builtin_case_names() and "description" not in data:
         # the base's description no longer describes a case that overrides it
@@ -667,8 +661,11 @@ def case_to_dict(case: Case) -> dict:
         "initial": section(case.initial),
         "wing": wing,
         "runway": runway,
-        "profile": {"psd": section(case.profile.psd), "mean": section(case.profile.mean),
-                    "modulation": section(case.profile.modulation)},
+        "profile": {
+            "psd": section(case.profile.psd),
+            "mean": section(case.profile.mean),
+            "modulation": section(case.profile.modulation),
+        },
         "aero": section(case.aero),
     }
 

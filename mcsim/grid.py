@@ -39,11 +39,13 @@ class OutputGrid:
 def output_grid(case, output_dt: float | None = None) -> OutputGrid:
     """The output grid of ``case`` for ``output_dt`` (s; default :data:`DEFAULT_OUTPUT_DT`)."""
     output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
-    if isinstance(output_dt, bool) or not isinstance(output_dt, (int, float, np.floating)) \
-            or not (math.isfinite(output_dt) and output_dt > 0):
+    if (
+        isinstance(output_dt, bool)
+        or not isinstance(output_dt, (int, float, np.floating))
+        or not (math.isfinite(output_dt) and output_dt > 0)
+    ):
         raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 (s)")
     T = case.duration
     stride = max(1, int(round(output_dt / case.dt)))
     n_steps = stride * int(math.ceil(T / (stride * case.dt) - 1e-9))
-    return OutputGrid(t=np.linspace(0.0, T, n_steps // stride + 1), dt=T / n_steps,
-                      n_steps=n_steps, stride=stride)
+    return OutputGrid(t=np.linspace(0.0, T, n_steps // stride + 1), dt=T / n_steps, n_steps=n_steps, stride=stride)

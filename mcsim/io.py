@@ -84,5 +84,5 @@ def provenance() -> dict:
         "scipy_version": scipy.__version__,
         "h5py_version": h5py.__version__,
         "python_version": platform.python_version(),
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }

@@ -24,43 +24,53 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .channels import CH_ACC, CH_CONTACT, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
+from .channels import CH_ACC, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
 from .kinematics import contact_kinematics_kernel
 from .status import STATUS_MAX_STEPS, STATUS_NONFINITE, STATUS_OK
 
-__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "RunwayMaps",
-           "rhs_block", "integrate_fixed", "integrate_fixed_structured", "integrate_adaptive",
-           "chunk_moments_kernel"]
+__all__ = [
+    "KernelModel",
+    "RoadTraces",
+    "Tableau",
+    "OutputProgram",
+    "Recording",
+    "RunwayMaps",
+    "rhs_block",
+    "integrate_fixed",
+    "integrate_fixed_structured",
+    "integrate_adaptive",
+    "chunk_moments_kernel",
+]
 
 
 class KernelModel(NamedTuple):
     """The model in the kernels' layout (:meth:`mcsim.model.AircraftRunwayModel.structured_form`)."""
 
-    vehicle_damping: np.ndarray    # M_v^-1 C_v (nv, nv)
+    vehicle_damping: np.ndarray  # M_v^-1 C_v (nv, nv)
     vehicle_stiffness: np.ndarray  # M_v^-1 K_v (nv, nv)
-    tyre_direction: np.ndarray     # M_v^-1 e_z2 (nv,)
-    lift: np.ndarray               # M_v^-1 l (nv,)
-    runway_damping: np.ndarray     # c_r / m_r (n_p,)
-    runway_stiffness: np.ndarray   # k_r / m_r (n_p,)
+    tyre_direction: np.ndarray  # M_v^-1 e_z2 (nv,)
+    lift: np.ndarray  # M_v^-1 l (nv,)
+    runway_damping: np.ndarray  # c_r / m_r (n_p,)
+    runway_stiffness: np.ndarray  # k_r / m_r (n_p,)
     runway_compliance: np.ndarray  # 1 / m_r (n_p,)
-    wavenumber: np.ndarray         # runway mode wavenumbers (n_p,)
+    wavenumber: np.ndarray  # runway mode wavenumbers (n_p,)
     tyre_stiffness: float
     tyre_damping: float
-    moving_load: float             # W_g on the runway, or 0
-    gear_load: float               # W_g: a larger linear tyre force pulls on the runway
+    moving_load: float  # W_g on the runway, or 0
+    gear_load: float  # W_g: a larger linear tyre force pulls on the runway
     strut_stiffness: float
     strut_damping: float
-    x_ref: float                   # frozen contact point
-    a0: float                      # motion: x_c(t) = a0 + speed t + acceleration t^2 / 2
+    x_ref: float  # frozen contact point
+    a0: float  # motion: x_c(t) = a0 + speed t + acceleration t^2 / 2
     speed: float
     acceleration: float
     frozen: bool
     unilateral: bool
-    mean_coefficients: np.ndarray        # h_m polynomial (x^0, x^1, ...)
+    mean_coefficients: np.ndarray  # h_m polynomial (x^0, x^1, ...)
     mean_slope_coefficients: np.ndarray  # its derivative
-    mean_amplitude: float                # sinusoid amplitude and wavenumber
+    mean_amplitude: float  # sinusoid amplitude and wavenumber
     mean_wavenumber: float
-    mean_origin: float                   # h_m(a0): the input is measured from the start
+    mean_origin: float  # h_m(a0): the input is measured from the start
 
 
 class RoadTraces(NamedTuple):
@@ -290,8 +300,7 @@ class _Scratch(NamedTuple):
 
 @njit(cache=True, nogil=True)
 def _scratch(n_runway, B):
-    return _Scratch(np.empty(n_runway), np.empty(n_runway), np.empty(B), np.empty(B), np.empty(B),
-                    np.zeros(B, dtype=np.int8))
+    return _Scratch(np.empty(n_runway), np.empty(n_runway), np.empty(B), np.empty(B), np.empty(B), np.zeros(B, dtype=np.int8))
 
 
 @njit(cache=True, nogil=True)
@@ -392,8 +401,7 @@ def integrate_fixed(tab, km, road, q0, qd0, dt, n_steps, stride, program, rec):
 
 
 @njit(cache=True, nogil=True)
-def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol, atol, h0,
-                       max_steps, program, rec, n_steps_taken):
+def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol, atol, h0, max_steps, program, rec, n_steps_taken):
     """Adaptive embedded Runge-Kutta (FSAL pairs such as Dormand-Prince 5(4)), one realisation
     at a time, steps clipped to land on every output time ``t_out``.
 
@@ -416,8 +424,8 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
     K = np.empty((s, 2 * n, 1))
     for r in range(B):
         # this realisation's trace as a one-column block
-        rr = RoadTraces(TR[:, r:r + 1], TS[:, r:r + 1], road.x0, road.dx)
-        Yr = rec.Y[:, :, r:r + 1]
+        rr = RoadTraces(TR[:, r : r + 1], TS[:, r : r + 1], road.x0, road.dx)
+        Yr = rec.Y[:, :, r : r + 1]
         for i in range(n):
             y[i, 0] = q0[i]
             y[n + i, 0] = qd0[i]
@@ -466,7 +474,7 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
             if not np.isfinite(err):
                 rec.status[r] = STATUS_NONFINITE
                 break
-            fac = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
+            fac = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err**-0.2))
             if err <= 1.0:
                 t = t_next if land else t + hstep
                 for m in range(2 * n):
@@ -644,11 +652,11 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
     y = _initial_block(q0, qd0, B)
     Kv = np.empty((s, 2 * nv, B))
     yv = np.empty((2 * nv, B))
-    G = np.empty((s, B))          # F_t - W at each stage
+    G = np.empty((s, B))  # F_t - W at each stage
     psi = np.empty((s, npr))
     dpsi = np.empty((s, npr))
-    w = np.empty((6, npr))        # projection weights of the current stage
-    gq = np.empty((3, s))         # input couplings of the projections to earlier stages
+    w = np.empty((6, npr))  # projection weights of the current stage
+    gq = np.empty((3, s))  # input couplings of the projections to earlier stages
     Sq = np.empty(B)
     Sqd = np.empty(B)
     Sdq = np.empty(B)

@@ -88,14 +88,14 @@ class StructuredForm(NamedTuple):
     diagonal runway block and the rank-one tyre contact (``q'' = ...`` of
     :meth:`AircraftRunwayModel.acceleration`, coefficient by coefficient)."""
 
-    vehicle_damping: np.ndarray    # M_v^-1 C_v
+    vehicle_damping: np.ndarray  # M_v^-1 C_v
     vehicle_stiffness: np.ndarray  # M_v^-1 K_v
-    tyre_direction: np.ndarray     # M_v^-1 e_z2: the tyre force's effect on the vehicle
-    lift: np.ndarray               # M_v^-1 l: lift's, per V^2
-    runway_damping: np.ndarray     # c_r / m_r
-    runway_stiffness: np.ndarray   # k_r / m_r
+    tyre_direction: np.ndarray  # M_v^-1 e_z2: the tyre force's effect on the vehicle
+    lift: np.ndarray  # M_v^-1 l: lift's, per V^2
+    runway_damping: np.ndarray  # c_r / m_r
+    runway_stiffness: np.ndarray  # k_r / m_r
     runway_compliance: np.ndarray  # 1 / m_r
-    wavenumber: np.ndarray         # i pi / L_p: psi_i(x) = sin(wavenumber_i x)
+    wavenumber: np.ndarray  # i pi / L_p: psi_i(x) = sin(wavenumber_i x)
 
 
 class AircraftRunwayModel:
@@ -287,8 +287,7 @@ class AircraftRunwayModel:
     def state_space(self, t: float = 0.0) -> StateSpace:
         """The first-order form at time ``t`` (:class:`StateSpace`)."""
         mats = self.matrices(t)
-        return self._state_space(mats.C, mats.K, self.tyre_input(t),
-                                 self.mass_inv @ self.deterministic_force(t))
+        return self._state_space(mats.C, mats.K, self.tyre_input(t), self.mass_inv @ self.deterministic_force(t))
 
     def contact_free_state_space(self) -> StateSpace:
         """The first-order form without the tyre (vehicle and runway blocks only): the part of
@@ -307,8 +306,7 @@ class AircraftRunwayModel:
         lift[n:] = load
         u = np.zeros(2 * n)
         u[n:] = tyre_input
-        return StateSpace(A=A, tyre_input=u, load=lift, tyre_stiffness=self.tyre_stiffness,
-                          tyre_damping=self.tyre_damping)
+        return StateSpace(A=A, tyre_input=u, load=lift, tyre_stiffness=self.tyre_stiffness, tyre_damping=self.tyre_damping)
 
     def structured_form(self) -> StructuredForm:
         """The first-order form in the kernels' O(n_p) layout (:class:`StructuredForm`)."""
@@ -321,15 +319,16 @@ class AircraftRunwayModel:
             runway_damping=self.runway_damping / self.runway_mass,
             runway_stiffness=self.runway_stiffness / self.runway_mass,
             runway_compliance=1.0 / self.runway_mass,
-            wavenumber=self.runway.wavenumber.copy())
+            wavenumber=self.runway.wavenumber.copy(),
+        )
 
     def first_order_matrix(self, t: float = 0.0) -> np.ndarray:
         """The paper's ``A`` (eq. 17) for ``p' + A p = P`` with ``p = [q', q]``: the negated
         :meth:`state_space` matrix in the paper's state order."""
         A = self.state_space(t).A
         n = self.n
-        order = np.r_[n:2 * n, 0:n]
-        return -A[np.ix_(order, order)] + 0.0   # + 0.0: no negative zeros
+        order = np.r_[n : 2 * n, 0:n]
+        return -A[np.ix_(order, order)] + 0.0  # + 0.0: no negative zeros
 
     # ---------------------------------------------------------------------------------------
     # structured evaluation: O(n_p) per realisation

@@ -33,12 +33,10 @@ SCHEMA = "mcsim.profiles/1"
 _CHUNK = 256  # traces per write: memory stays bounded whatever the count
 
 
-def case_sampler(case: Case, *, x_start: float = 0.0, x_end: float | None = None,
-                 dx: float | None = None) -> ProfileSampler:
+def case_sampler(case: Case, *, x_start: float = 0.0, x_end: float | None = None, dx: float | None = None) -> ProfileSampler:
     """The roughness sampler of ``case`` over ``[x_start, x_end]`` (default the whole runway)."""
     x_end = case.runway.length if x_end is None else x_end
-    return ProfileSampler(psd_model(case.profile.psd), Envelope(case.profile.modulation),
-                          x_start=x_start, x_end=x_end, dx=dx)
+    return ProfileSampler(psd_model(case.profile.psd), Envelope(case.profile.modulation), x_start=x_start, x_end=x_end, dx=dx)
 
 
 def welch_psd(h: np.ndarray, dx: float, nperseg: int | None = None):
@@ -59,9 +57,18 @@ def welch_psd(h: np.ndarray, dx: float, nperseg: int | None = None):
     return 2.0 * math.pi * f, mean, se
 
 
-def write_profiles(case: Case, path: str, *, count: int, seed: int, length: float | None = None,
-                   dx: float | None = None, slope: bool = False, csv_dir: str | None = None,
-                   plot: str | None = None) -> ProfileSampler:
+def write_profiles(
+    case: Case,
+    path: str,
+    *,
+    count: int,
+    seed: int,
+    length: float | None = None,
+    dx: float | None = None,
+    slope: bool = False,
+    csv_dir: str | None = None,
+    plot: str | None = None,
+) -> ProfileSampler:
     """Sample ``count`` traces of ``case``'s roughness and write them (see module docstring).
 
     Nothing is left behind when any step fails: every output is written under a temporary name
@@ -88,8 +95,7 @@ def write_profiles(case: Case, path: str, *, count: int, seed: int, length: floa
         "variance": psd.variance,
         "captured_variance": sampler.captured_variance,
         "band_0999": sampler.band,
-        "modulation": json.dumps({k: (list(v) if isinstance(v, tuple) else v)
-                                  for k, v in vars(case.profile.modulation).items()}),
+        "modulation": json.dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(case.profile.modulation).items()}),
         "dx": sampler.dx,
         "n_fft": sampler.n_fft,
         "seed": seed,
@@ -105,16 +111,15 @@ def write_profiles(case: Case, path: str, *, count: int, seed: int, length: floa
         f.create_dataset("h_mean", data=mean)
         chunks = (min(count, 16), sampler.n)
         dh = f.create_dataset("h", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
-        ds = (f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks,
-                               fletcher32=True) if slope else None)
+        ds = f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True) if slope else None
         for name, value in attrs.items():
             f.attrs[name] = value
         for start in range(0, count, _CHUNK):
             idx = np.arange(start, min(count, start + _CHUNK))
             h, hs = sampler.sample(idx, seed)
-            dh[idx[0]:idx[-1] + 1] = h
+            dh[idx[0] : idx[-1] + 1] = h
             if ds is not None:
-                ds[idx[0]:idx[-1] + 1] = hs
+                ds[idx[0] : idx[-1] + 1] = hs
         f.flush()
     if csv_dir:
         _write_csv(csv_dir, path, sampler)
@@ -130,8 +135,14 @@ def _write_csv(csv_dir: str, h5_path: str, sampler: ProfileSampler) -> None:
         with atomic_directory(csv_dir) as tmp, h5py.File(h5_path, "r") as f:
             x = f["x"][...]
             for k in range(f["h"].shape[0]):
-                np.savetxt(os.path.join(tmp, f"trace_{k:05d}.csv"), np.column_stack([x, f["h"][k]]),
-                           delimiter=",", header="x,h", comments="", fmt="%.10g")
+                np.savetxt(
+                    os.path.join(tmp, f"trace_{k:05d}.csv"),
+                    np.column_stack([x, f["h"][k]]),
+                    delimiter=",",
+                    header="x,h",
+                    comments="",
+                    fmt="%.10g",
+                )
     except BaseException:
         os.remove(h5_path)  # all outputs or none
         raise
@@ -140,10 +151,10 @@ def _write_csv(csv_dir: str, h5_path: str, sampler: ProfileSampler) -> None:
 def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: float = 50.0) -> None:
     """Figure of a profile file: traces over a stretch, ensemble Welch PSD against the target."""
     import h5py
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plotting import pyplot
+
+    plt = pyplot()
 
     from .config import loads_case
 

@@ -25,8 +25,17 @@ from .errors import CaseError
 
 ISO8608_CLASSES = "ABCDEFGH"
 
-__all__ = ["ISO8608_CLASSES", "RoughnessPSD", "GaussianRoughness", "ISO8608Roughness", "TabulatedRoughness",
-           "psd_model", "Envelope", "iso8608_class_G0", "iso8608_class_range"]
+__all__ = [
+    "ISO8608_CLASSES",
+    "RoughnessPSD",
+    "GaussianRoughness",
+    "ISO8608Roughness",
+    "TabulatedRoughness",
+    "psd_model",
+    "Envelope",
+    "iso8608_class_G0",
+    "iso8608_class_range",
+]
 
 
 def iso8608_class_G0(road_class: str) -> float:
@@ -136,11 +145,10 @@ class GaussianRoughness(RoughnessPSD):
 
     def correlation(self, xi):
         xi = np.asarray(xi, dtype=float)
-        return self.variance * np.exp(-xi**2 / (4.0 * self.k_r))
+        return self.variance * np.exp(-(xi**2) / (4.0 * self.k_r))
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "A_r": self.A_r, "k_r": self.k_r,
-                "formula": "Phi(W) = A_r exp(-k_r W^2), two-sided, W in rad/m"}
+        return {"kind": self.kind, "A_r": self.A_r, "k_r": self.k_r, "formula": "Phi(W) = A_r exp(-k_r W^2), two-sided, W in rad/m"}
 
 
 class ISO8608Roughness(RoughnessPSD):
@@ -149,8 +157,15 @@ class ISO8608Roughness(RoughnessPSD):
 
     kind = "iso8608"
 
-    def __init__(self, G0: float, waviness: float = 2.0, n0: float = 0.1, n_min: float = 0.011,
-                 n_max: float = 2.83, road_class: str | None = None):
+    def __init__(
+        self,
+        G0: float,
+        waviness: float = 2.0,
+        n0: float = 0.1,
+        n_min: float = 0.011,
+        n_max: float = 2.83,
+        road_class: str | None = None,
+    ):
         self.G0, self.w, self.n0 = float(G0), float(waviness), float(n0)
         self.n_min, self.n_max = float(n_min), float(n_max)
         self.road_class = road_class
@@ -191,10 +206,16 @@ class ISO8608Roughness(RoughnessPSD):
         return [(2 * math.pi * self.n_min, 2 * math.pi * self.n_max)]
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "road_class": self.road_class or "", "G0": self.G0,
-                "waviness": self.w, "n0": self.n0, "n_min": self.n_min, "n_max": self.n_max,
-                "formula": "G_d(n) = G0 (n/n0)^-w one-sided in cycles/m on [n_min, n_max]; "
-                           "Phi(W) = G_d(|W|/2pi)/(4pi) two-sided in rad/m"}
+        return {
+            "kind": self.kind,
+            "road_class": self.road_class or "",
+            "G0": self.G0,
+            "waviness": self.w,
+            "n0": self.n0,
+            "n_min": self.n_min,
+            "n_max": self.n_max,
+            "formula": "G_d(n) = G0 (n/n0)^-w one-sided in cycles/m on [n_min, n_max]; Phi(W) = G_d(|W|/2pi)/(4pi) two-sided in rad/m",
+        }
 
 
 class TabulatedRoughness(RoughnessPSD):
@@ -207,8 +228,7 @@ class TabulatedRoughness(RoughnessPSD):
         W, Phi = np.asarray(W, dtype=float), np.asarray(Phi, dtype=float)
         self.W, self.Phi, self.source = W, Phi, source
         self.slope = np.diff(np.log(Phi)) / np.diff(np.log(W))
-        seg = np.array([self._power_integral(W[i], Phi[i], self.slope[i], W[i + 1])
-                        for i in range(len(W) - 1)])
+        seg = np.array([self._power_integral(W[i], Phi[i], self.slope[i], W[i + 1]) for i in range(len(W) - 1)])
         self._cum = np.concatenate([[0.0], np.cumsum(seg)])
 
     @staticmethod
@@ -219,22 +239,26 @@ class TabulatedRoughness(RoughnessPSD):
         return Pa * Wa / (s + 1.0) * ((Wb / Wa) ** (s + 1.0) - 1.0)
 
     @classmethod
-    def from_file(cls, path: str, convention: str = "two-sided-rad") -> "TabulatedRoughness":
+    def from_file(cls, path: str, convention: str = "two-sided-rad") -> TabulatedRoughness:
         key = "profile.psd.file"
         try:
             data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
         except FileNotFoundError:
             raise CaseError(f"case key '{key}' = {path!r}: the file does not exist") from None
         except (OSError, ValueError) as exc:
-            raise CaseError(f"case key '{key}' = {path!r}: accepted a CSV of two numeric columns "
-                            f"(wavenumber, PSD); reading failed: {' '.join(str(exc).split())}") from None
+            raise CaseError(
+                f"case key '{key}' = {path!r}: accepted a CSV of two numeric columns "
+                f"(wavenumber, PSD); reading failed: {' '.join(str(exc).split())}"
+            ) from None
         if data.shape[1] != 2 or data.shape[0] < 2:
-            raise CaseError(f"case key '{key}' = {path!r}: accepted a CSV of two numeric columns "
-                            f"and at least two rows, got shape {data.shape}")
+            raise CaseError(
+                f"case key '{key}' = {path!r}: accepted a CSV of two numeric columns and at least two rows, got shape {data.shape}"
+            )
         x, y = data[:, 0], data[:, 1]
         if not (np.all(np.isfinite(data)) and np.all(x > 0) and np.all(np.diff(x) > 0) and np.all(y > 0)):
-            raise CaseError(f"case key '{key}' = {path!r}: accepted finite rows with wavenumbers > 0 "
-                            "strictly increasing and PSD values > 0")
+            raise CaseError(
+                f"case key '{key}' = {path!r}: accepted finite rows with wavenumbers > 0 strictly increasing and PSD values > 0"
+            )
         if convention == "one-sided-cycles":
             x, y = 2.0 * math.pi * x, y / (4.0 * math.pi)
         return cls(x, y, source=path)
@@ -264,8 +288,12 @@ class TabulatedRoughness(RoughnessPSD):
         return list(zip(self.W[:-1], self.W[1:]))
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "file": self.source, "points": len(self.W),
-                "formula": "power law between tabulated (W rad/m, Phi two-sided) points"}
+        return {
+            "kind": self.kind,
+            "file": self.source,
+            "points": len(self.W),
+            "formula": "power law between tabulated (W rad/m, Phi two-sided) points",
+        }
 
 
 def psd_model(spec) -> RoughnessPSD:
@@ -275,8 +303,9 @@ def psd_model(spec) -> RoughnessPSD:
         return GaussianRoughness(spec.A_r, spec.k_r)
     if kind == "iso8608":
         G0 = spec.G0 if spec.G0 is not None else iso8608_class_G0(spec.road_class)
-        return ISO8608Roughness(G0, spec.waviness, spec.n0, spec.n_min, spec.n_max,
-                                road_class=None if spec.G0 is not None else spec.road_class)
+        return ISO8608Roughness(
+            G0, spec.waviness, spec.n0, spec.n_min, spec.n_max, road_class=None if spec.G0 is not None else spec.road_class
+        )
     if kind == "table":
         return TabulatedRoughness.from_file(spec.file, spec.convention)
     raise TypeError(f"not a PSD spec: {spec!r}")
@@ -298,8 +327,7 @@ class Envelope:
         ``None`` is the unmodulated profile, ``e = 1``."""
         self.spec = spec if spec is not None else _UNMODULATED
         s = self.spec
-        self._pchip = PchipInterpolator(np.asarray(s.x), np.asarray(s.e), extrapolate=False) \
-            if s.shape == "table" else None
+        self._pchip = PchipInterpolator(np.asarray(s.x), np.asarray(s.e), extrapolate=False) if s.shape == "table" else None
 
     @property
     def is_uniform(self) -> bool:

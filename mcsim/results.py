@@ -41,7 +41,7 @@ class Statistics:
     """
 
     SCHEMA = "mcsim.statistics/1"
-    _EXTRA: tuple = ()   # further (n_ch, n_t) or 1-d datasets a subclass writes and reads
+    _EXTRA: tuple = ()  # further (n_ch, n_t) or 1-d datasets a subclass writes and reads
 
     t: np.ndarray
     channels: list
@@ -106,12 +106,16 @@ class Statistics:
         import h5py
 
         with h5py.File(path, "r") as f:
-            kw = {"t": f["t"][...], "mean": f["mean"][...], "var": f["var"][...],
-                  "channels": [c.decode() if isinstance(c, bytes) else str(c) for c in f["channels"][...]],
-                  "cov": {k: f["cov"][k][...] for k in f["cov"]} if "cov" in f else {},
-                  "cov2": {k: f["cov2"][k][...] for k in f["cov2"] if k != "t"} if "cov2" in f else {},
-                  "cov2_t": f["cov2"]["t"][...] if "cov2" in f else None,
-                  "attrs": dict(f.attrs)}
+            kw = {
+                "t": f["t"][...],
+                "mean": f["mean"][...],
+                "var": f["var"][...],
+                "channels": [c.decode() if isinstance(c, bytes) else str(c) for c in f["channels"][...]],
+                "cov": {k: f["cov"][k][...] for k in f["cov"]} if "cov" in f else {},
+                "cov2": {k: f["cov2"][k][...] for k in f["cov2"] if k != "t"} if "cov2" in f else {},
+                "cov2_t": f["cov2"]["t"][...] if "cov2" in f else None,
+                "attrs": dict(f.attrs),
+            }
             kw.update({name: f[name][...] for name in cls._EXTRA})
             cls._read_more(f, kw)
         return cls(**kw)
@@ -137,10 +141,10 @@ class EnsembleResult(Statistics):
     status: np.ndarray
     liftoff_fraction: np.ndarray
     lifted_fraction: float
-    cov: dict = field(default_factory=dict)        # "a|b" -> (n_t,)
+    cov: dict = field(default_factory=dict)  # "a|b" -> (n_t,)
     cov2_t: np.ndarray | None = None
-    cov2: dict = field(default_factory=dict)       # "a|b" -> (n_c, n_c)
-    trajectories: np.ndarray | None = None         # (M, n_ch, n_t)
+    cov2: dict = field(default_factory=dict)  # "a|b" -> (n_c, n_c)
+    trajectories: np.ndarray | None = None  # (M, n_ch, n_t)
     attrs: dict = field(default_factory=dict)
 
     @classmethod
@@ -172,11 +176,25 @@ class EnsembleResult(Statistics):
             "steps_total": steps,
             **provenance(),
         }
-        return cls(t=t.copy(), channels=list(plan.channels), mean=mean, var=var, mean_lo=mlo,
-                   mean_hi=mhi, var_lo=vlo, var_hi=vhi, n_realizations=n, status=acc.status.copy(),
-                   liftoff_fraction=acc.liftoff / max(n, 1), lifted_fraction=acc.lifted / max(n, 1),
-                   cov=cov, cov2_t=t[prep.inputs.coarse].copy() if len(prep.inputs.coarse) else None, cov2=cov2,
-                   trajectories=acc.trajectories.copy() if plan.trajectories else None, attrs=attrs)
+        return cls(
+            t=t.copy(),
+            channels=list(plan.channels),
+            mean=mean,
+            var=var,
+            mean_lo=mlo,
+            mean_hi=mhi,
+            var_lo=vlo,
+            var_hi=vhi,
+            n_realizations=n,
+            status=acc.status.copy(),
+            liftoff_fraction=acc.liftoff / max(n, 1),
+            lifted_fraction=acc.lifted / max(n, 1),
+            cov=cov,
+            cov2_t=t[prep.inputs.coarse].copy() if len(prep.inputs.coarse) else None,
+            cov2=cov2,
+            trajectories=acc.trajectories.copy() if plan.trajectories else None,
+            attrs=attrs,
+        )
 
     @property
     def n_failed(self) -> int:
@@ -185,8 +203,7 @@ class EnsembleResult(Statistics):
     def _write_more(self, f) -> None:
         f.create_dataset("n_realizations", data=self.n_realizations)
         if self.trajectories is not None:
-            f.create_dataset("trajectories", data=self.trajectories, fletcher32=True,
-                             chunks=(1,) + self.trajectories.shape[1:])
+            f.create_dataset("trajectories", data=self.trajectories, fletcher32=True, chunks=(1,) + self.trajectories.shape[1:])
         f.attrs["lifted_fraction"] = self.lifted_fraction
 
     @classmethod
@@ -198,18 +215,18 @@ class EnsembleResult(Statistics):
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:
         """Mean and variance time histories of ``channels`` with their 95 % bands; ``reference``
         maps a channel to ``(t, mean, var)`` of an analytical method, drawn as lines."""
-        import matplotlib
+        from .plotting import pyplot
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        plt = pyplot()
 
         from .io import atomic_path
 
         fig, axes = plt.subplots(len(channels), 2, figsize=(10, 2.4 * len(channels)), squeeze=False)
         for row, name in enumerate(channels):
             i = self.channel(name)
-            for col, (val, lo, hi, label) in enumerate(((self.mean, self.mean_lo, self.mean_hi, "mean"),
-                                                        (self.var, self.var_lo, self.var_hi, "variance"))):
+            for col, (val, lo, hi, label) in enumerate(
+                ((self.mean, self.mean_lo, self.mean_hi, "mean"), (self.var, self.var_lo, self.var_hi, "variance"))
+            ):
                 ax = axes[row, col]
                 ax.fill_between(self.t, lo[i], hi[i], color="C0", alpha=0.3, lw=0, label="MC 95%")
                 ax.plot(self.t, val[i], "C0-", lw=0.8, label=f"MC, N = {self.n_realizations}")
@@ -228,7 +245,12 @@ class EnsembleResult(Statistics):
         plt.close(fig)
 
     def summary(self) -> dict:
-        return {"case": self.attrs.get("case"), "n_realizations": self.n_realizations,
-                "n_failed": self.n_failed, "lifted_fraction": self.lifted_fraction,
-                "wall_time": self.attrs.get("wall_time"), "method": self.attrs.get("method"),
-                "dt": self.attrs.get("dt")}
+        return {
+            "case": self.attrs.get("case"),
+            "n_realizations": self.n_realizations,
+            "n_failed": self.n_failed,
+            "lifted_fraction": self.lifted_fraction,
+            "wall_time": self.attrs.get("wall_time"),
+            "method": self.attrs.get("method"),
+            "dt": self.attrs.get("dt"),
+        }

@@ -51,7 +51,7 @@ def step_map_reference(tab, A_of_t, beta_of_t, t0: float, dt: float):
     s = tab.stages
     times = t0 + tab.c * dt
     N = np.asarray(A_of_t(times[0])).shape[0]
-    kY = np.zeros((s, N, N))          # k_i = kY_i y_0 + sum_l kU[i, l] u_l
+    kY = np.zeros((s, N, N))  # k_i = kY_i y_0 + sum_l kU[i, l] u_l
     kU = np.zeros((s, s, N))
     for i in range(s):
         P = np.eye(N) + dt * np.einsum("j,jab->ab", tab.A[i, :i], kY[:i])
@@ -78,20 +78,20 @@ def runway_maps(tab, dt: float, rk: np.ndarray, rc: np.ndarray):
     e = np.array([0.0, 1.0])
     M = np.zeros((s, n_p, 2, 2))
     W = np.zeros((s, s, n_p, 2))
-    kM = np.zeros((s, n_p, 2, 2))     # stage derivative k_i = kM_i z_n + sum_l kW_il u_l + e u_i
+    kM = np.zeros((s, n_p, 2, 2))  # stage derivative k_i = kM_i z_n + sum_l kW_il u_l + e u_i
     kW = np.zeros((s, s, n_p, 2))
     eye = np.broadcast_to(np.eye(2), (n_p, 2, 2))
     for i in range(s):
         M[i] = eye + dt * np.einsum("l,ljab->jab", tab.A[i, :i], kM[:i]) if i else eye
         for l in range(i):
-            W[i, l] = dt * (np.einsum("m,mjb->jb", tab.A[i, l + 1:i], kW[l + 1:i, l]) + tab.A[i, l] * e)
+            W[i, l] = dt * (np.einsum("m,mjb->jb", tab.A[i, l + 1 : i], kW[l + 1 : i, l]) + tab.A[i, l] * e)
         kM[i] = Aj @ M[i]
         for l in range(i):
             kW[i, l] = np.einsum("jab,jb->ja", Aj, W[i, l])
     P = eye + dt * np.einsum("i,ijab->jab", tab.b, kM)
     Q = np.zeros((s, n_p, 2))
     for l in range(s):
-        Q[l] = dt * (np.einsum("i,ijb->jb", tab.b[l + 1:], kW[l + 1:, l]) + tab.b[l] * e)
+        Q[l] = dt * (np.einsum("i,ijb->jb", tab.b[l + 1 :], kW[l + 1 :, l]) + tab.b[l] * e)
     return M, W, P, Q
 
 
@@ -103,7 +103,7 @@ def segment_points(c: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
     a step's ``c = 1`` is the next step's ``c = 0``)."""
     c = np.asarray(c, dtype=float)
     when = np.arange(stride)[:, None] + c[None, :]
-    key = np.round(when * 2 ** 20).astype(np.int64)   # equal times, whatever their last bits
+    key = np.round(when * 2**20).astype(np.int64)  # equal times, whatever their last bits
     _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     return when.ravel()[first], inverse.reshape(stride, c.size).astype(np.int64)
 
@@ -158,12 +158,12 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
     G = np.zeros((n_seg, N, n_points))
     MK = np.empty((n, n))
     MC = np.empty((n, n))
-    KY = np.zeros((s, N, N))           # stage derivative maps of the state (rewritten every stage)
-    KU = np.zeros((s, s, N))           # ... of the stage inputs: KU[i, l]
+    KY = np.zeros((s, N, N))  # stage derivative maps of the state (rewritten every stage)
+    KU = np.zeros((s, s, N))  # ... of the stage inputs: KU[i, l]
     P = np.empty((N, N))
     Q = np.empty((N, 1))
     Qo = np.empty((N, 1))
-    T = np.empty((N, N))               # maps from the end of step m to the interval's end
+    T = np.empty((N, N))  # maps from the end of step m to the interval's end
     T2 = np.empty((N, N))
     Rm = np.empty((N, N))
     for k in range(n_seg):

@@ -53,7 +53,7 @@ def check_seed(seed) -> int:
 class _Spectrum:
     n_fft: int
     dW: float
-    W: np.ndarray        # k dW, k = 0..n_fft/2
+    W: np.ndarray  # k dW, k = 0..n_fft/2
     amplitude: np.ndarray  # sqrt(v_k)
 
 
@@ -76,8 +76,7 @@ class ProfileSampler:
     the grid represents (the PSD's below Nyquist).
     """
 
-    def __init__(self, psd: RoughnessPSD, envelope: Envelope | None = None, *, x_start: float,
-                 x_end: float, dx: float | None = None):
+    def __init__(self, psd: RoughnessPSD, envelope: Envelope | None = None, *, x_start: float, x_end: float, dx: float | None = None):
         if not (math.isfinite(x_start) and math.isfinite(x_end)) or not x_end > x_start:
             raise MCSimError(f"profile length = {x_end - x_start!r} m: accepted a length > 0")
         self.psd = psd
@@ -91,7 +90,8 @@ class ProfileSampler:
         if dx > dx_max * (1 + 1e-12):
             raise MCSimError(
                 f"profile dx = {dx:g} m aliases the roughness: 99.9% of its variance lies below "
-                f"W = {self.band:.6g} rad/m; accepted dx <= pi/W = {dx_max:.6g} m")
+                f"W = {self.band:.6g} rad/m; accepted dx <= pi/W = {dx_max:.6g} m"
+            )
         self.dx = float(dx)
         self.x_start = float(x_start)
         self.n = int(math.ceil((x_end - x_start) / self.dx - 1e-9)) + 1
@@ -173,14 +173,14 @@ class ProfileSampler:
         else:
             e, de = self.envelope(self.x)
         for a in range(0, len(indices), chunk):
-            sel = indices[a:a + chunk]
+            sel = indices[a : a + chunk]
             z = np.stack([self.standard_normals(int(k), seed) for k in sel])
             h0, dh0 = self.homogeneous(z)
             if e is None:
-                h[a:a + len(sel)], dh[a:a + len(sel)] = h0, dh0
+                h[a : a + len(sel)], dh[a : a + len(sel)] = h0, dh0
             else:
-                h[a:a + len(sel)] = e * h0
-                dh[a:a + len(sel)] = de * h0 + e * dh0
+                h[a : a + len(sel)] = e * h0
+                dh[a : a + len(sel)] = de * h0 + e * dh0
         return h, dh
 
     def local_variance(self) -> np.ndarray:

@@ -23,12 +23,12 @@ class RunwayModes:
     """Modal data of the runway beam; arrays have length ``n_modes``."""
 
     length: float
-    wavenumber: np.ndarray       # j pi / L_p (rad/m)
-    omega: np.ndarray            # undamped natural frequencies (rad/s)
-    modal_mass: np.ndarray       # m_p L_p / 2 (kg)
-    modal_damping: np.ndarray    # c_f L_p / 2 (N s/m)
+    wavenumber: np.ndarray  # j pi / L_p (rad/m)
+    omega: np.ndarray  # undamped natural frequencies (rad/s)
+    modal_mass: np.ndarray  # m_p L_p / 2 (kg)
+    modal_damping: np.ndarray  # c_f L_p / 2 (N s/m)
     modal_stiffness: np.ndarray  # modal_mass * omega^2 (N/m)
-    foundation_damping: float    # c_f (N s/m^2)
+    foundation_damping: float  # c_f (N s/m^2)
 
     @property
     def n_modes(self) -> int:
@@ -52,7 +52,12 @@ def runway_modes(spec: RunwaySpec) -> RunwayModes:
     omega2 = (spec.bending_stiffness * k**4 + spec.foundation_stiffness) / m_p
     c_f = 2.0 * spec.foundation_damping_ratio * np.sqrt(spec.foundation_stiffness * m_p)
     modal_mass = np.full(spec.n_modes, 0.5 * m_p * spec.length)
-    return RunwayModes(length=spec.length, wavenumber=k, omega=np.sqrt(omega2),
-                       modal_mass=modal_mass,
-                       modal_damping=np.full(spec.n_modes, 0.5 * c_f * spec.length),
-                       modal_stiffness=modal_mass * omega2, foundation_damping=c_f)
+    return RunwayModes(
+        length=spec.length,
+        wavenumber=k,
+        omega=np.sqrt(omega2),
+        modal_mass=modal_mass,
+        modal_damping=np.full(spec.n_modes, 0.5 * c_f * spec.length),
+        modal_stiffness=modal_mass * omega2,
+        foundation_damping=c_f,
+    )

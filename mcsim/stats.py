@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats as sps
 
-__all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval",
-           "variance_interval"]
+__all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
 
 CHUNK = 16
 
@@ -29,17 +28,25 @@ class ChunkMoments:
     """Moments of one chunk (or of a fold of chunks)."""
 
     count: int
-    mean: np.ndarray          # (n_out, n_ch)
-    m2: np.ndarray            # (n_out, n_ch)
-    co: np.ndarray            # (n_pairs, n_out): sum (x_a - mean_a)(x_b - mean_b)
-    co2: np.ndarray           # (n_pairs2, n_c, n_c): at coarse times t_i (a) and t_j (b)
-    liftoff: np.ndarray       # (n_out,) realisations in lift-off at each output
-    lifted: int               # realisations that lifted off at some time
+    mean: np.ndarray  # (n_out, n_ch)
+    m2: np.ndarray  # (n_out, n_ch)
+    co: np.ndarray  # (n_pairs, n_out): sum (x_a - mean_a)(x_b - mean_b)
+    co2: np.ndarray  # (n_pairs2, n_c, n_c): at coarse times t_i (a) and t_j (b)
+    liftoff: np.ndarray  # (n_out,) realisations in lift-off at each output
+    lifted: int  # realisations that lifted off at some time
 
 
-def chunk_moments(Y: np.ndarray, a: int, b: int, ok: np.ndarray, liftoff: np.ndarray,
-                  lifted: np.ndarray, pairs: np.ndarray, pairs2: np.ndarray,
-                  coarse: np.ndarray) -> ChunkMoments:
+def chunk_moments(
+    Y: np.ndarray,
+    a: int,
+    b: int,
+    ok: np.ndarray,
+    liftoff: np.ndarray,
+    lifted: np.ndarray,
+    pairs: np.ndarray,
+    pairs2: np.ndarray,
+    coarse: np.ndarray,
+) -> ChunkMoments:
     """Two-pass moments of the successful realisations ``a..b-1`` of a block's outputs.
 
     ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``pairs`` and ``pairs2`` are
@@ -55,9 +62,15 @@ def chunk_moments(Y: np.ndarray, a: int, b: int, ok: np.ndarray, liftoff: np.nda
     okb = ok.astype(np.bool_)
     c = chunk_moments_kernel(Y, a, b, okb, pairs, pairs2, coarse, mean, m2, co, co2)
     sel = okb[a:b]
-    return ChunkMoments(count=int(c), mean=mean, m2=m2, co=co, co2=co2,
-                        liftoff=liftoff[:, a:b][:, sel].sum(axis=1).astype(np.int64),
-                        lifted=int(lifted[a:b][sel].sum()))
+    return ChunkMoments(
+        count=int(c),
+        mean=mean,
+        m2=m2,
+        co=co,
+        co2=co2,
+        liftoff=liftoff[:, a:b][:, sel].sum(axis=1).astype(np.int64),
+        lifted=int(lifted[a:b][sel].sum()),
+    )
 
 
 @dataclass

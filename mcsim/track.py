@@ -25,7 +25,7 @@ class MeanProfile:
         # sinusoid's wavenumber (0 without one): what the kernels evaluate
         poly = np.zeros(max(2, len(spec.polynomial) + 1))
         poly[1] += spec.slope
-        poly[1:len(spec.polynomial) + 1] += np.asarray(spec.polynomial, dtype=float)
+        poly[1 : len(spec.polynomial) + 1] += np.asarray(spec.polynomial, dtype=float)
         self.coefficients = poly
         self.slope_coefficients = npoly.polyder(poly)
         self.wavenumber = 2.0 * np.pi / spec.wavelength if spec.amplitude != 0.0 else 0.0

@@ -89,8 +89,7 @@ class WingModes:
         h = self.nodes[e + 1] - self.nodes[e]
         xi = (flat - self.nodes[e]) / h
         N = _hermite(xi, h)
-        out = (self.shapes[:, e] * N[0] + self.slopes[:, e] * N[1]
-               + self.shapes[:, e + 1] * N[2] + self.slopes[:, e + 1] * N[3])
+        out = self.shapes[:, e] * N[0] + self.slopes[:, e] * N[1] + self.shapes[:, e + 1] * N[2] + self.slopes[:, e + 1] * N[3]
         return out.reshape((self.n_modes,) + s.shape)
 
 
@@ -174,7 +173,7 @@ def _lift_weights(nodes: np.ndarray, length: float) -> np.ndarray:
             xi = 0.5 * (jx + 1.0)
             # 1 - s/L = (1 - x) h / (2 L) on the last element, with the (1 - x)^1/2 in the weights
             w = 0.5 * h * jw * np.sqrt(h / (2.0 * length))
-        f[2 * e:2 * e + 4] += _hermite(xi, h) @ w
+        f[2 * e : 2 * e + 4] += _hermite(xi, h) @ w
     return f[2:]
 
 
@@ -203,12 +202,14 @@ def _strain_energy(spec: WingSpec, nodes: np.ndarray, vec: np.ndarray) -> np.nda
     xi = 0.5 * (gx + 1.0)
     full = np.vstack([np.zeros((2, vec.shape[1])), vec])
     a, h = nodes[:-1], np.diff(nodes)
-    w1, t1 = full[0:-2:2], full[1:-2:2]        # (n_el, n_modes): value and slope at element start
+    w1, t1 = full[0:-2:2], full[1:-2:2]  # (n_el, n_modes): value and slope at element start
     w2, t2 = full[2::2], full[3::2]
-    c = (6.0 - 12.0 * xi)[None, :, None]        # shared factor of the value difference
+    c = (6.0 - 12.0 * xi)[None, :, None]  # shared factor of the value difference
     hh = h[:, None, None]
-    curv = (c * (w2 - w1)[:, None, :] + hh * ((-4.0 + 6.0 * xi)[None, :, None] * t1[:, None, :]
-            + (-2.0 + 6.0 * xi)[None, :, None] * t2[:, None, :])) / hh**2
+    curv = (
+        c * (w2 - w1)[:, None, :]
+        + hh * ((-4.0 + 6.0 * xi)[None, :, None] * t1[:, None, :] + (-2.0 + 6.0 * xi)[None, :, None] * t2[:, None, :])
+    ) / hh**2
     s = a[:, None] + h[:, None] * xi[None, :]
     EI = spec.root_stiffness * npoly.polyval(s / L, np.asarray(spec.stiffness_poly, dtype=float))
     return np.einsum("eg,g,e,egm->m", EI, 0.5 * gw, h, curv**2)
@@ -238,13 +239,25 @@ def wing_modes(spec: WingSpec, *, rtol: float = 1e-8, max_elements: int = 2560) 
     n = spec.n_modes
     if n == 0:
         empty = np.zeros(0)
-        return WingModes(omega=empty, generalised_mass=empty, participation=empty,
-                         damping_participation=empty, damping_overlap=np.zeros((0, 0)),
-                         lift_participation=empty, root_curvature=empty, tip_value=empty,
-                         total_mass=m_total, distributed_mass=m_dist, semi_span=L,
-                         root_stiffness=spec.root_stiffness, nodes=np.array([0.0, L]),
-                         shapes=np.zeros((0, 2)), slopes=np.zeros((0, 2)), n_elements=0,
-                         error_estimate=empty)
+        return WingModes(
+            omega=empty,
+            generalised_mass=empty,
+            participation=empty,
+            damping_participation=empty,
+            damping_overlap=np.zeros((0, 0)),
+            lift_participation=empty,
+            root_curvature=empty,
+            tip_value=empty,
+            total_mass=m_total,
+            distributed_mass=m_dist,
+            semi_span=L,
+            root_stiffness=spec.root_stiffness,
+            nodes=np.array([0.0, L]),
+            shapes=np.zeros((0, 2)),
+            slopes=np.zeros((0, 2)),
+            n_elements=0,
+            error_estimate=empty,
+        )
     ne = max(spec.fe_elements, 2 * n + 8)
     prev = _solve(spec, n, max(ne // 2, 4))[4]
     while True:
@@ -255,17 +268,18 @@ def wing_modes(spec: WingSpec, *, rtol: float = 1e-8, max_elements: int = 2560) 
         if 2 * ne > max_elements:
             raise MCSimError(
                 f"wing modal analysis did not reach a relative frequency error of {rtol:g} with "
-                f"{ne} elements (estimate {err.max():.2g}); reduce wing.n_modes")
+                f"{ne} elements (estimate {err.max():.2g}); reduce wing.n_modes"
+            )
         prev, ne = omega, 2 * ne
     # unit tip deflection; a cantilever bending mode always moves its tip
     tip = vec[-2, :]
     vec = vec / tip
     M = Md + Mst
     ones = np.zeros(K.shape[0])
-    ones[0::2] = 1.0                         # rigid translation, exact in Hermite elements
+    ones[0::2] = 1.0  # rigid translation, exact in Hermite elements
     lin = np.zeros(K.shape[0])
     lin[0::2] = nodes[1:]
-    lin[1::2] = 1.0                          # the function s, also exact
+    lin[1::2] = 1.0  # the function s, also exact
     gen_mass = np.einsum("ki,kl,li->i", vec, M, vec)
     participation = vec.T @ M @ ones
     damping_participation = vec.T @ Md @ ones
@@ -279,9 +293,22 @@ def wing_modes(spec: WingSpec, *, rtol: float = 1e-8, max_elements: int = 2560) 
     shapes[:, 1:] = vec[0::2, :].T
     slopes[:, 1:] = vec[1::2, :].T
     damping_overlap = 0.5 * (damping_overlap + damping_overlap.T)
-    return WingModes(omega=omega, generalised_mass=gen_mass, participation=participation,
-                     damping_participation=damping_participation, damping_overlap=damping_overlap,
-                     lift_participation=lift, root_curvature=root_curv, tip_value=vec[-2, :].copy(),
-                     total_mass=m_total, distributed_mass=m_dist, semi_span=L,
-                     root_stiffness=spec.root_stiffness, nodes=nodes, shapes=shapes, slopes=slopes,
-                     n_elements=len(nodes) - 1, error_estimate=err)
+    return WingModes(
+        omega=omega,
+        generalised_mass=gen_mass,
+        participation=participation,
+        damping_participation=damping_participation,
+        damping_overlap=damping_overlap,
+        lift_participation=lift,
+        root_curvature=root_curv,
+        tip_value=vec[-2, :].copy(),
+        total_mass=m_total,
+        distributed_mass=m_dist,
+        semi_span=L,
+        root_stiffness=spec.root_stiffness,
+        nodes=nodes,
+        shapes=shapes,
+        slopes=slopes,
+        n_elements=len(nodes) - 1,
+        error_estimate=err,
+    )

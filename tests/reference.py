@@ -24,8 +24,7 @@ def deterministic(model, t_eval, rtol=1e-11, atol=1e-13):
         h, hd = model.mean_input(t)
         return np.concatenate([y[n:], model.acceleration(t, y[:n], y[n:], h, hd)])
 
-    sol = solve_ivp(rhs, (0.0, t_eval[-1]), np.concatenate([q0, qd0]), method="DOP853",
-                    t_eval=t_eval, rtol=rtol, atol=atol)
+    sol = solve_ivp(rhs, (0.0, t_eval[-1]), np.concatenate([q0, qd0]), method="DOP853", t_eval=t_eval, rtol=rtol, atol=atol)
     q, qd = sol.y[:n], sol.y[n:]
     qdd = np.stack([rhs(t, sol.y[:, i])[n:] for i, t in enumerate(t_eval)], axis=1)
     return q, qd, qdd
@@ -34,9 +33,11 @@ def deterministic(model, t_eval, rtol=1e-11, atol=1e-13):
 def _linear_part(model):
     """The same model without its deterministic loads (lift, moving gear load): input-linear."""
     case = model.case
-    lin = dataclasses.replace(case, aero=dataclasses.replace(case.aero, lift=False),
-                              runway=dataclasses.replace(case.runway, moving_weight=False,
-                                                         x_ref=model.x_ref))
+    lin = dataclasses.replace(
+        case,
+        aero=dataclasses.replace(case.aero, lift=False),
+        runway=dataclasses.replace(case.runway, moving_weight=False, x_ref=model.x_ref),
+    )
     return build_model(lin)
 
 
@@ -81,8 +82,9 @@ def random_response(model, sampler, t_eval, channels, amp_floor=1e-7):
             h = np.exp(1j * W * x)
             return np.concatenate([y[n:], lin.acceleration(t, y[:n], y[n:], h, 1j * W * V * h)]).ravel()
 
-        sol = solve_ivp(rhs, (0.0, t_eval[-1]), np.zeros(2 * n * K, dtype=complex), method="DOP853",
-                        t_eval=t_eval, rtol=1e-9, atol=1e-16)
+        sol = solve_ivp(
+            rhs, (0.0, t_eval[-1]), np.zeros(2 * n * K, dtype=complex), method="DOP853", t_eval=t_eval, rtol=1e-9, atol=1e-16
+        )
         Y = sol.y.reshape(2 * n, K, len(t_eval))
         q, qd = Y[:n], Y[n:]
     out = np.empty((len(channels), len(t_eval)))
@@ -91,7 +93,12 @@ def random_response(model, sampler, t_eval, channels, amp_floor=1e-7):
         h = np.exp(1j * W * x)
         qdd = lin.acceleration(t, q[:, :, it], qd[:, :, it], h, 1j * W * V * h)
         omap = output_map(lin, t, channels)
-        z = (omap.disp @ q[:, :, it] + omap.vel @ qd[:, :, it] + omap.acc @ qdd
-             + np.outer(omap.road, h) + np.outer(omap.road_rate, 1j * W * V * h))
+        z = (
+            omap.disp @ q[:, :, it]
+            + omap.vel @ qd[:, :, it]
+            + omap.acc @ qdd
+            + np.outer(omap.road, h)
+            + np.outer(omap.road_rate, 1j * W * V * h)
+        )
         out[:, it] = np.sum(amp**2 * np.abs(z) ** 2, axis=1)
     return out

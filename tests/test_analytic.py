@@ -5,13 +5,13 @@ import math
 import h5py
 import numpy as np
 import pytest
+from mcsim.analytic import analytic_statistics, causal_block, covariance, mean, modal_system, phi, variance
+from reference import deterministic
 from scipy.integrate import quad
 from scipy.special import erfc
 
-from mcsim.analytic import analytic_statistics, causal_block, covariance, mean, modal_system, phi, variance
 from mcsim import MCSimError, build_model, load_case, output_map
 from mcsim.engine import make_plan, run_ensemble
-from reference import deterministic
 
 FROZEN_QC = {"wing": {"n_modes": 0}, "runway": {"n_modes": 0, "coupling": "frozen"}, "duration": 5.0}
 FROZEN = {"runway": {"coupling": "frozen"}, "duration": 5.0}
@@ -26,13 +26,11 @@ def _spectral_quadrature(ms, psd, a, b, t1, t2):
     def Y(c, w, t):
         s = 1j * w
         N = ms.g + ms.e * s
-        return (ms.C_modal[c] * N * (np.exp(s * t) - np.exp(lam * t)) / (s - lam)).sum() + \
-            (ms.D[c] + ms.E[c] * s) * np.exp(s * t)
+        return (ms.C_modal[c] * N * (np.exp(s * t) - np.exp(lam * t)) / (s - lam)).sum() + (ms.D[c] + ms.E[c] * s) * np.exp(s * t)
 
     S = lambda w: psd.A_r / V * np.exp(-psd.k_r * (w / V) ** 2)  # noqa: E731
     lim = 12 * V / math.sqrt(psd.k_r)
-    return quad(lambda w: S(w) * (Y(a, w, t1) * Y(b, -w, t2)).real, -lim, lim, limit=4000,
-                epsabs=0, epsrel=1e-11, points=[0.0])[0]
+    return quad(lambda w: S(w) * (Y(a, w, t1) * Y(b, -w, t2)).real, -lim, lim, limit=4000, epsabs=0, epsrel=1e-11, points=[0.0])[0]
 
 
 @pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
@@ -45,10 +43,15 @@ def test_phi_functions_are_stable():
             if k == 0:
                 ref = np.exp(zi)
             else:
-                f = lambda u, part: (np.exp((1 - u) * zi) * u ** (k - 1) / math.factorial(k - 1)).real if part == 0 \
+                f = lambda u, part: (
+                    (np.exp((1 - u) * zi) * u ** (k - 1) / math.factorial(k - 1)).real
+                    if part == 0
                     else (np.exp((1 - u) * zi) * u ** (k - 1) / math.factorial(k - 1)).imag
-                ref = quad(f, 0, 1, args=(0,), epsabs=1e-300, epsrel=1e-12, limit=400)[0] + \
-                    1j * quad(f, 0, 1, args=(1,), epsabs=1e-300, epsrel=1e-12, limit=400)[0]
+                )
+                ref = (
+                    quad(f, 0, 1, args=(0,), epsabs=1e-300, epsrel=1e-12, limit=400)[0]
+                    + 1j * quad(f, 0, 1, args=(1,), epsabs=1e-300, epsrel=1e-12, limit=400)[0]
+                )
             assert abs(gi - ref) <= 1e-10 * max(abs(ref), 1e-300) + 1e-300, (k, zi, gi, ref)
 
 
@@ -72,16 +75,18 @@ def test_exact_variance_and_two_time_covariance_against_quadrature(over):
 
 
 def test_mean_closed_form_against_ode():
-    case = load_case("taxi-80", {"runway": {"coupling": "frozen"}, "duration": 6.0,
-                                 "profile": {"mean": {"polynomial": [0.0, 1e-7, -2e-10]}}})
+    case = load_case(
+        "taxi-80", {"runway": {"coupling": "frozen"}, "duration": 6.0, "profile": {"mean": {"polynomial": [0.0, 1e-7, -2e-10]}}}
+    )
     model = build_model(case)
     chans = CHANS + ["wingL.1.disp", "wingL.root_moment", "runway.1.disp"]
     ms = modal_system(model, chans)
     t = np.linspace(0.0, 6.0, 13)
     mu = mean(ms, case, t)
     q, qd, qdd = deterministic(model, t, rtol=1e-13, atol=1e-16)
-    ref = np.stack([output_map(model, ti, chans)(q[:, i], qd[:, i], qdd[:, i], *model.mean_input(ti))
-                    for i, ti in enumerate(t)], axis=1)
+    ref = np.stack(
+        [output_map(model, ti, chans)(q[:, i], qd[:, i], qdd[:, i], *model.mean_input(ti)) for i, ti in enumerate(t)], axis=1
+    )
     rel = np.abs(mu - ref).max(axis=1) / np.abs(ref).max(axis=1)
     assert rel.max() < 1e-6, dict(zip(chans, rel))
 
@@ -94,7 +99,7 @@ def test_published_factor_is_the_dropped_erfc():
     pub = causal_block(lam, np.zeros(1), 1.0, theta, method="published")[:, 0]
     from scipy.special import wofz
 
-    erfc_c = np.exp(-(-lam * theta / math.sqrt(2)) ** 2) * wofz(1j * (-lam * theta / math.sqrt(2)))
+    erfc_c = np.exp(-((-lam * theta / math.sqrt(2)) ** 2)) * wofz(1j * (-lam * theta / math.sqrt(2)))
     assert np.allclose(pub / ex, 1 / erfc_c, rtol=1e-10)
     assert abs(1 / erfc(48.8 * theta / math.sqrt(2)) - (pub / ex)[2].real) < 1e-9 * 21
 
@@ -122,13 +127,19 @@ def test_monte_carlo_agrees_with_exact():
     assert np.abs(z_var).max() < 5 and np.abs(z_mean).max() < 5
 
 
-@pytest.mark.parametrize("name, over, fragment", [
-    ("taxi-60", {}, "coupling"),
-    ("takeoff-1.8", {"runway": {"coupling": "frozen"}}, "accelerates"),
-    ("taxi-60", {"runway": {"coupling": "frozen"}, "profile": {"psd": {"kind": "iso8608"}}}, "Gaussian PSD"),
-    ("taxi-60", {"runway": {"coupling": "frozen"},
-                 "profile": {"modulation": {"shape": "touchdown", "end": 200.0, "factor": 2.0}}}, "modulated"),
-])
+@pytest.mark.parametrize(
+    "name, over, fragment",
+    [
+        ("taxi-60", {}, "coupling"),
+        ("takeoff-1.8", {"runway": {"coupling": "frozen"}}, "accelerates"),
+        ("taxi-60", {"runway": {"coupling": "frozen"}, "profile": {"psd": {"kind": "iso8608"}}}, "Gaussian PSD"),
+        (
+            "taxi-60",
+            {"runway": {"coupling": "frozen"}, "profile": {"modulation": {"shape": "touchdown", "end": 200.0, "factor": 2.0}}},
+            "modulated",
+        ),
+    ],
+)
 def test_refusals(name, over, fragment):
     with pytest.raises(MCSimError, match=fragment):
         analytic_statistics(load_case(name, over), "exact", channels=["z1.disp"])
@@ -179,11 +190,16 @@ def test_pem_equals_exact_on_frozen_constant_speed():
     assert pem.attrs["wavenumber_nodes"] > 64
 
 
-@pytest.mark.parametrize("over", [
-    {"duration": 3.0},                                                       # moving coupling
-    {"duration": 3.0, "profile": {"modulation": {"shape": "patch", "start": 120.0, "end": 135.0,
-                                                 "factor": 3.0, "taper": 5.0}}},  # a rough patch
-])
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"duration": 3.0},  # moving coupling
+        {
+            "duration": 3.0,
+            "profile": {"modulation": {"shape": "patch", "start": 120.0, "end": 135.0, "factor": 3.0, "taper": 5.0}},
+        },  # a rough patch
+    ],
+)
 def test_pem_agrees_with_monte_carlo_where_no_closed_form_exists(over):
     case = load_case("taxi-60", over)
     pem = analytic_statistics(case, "pem")
@@ -199,27 +215,31 @@ def test_pem_agrees_with_monte_carlo_where_no_closed_form_exists(over):
 
 def test_published_local_speed_mapping():
     """Variable speed (eq. 3): at every time the constant-speed published formula at V(t)."""
-    case = load_case("takeoff-2.0", {"runway": {"coupling": "frozen"}, "motion": {"speed_kmh": 50.0},
-                                     "duration": 6.0})
+    case = load_case("takeoff-2.0", {"runway": {"coupling": "frozen"}, "motion": {"speed_kmh": 50.0}, "duration": 6.0})
     chans = ["z1.disp", "wingL.1.disp", "tyre.force"]
     pv = analytic_statistics(case, "published", channels=chans)
     assert pv.attrs["speed_mapping"] == "local (eq. 3)"
     for k in (100, 400, 600):
         V = case.forward_speed(pv.t[k])
-        const = load_case("takeoff-2.0", {"runway": {"coupling": "frozen", "x_ref": case.resolved_x_ref},
-                                          "motion": {"speed_kmh": V * 3.6, "acceleration": 0.0},
-                                          "duration": 6.0})
+        const = load_case(
+            "takeoff-2.0",
+            {
+                "runway": {"coupling": "frozen", "x_ref": case.resolved_x_ref},
+                "motion": {"speed_kmh": V * 3.6, "acceleration": 0.0},
+                "duration": 6.0,
+            },
+        )
         pc = analytic_statistics(const, "published", channels=chans)
         assert np.allclose(pv.var[:, k], pc.var[:, k], rtol=1e-12)
     # the mean comes from the deterministic model: against the ODE reference
     q, qd, qdd = deterministic(build_model(case), pv.t[::100])
     model = build_model(case)
-    ref = np.stack([output_map(model, t, chans)(q[:, i], qd[:, i], qdd[:, i], *model.mean_input(t))
-                    for i, t in enumerate(pv.t[::100])], axis=1)
+    ref = np.stack(
+        [output_map(model, t, chans)(q[:, i], qd[:, i], qdd[:, i], *model.mean_input(t)) for i, t in enumerate(pv.t[::100])], axis=1
+    )
     assert np.max(np.abs(pv.mean[:, ::100] - ref) / np.abs(ref).max(axis=1, keepdims=True)) < 1e-5
     with pytest.raises(MCSimError, match="stands still"):
-        analytic_statistics(load_case("takeoff-2.0", {"runway": {"coupling": "frozen"}}), "published",
-                            channels=["z1.disp"])
+        analytic_statistics(load_case("takeoff-2.0", {"runway": {"coupling": "frozen"}}), "published", channels=["z1.disp"])
     with pytest.raises(MCSimError, match="pem"):
         analytic_statistics(case, "exact", channels=["z1.disp"])
     from mcsim.validation.validate import applicable_methods
@@ -255,8 +275,10 @@ def test_cli_covariances_match_the_simulator_layout(tmp_path, capsys):
     toml.write_text('base = "taxi-40"\nduration = 2.0\n[runway]\ncoupling = "frozen"\n')
     out, mc = tmp_path / "a.h5", tmp_path / "m.h5"
     pair = ["--cov", "z1.disp:tyre.force", "--cov2", "z1.disp:z1.disp", "--cov2-dt", "0.5"]
-    for args in (["analytic", str(toml), "-o", str(out), "--channels", "z1.disp,tyre.force"],
-                 ["run", str(toml), "--n", "32", "-o", str(mc), "-q", "--channels", "z1.disp,tyre.force"]):
+    for args in (
+        ["analytic", str(toml), "-o", str(out), "--channels", "z1.disp,tyre.force"],
+        ["run", str(toml), "--n", "32", "-o", str(mc), "-q", "--channels", "z1.disp,tyre.force"],
+    ):
         with pytest.raises(SystemExit) as ex:
             main(args + pair)
         assert ex.value.code == 0
@@ -264,10 +286,9 @@ def test_cli_covariances_match_the_simulator_layout(tmp_path, capsys):
         assert set(fa["cov"]) == set(fm["cov"]) == {"z1.disp|tyre.force"}
         assert set(fa["cov2"]) == set(fm["cov2"]) and np.allclose(fa["cov2/t"][...], fm["cov2/t"][...])
         K = fa["cov2/z1.disp|z1.disp"][...]
-        assert np.allclose(np.diag(K), fa["var"][0][::50], rtol=1e-10)   # K(t, t) is the variance
+        assert np.allclose(np.diag(K), fa["var"][0][::50], rtol=1e-10)  # K(t, t) is the variance
     bad = tmp_path / "b.h5"
-    for extra in (["--cov", "z1.disp:nope"], ["--cov2", "z1.disp:z1.disp", "--cov2-dt", "-1"],
-                  ["--output-dt", "0"]):
+    for extra in (["--cov", "z1.disp:nope"], ["--cov2", "z1.disp:z1.disp", "--cov2-dt", "-1"], ["--output-dt", "0"]):
         with pytest.raises(SystemExit) as ex:
             main(["analytic", str(toml), "-o", str(bad)] + extra)
         err = capsys.readouterr().err

@@ -51,12 +51,15 @@ def test_modes_table_and_show(capsys):
     assert code == 0 and 'base = "takeoff-2.0"' in out and "acceleration = 2.0" in out
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["modes", "no-such-case"], "neither a built-in case"),
-    (["show"], "Missing argument"),
-    (["frobnicate"], "No such command"),
-    (["modes", "taxi-60", "--bogus"], "No such option"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["modes", "no-such-case"], "neither a built-in case"),
+        (["show"], "Missing argument"),
+        (["frobnicate"], "No such command"),
+        (["modes", "taxi-60", "--bogus"], "No such option"),
+    ],
+)
 def test_errors_are_one_line_exit_2(capsys, args, fragment):
     code, out, err = run(capsys, *args)
     assert code == 2
@@ -69,9 +72,7 @@ def test_console_script_bad_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('base = "taxi-60"\n[aircraft]\nsprung_mass = -3\n')
     before = set(os.listdir(tmp_path))
-    proc = subprocess.run([sys.executable, "-m", "mcsim", "modes", str(bad)], capture_output=True,
-                          text=True, cwd=tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "mcsim", "modes", str(bad)], capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr.strip() == ("mcsim: error: case key 'aircraft.sprung_mass' = -3: accepted a "
-                                   "finite number > 0 (kg)")
+    assert proc.stderr.strip() == ("mcsim: error: case key 'aircraft.sprung_mass' = -3: accepted a finite number > 0 (kg)")
     assert proc.stdout == "" and set(os.listdir(tmp_path)) == before

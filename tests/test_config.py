@@ -10,8 +10,17 @@ from mcsim.config import case_to_dict
 
 def test_nine_builtin_cases_from_the_paper():
     names = builtin_case_names()
-    assert names == ["taxi-40", "taxi-60", "taxi-80", "takeoff-1.6", "takeoff-1.8", "takeoff-2.0",
-                     "landing-0.6", "landing-0.9", "landing-1.2"]
+    assert names == [
+        "taxi-40",
+        "taxi-60",
+        "taxi-80",
+        "takeoff-1.6",
+        "takeoff-1.8",
+        "takeoff-2.0",
+        "landing-0.6",
+        "landing-0.9",
+        "landing-1.2",
+    ]
     taxi = load_case("taxi-80")
     assert taxi.motion.speed == pytest.approx(80 / 3.6) and taxi.duration == 20.0
     assert taxi.runway.coupling == "moving" and taxi.wing_left.n_modes == 3 and taxi.runway.n_modes == 3
@@ -112,14 +121,17 @@ def test_landing_cannot_run_past_the_stop():
         load_case("landing-0.6", {"duration": 45.0})
 
 
-@pytest.mark.parametrize("text, fragment", [
-    ("base = 'taxi-60'\n[aircraft\nsprung_mass = 1", "not valid TOML"),
-    ("base = 'concorde'", "accepted a built-in case name"),
-    ("duration = 3.0", "'base' is missing"),
-    ("base = 'taxi-60'\naircraft = 3", "must be a table"),
-    ("base = 'taxi-60'\n[aircraft]\nsprung_mass = nan", "finite"),
-    ("base = 'taxi-60'\n[aircraft]\nsprung_mass = '1e5'", "aircraft.sprung_mass"),
-])
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("base = 'taxi-60'\n[aircraft\nsprung_mass = 1", "not valid TOML"),
+        ("base = 'concorde'", "accepted a built-in case name"),
+        ("duration = 3.0", "'base' is missing"),
+        ("base = 'taxi-60'\naircraft = 3", "must be a table"),
+        ("base = 'taxi-60'\n[aircraft]\nsprung_mass = nan", "finite"),
+        ("base = 'taxi-60'\n[aircraft]\nsprung_mass = '1e5'", "aircraft.sprung_mass"),
+    ],
+)
 def test_bad_files(tmp_path, text, fragment):
     path = tmp_path / "bad.toml"
     path.write_text(text)

@@ -10,18 +10,19 @@ import time
 import h5py
 import numpy as np
 import pytest
+from reference import deterministic, random_response
 
 from mcsim import MCSimError, load_case, output_map
 from mcsim.engine import make_plan, prepare, run_ensemble
-from mcsim.status import Status
 from mcsim.results import EnsembleResult
+from mcsim.status import Status
 from mcsim.tableaus import DOPRI54, FIXED_METHODS, RK4, ButcherTableau, max_stable_step
-from reference import deterministic, random_response
 
 Z = 5.0
 
 
 # ---------------------------------------------------------------------------- steppers
+
 
 def test_tableaus_are_consistent():
     for tab in list(FIXED_METHODS.values()) + [DOPRI54]:
@@ -38,13 +39,16 @@ def _deterministic_case(dt, duration=1.0):
     return load_case("landing-1.2", {"dt": dt, "duration": duration, "profile": {"psd": {"A_r": 0.0}}})
 
 
-@pytest.mark.parametrize("method, order, dts, tol", [
-    ("rk4", 4, (5e-4, 2.5e-4, 1.25e-4), 0.2),   # asymptotic range: |lambda| dt <= 0.21 (strut mode)
-    ("rk3", 3, (5e-4, 2.5e-4, 1.25e-4), 0.2),
-    # errors reach the reference's 1e-13 below this range, where RK6 is still slightly
-    # pre-asymptotic (pairwise slopes 6.3, 6.2)
-    ("rk6", 6, (1e-3, 5e-4, 2.5e-4), 0.3),
-])
+@pytest.mark.parametrize(
+    "method, order, dts, tol",
+    [
+        ("rk4", 4, (5e-4, 2.5e-4, 1.25e-4), 0.2),  # asymptotic range: |lambda| dt <= 0.21 (strut mode)
+        ("rk3", 3, (5e-4, 2.5e-4, 1.25e-4), 0.2),
+        # errors reach the reference's 1e-13 below this range, where RK6 is still slightly
+        # pre-asymptotic (pairwise slopes 6.3, 6.2)
+        ("rk6", 6, (1e-3, 5e-4, 2.5e-4), 0.3),
+    ],
+)
 def test_observed_order(method, order, dts, tol):
     """Error of the touchdown transient (smooth input) against DOP853 at 1e-13, halving dt."""
     chans = ["z1.disp", "z2.disp", "z2.vel", "wingL.1.disp"]
@@ -56,8 +60,7 @@ def test_observed_order(method, order, dts, tol):
         res = run_ensemble(plan, workers=1, progress=False)
         prep = prepare(plan)
         q, qd, qdd = deterministic(prep.model, prep.t, rtol=1e-13, atol=1e-15)
-        ref = np.stack([output_map(prep.model, t, chans)(q[:, i], qd[:, i], qdd[:, i])
-                        for i, t in enumerate(prep.t)], axis=1)
+        ref = np.stack([output_map(prep.model, t, chans)(q[:, i], qd[:, i], qdd[:, i]) for i, t in enumerate(prep.t)], axis=1)
         errs.append(np.max(np.abs(res.mean - ref) / np.abs(ref).max(axis=1, keepdims=True)))
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert abs(slope - order) < tol, (errs, slope)
@@ -79,9 +82,13 @@ def test_input_band_warning():
 
 # ---------------------------------------------------------------------------- against exact results
 
-QUARTER_CAR = {"wing": {"n_modes": 0}, "runway": {"n_modes": 0, "coupling": "frozen"},
-               "aero": {"lift": False}, "profile": {"mean": {"slope": 0.0, "amplitude": 0.0}},
-               "duration": 5.0}
+QUARTER_CAR = {
+    "wing": {"n_modes": 0},
+    "runway": {"n_modes": 0, "coupling": "frozen"},
+    "aero": {"lift": False},
+    "profile": {"mean": {"slope": 0.0, "amplitude": 0.0}},
+    "duration": 5.0,
+}
 
 
 def _check_against_exact(case, n, every, cov2=()):
@@ -102,8 +109,9 @@ def _check_against_exact(case, n, every, cov2=()):
     assert np.max(np.abs(z_var)) < Z, np.max(np.abs(z_var))
     # mean: the deterministic response, SE = sqrt(var / N)
     q, qd, qdd = deterministic(prep.model, te)
-    mean_ref = np.stack([output_map(prep.model, t, chans)(q[:, i], qd[:, i], qdd[:, i], *prep.model.mean_input(t))
-                         for i, t in enumerate(te)], axis=1)[live]
+    mean_ref = np.stack(
+        [output_map(prep.model, t, chans)(q[:, i], qd[:, i], qdd[:, i], *prep.model.mean_input(t)) for i, t in enumerate(te)], axis=1
+    )[live]
     z_mean = (res.mean[live][:, sel] - mean_ref) / np.sqrt(var / N)
     assert np.max(np.abs(z_mean)) < Z, np.max(np.abs(z_mean))
     # the 95 % intervals cover the exact values about 95 % of the time
@@ -141,10 +149,19 @@ def test_taxi60_moving_coupling_mean_and_variance_match_exact():
 
 # ---------------------------------------------------------------------------- reproducibility
 
+
 def _small(**kw):
     case = load_case("taxi-60", {"duration": 1.5})
-    return make_plan(case, n=kw.pop("n", 80), seed=kw.pop("seed", 11), cov_pairs=("z1.disp:tyre.force",),
-                     cov2_pairs=("z2.disp:z2.disp",), cov2_dt=0.25, trajectories=3, **kw)
+    return make_plan(
+        case,
+        n=kw.pop("n", 80),
+        seed=kw.pop("seed", 11),
+        cov_pairs=("z1.disp:tyre.force",),
+        cov2_pairs=("z2.disp:z2.disp",),
+        cov2_dt=0.25,
+        trajectories=3,
+        **kw,
+    )
 
 
 def _equal(a: EnsembleResult, b: EnsembleResult):
@@ -191,9 +208,28 @@ def test_resumed_run_equals_uninterrupted(tmp_path, reference_run):
 def test_killed_process_resumes_to_identical_result(tmp_path):
     """SIGKILL a real `mcsim run` once it has committed a checkpoint; --resume finishes it."""
     out = tmp_path / "run.h5"
-    cmd = [sys.executable, "-m", "mcsim", "run", "taxi-60", "--n", "1200", "--seed", "5", "-o", str(out),
-           "--block", "16", "--workers", "1", "--checkpoint-every", "0", "-q",
-           "--channels", "z1.*,tyre.force"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mcsim",
+        "run",
+        "taxi-60",
+        "--n",
+        "1200",
+        "--seed",
+        "5",
+        "-o",
+        str(out),
+        "--block",
+        "16",
+        "--workers",
+        "1",
+        "--checkpoint-every",
+        "0",
+        "-q",
+        "--channels",
+        "z1.*,tyre.force",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpt = str(out) + ".ckpt"
     deadline = time.time() + 120
@@ -228,6 +264,7 @@ def test_dask_local_cluster_equals_threads(reference_run):
 
 # ---------------------------------------------------------------------------- statuses and contact
 
+
 def test_nonfinite_realisations_are_never_success(monkeypatch):
     """With the stability guard switched off, an unstable dt diverges: every realisation is
     flagged non-finite and none enters the statistics."""
@@ -250,15 +287,13 @@ def test_adaptive_max_steps_status_and_agreement_with_rk4():
     case = load_case("landing-0.9", {"duration": 1.0})
     chans = ["z1.disp", "z2.vel", "tyre.force", "wingL.1.disp"]
     fixed = run_ensemble(make_plan(case, n=32, seed=2, channels=chans), workers=2, progress=False)
-    adapt = run_ensemble(make_plan(case, n=32, seed=2, channels=chans, method="dopri54", rtol=1e-8),
-                         workers=2, progress=False)
+    adapt = run_ensemble(make_plan(case, n=32, seed=2, channels=chans, method="dopri54", rtol=1e-8), workers=2, progress=False)
     assert adapt.n_failed == 0
     scale = np.abs(fixed.mean).max(axis=1, keepdims=True)
     assert np.max(np.abs(adapt.mean - fixed.mean) / scale) < 1e-5
     vscale = fixed.var.max(axis=1, keepdims=True)
     assert np.max(np.abs(adapt.var - fixed.var) / vscale) < 1e-4
-    capped = run_ensemble(make_plan(case, n=16, seed=2, channels=chans, method="dopri54", max_steps=50),
-                          workers=1, progress=False)
+    capped = run_ensemble(make_plan(case, n=16, seed=2, channels=chans, method="dopri54", max_steps=50), workers=1, progress=False)
     assert np.all(capped.status == 2) and capped.n_realizations == 0
 
 
@@ -266,15 +301,14 @@ def test_unilateral_contact_lifts_off_and_never_pulls():
     # a rough runway at landing: the tyre leaves the ground in some realisations
     case = load_case("landing-1.2", {"duration": 2.0, "profile": {"psd": {"A_r": 2e-4}}})
     chans = ["tyre.force", "z2.disp"]
-    uni = run_ensemble(make_plan(case, n=64, seed=4, channels=chans, contact="unilateral", trajectories=64),
-                       workers=2, progress=False)
+    uni = run_ensemble(make_plan(case, n=64, seed=4, channels=chans, contact="unilateral", trajectories=64), workers=2, progress=False)
     lin = run_ensemble(make_plan(case, n=64, seed=4, channels=chans, trajectories=64), workers=2, progress=False)
     from mcsim import build_model
 
     W = build_model(case).gear_load
     i = uni.channel("tyre.force")
-    assert np.all(uni.trajectories[:, i] <= W * (1 + 1e-12))       # total tyre load >= 0
-    assert np.any(lin.trajectories[:, i] > W * 1.01)                # the linear tyre pulls
+    assert np.all(uni.trajectories[:, i] <= W * (1 + 1e-12))  # total tyre load >= 0
+    assert np.any(lin.trajectories[:, i] > W * 1.01)  # the linear tyre pulls
     assert 0 < uni.lifted_fraction <= 1 and lin.lifted_fraction > 0
     assert np.any(uni.liftoff_fraction > 0)
     assert not np.array_equal(uni.var, lin.var)
@@ -287,14 +321,35 @@ def test_unilateral_contact_lifts_off_and_never_pulls():
 
 # ---------------------------------------------------------------------------- files and refusals
 
+
 def test_result_file_layout(tmp_path):
     from mcsim.cli import main
 
     out = tmp_path / "r.h5"
     with pytest.raises(SystemExit) as ex:
-        main(["run", "taxi-40", "--n", "40", "--seed", "2", "-o", str(out), "-q", "--output-dt", "0.05",
-              "--cov", "z1.disp:z2.disp", "--cov2", "z1.disp:z1.disp", "--cov2-dt", "1.0",
-              "--trajectories", "2"])
+        main(
+            [
+                "run",
+                "taxi-40",
+                "--n",
+                "40",
+                "--seed",
+                "2",
+                "-o",
+                str(out),
+                "-q",
+                "--output-dt",
+                "0.05",
+                "--cov",
+                "z1.disp:z2.disp",
+                "--cov2",
+                "z1.disp:z1.disp",
+                "--cov2-dt",
+                "1.0",
+                "--trajectories",
+                "2",
+            ]
+        )
     assert ex.value.code == 0
     with h5py.File(out, "r") as f:
         n_ch = len(f["channels"])
@@ -314,14 +369,17 @@ def test_result_file_layout(tmp_path):
     assert not os.path.exists(str(out) + ".ckpt")
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["taxi-60", "--n", "1"], "n = 1"),
-    (["taxi-60", "--n", "10", "--contact", "glued"], "contact"),
-    (["taxi-60", "--n", "10", "--method", "euler"], "method"),
-    (["nowhere.toml", "--n", "10"], "does not exist"),
-    (["taxi-60", "--n", "10", "--channels", "z9.disp"], "matches no channel"),
-    (["taxi-60", "--n", "10", "--block", "0"], "block"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["taxi-60", "--n", "1"], "n = 1"),
+        (["taxi-60", "--n", "10", "--contact", "glued"], "contact"),
+        (["taxi-60", "--n", "10", "--method", "euler"], "method"),
+        (["nowhere.toml", "--n", "10"], "does not exist"),
+        (["taxi-60", "--n", "10", "--channels", "z9.disp"], "matches no channel"),
+        (["taxi-60", "--n", "10", "--block", "0"], "block"),
+    ],
+)
 def test_run_refusals(tmp_path, capsys, args, fragment):
     from mcsim.cli import main
 
@@ -359,14 +417,13 @@ def test_builtin_dt_variances_within_half_percent_of_quarter_step():
     rel = np.abs(a.var - b.var).max(axis=1) / b.var.max(axis=1)
     assert rel.max() < 5e-3, dict(zip(a.channels, rel))
     # and the study is not vacuous: a 4x coarser step misses by far more
-    coarse = run_ensemble(make_plan(load_case("taxi-60", {"dt": 4 * case.dt}), n=96, seed=9),
-                          workers=2, progress=False)
+    coarse = run_ensemble(make_plan(load_case("taxi-60", {"dt": 4 * case.dt}), n=96, seed=9), workers=2, progress=False)
     assert (np.abs(coarse.var - b.var).max(axis=1) / b.var.max(axis=1)).max() > 2e-2
 
 
-@pytest.mark.parametrize("over", [{}, {"runway": {"n_modes": 40}},
-                                  {"runway": {"n_modes": 40, "coupling": "frozen"}},
-                                  {"runway": {"n_modes": 0}}])
+@pytest.mark.parametrize(
+    "over", [{}, {"runway": {"n_modes": 40}}, {"runway": {"n_modes": 40, "coupling": "frozen"}}, {"runway": {"n_modes": 0}}]
+)
 @pytest.mark.parametrize("method", ["rk4", "rk3"])
 def test_structured_runway_recursion_equals_generic_rk(over, method):
     """The production kernel (runway advanced by its exact per-mode RK recursion) against the
@@ -381,13 +438,21 @@ def test_structured_runway_recursion_equals_generic_rk(over, method):
     Y1, st1, l1, lo1, _ = integrate(plan, np.arange(B), inp)
     Y1 = Y1.copy()
     h, hs = inp.sampler.sample(np.arange(B), 1)
-    road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T),
-                              float(inp.sampler.x[0]), float(inp.sampler.dx))
+    road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(inp.sampler.x[0]), float(inp.sampler.dx))
     tab = FIXED_METHODS[method]
-    rec = kernels.Recording(Y=np.empty_like(Y1), status=np.zeros(B, np.int8), lifted=np.zeros(B, np.int8),
-                            liftoff=np.zeros_like(lo1))
-    kernels.integrate_fixed(kernels.Tableau(tab.A, tab.b, tab.c), inp.model, road, inp.q0, inp.qd0,
-                            inp.grid.dt, inp.grid.n_steps, inp.grid.stride, inp.program, rec)
+    rec = kernels.Recording(Y=np.empty_like(Y1), status=np.zeros(B, np.int8), lifted=np.zeros(B, np.int8), liftoff=np.zeros_like(lo1))
+    kernels.integrate_fixed(
+        kernels.Tableau(tab.A, tab.b, tab.c),
+        inp.model,
+        road,
+        inp.q0,
+        inp.qd0,
+        inp.grid.dt,
+        inp.grid.n_steps,
+        inp.grid.stride,
+        inp.program,
+        rec,
+    )
     Y2, st2, l2, lo2 = rec
     scale = np.abs(Y2).max(axis=(0, 2))
     rel = np.abs(Y1 - Y2).max(axis=(0, 2)) / np.where(scale > 0, scale, 1.0)

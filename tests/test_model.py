@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import undamped
 from scipy.integrate import quad, solve_ivp
 
 from mcsim import build_model, load_case, output_map
-from conftest import undamped
 
 
 def frozen(extra=None, base="taxi-60"):
@@ -44,8 +44,7 @@ def test_structured_acceleration_equals_dense(taxi60):
         mats = taxi60.matrices(t)
         F = np.stack([taxi60.deterministic_force(t, h[j], hd[j]) for j in range(5)], axis=1)
         dense = np.linalg.solve(mats.M, F - mats.C @ qd - mats.K @ q)
-        assert np.allclose(taxi60.acceleration(t, q, qd, h, hd), dense, rtol=1e-10,
-                           atol=1e-12 * np.abs(dense).max())
+        assert np.allclose(taxi60.acceleration(t, q, qd, h, hd), dense, rtol=1e-10, atol=1e-12 * np.abs(dense).max())
 
 
 def test_static_solution_equals_dense_solve():
@@ -80,8 +79,7 @@ def test_static_lift_deflection_matches_beam_theory():
     solution (the stores add no static load: gravity is referenced out)."""
     # frozen: under moving coupling the tyre damper also sees the convective rate V psi'.r of
     # the runway under the wheel, so the tyre force at rest is not exactly the lift
-    case = load_case("taxi-60", {"wing": {"n_modes": 8},
-                                 "runway": {"moving_weight": False, "coupling": "frozen"}})
+    case = load_case("taxi-60", {"wing": {"n_modes": 8}, "runway": {"moving_weight": False, "coupling": "frozen"}})
     m = build_model(case)
     q0 = m.static_solution(0.0)
     w = case.wing_left
@@ -129,15 +127,14 @@ def _free_run(m, t_end, q0, qd0, with_power=False):
     b_of = m.contact_vector
 
     def rhs(t, y):
-        q, qd = y[:n], y[n:2 * n]
+        q, qd = y[:n], y[n : 2 * n]
         acc = m.acceleration(t, q, qd)
         out = [qd, acc]
         if with_power:
             b, db = b_of(t)
             delta, delta_dot = b @ q, b @ qd + db @ q
             mats_C0 = m.matrices(t).C - m.tyre_damping * np.outer(b, b)
-            power = (m.tyre_stiffness * delta * (db @ q) - qd @ mats_C0 @ qd
-                     - m.tyre_damping * delta_dot * (b @ qd))
+            power = m.tyre_stiffness * delta * (db @ q) - qd @ mats_C0 @ qd - m.tyre_damping * delta_dot * (b @ qd)
             out.append([power])
         return np.concatenate(out)
 
@@ -152,27 +149,25 @@ def test_undamped_free_run_conserves_energy():
     q0 = 1e-3 * rng.normal(size=m.n)
     qd0 = 1e-2 * rng.normal(size=m.n)
     sol = _free_run(m, 2.0, q0, qd0)
-    E = np.array([m.energy(t, y[:m.n], y[m.n:]) for t, y in zip(sol.t, sol.y.T)])
+    E = np.array([m.energy(t, y[: m.n], y[m.n :]) for t, y in zip(sol.t, sol.y.T)])
     assert np.max(np.abs(E / E[0] - 1)) < 1e-8
     # and with damping energy decays
-    md = build_model(load_case("taxi-60", {"runway": {"coupling": "frozen", "moving_weight": False},
-                                           "aero": {"lift": False}}))
+    md = build_model(load_case("taxi-60", {"runway": {"coupling": "frozen", "moving_weight": False}, "aero": {"lift": False}}))
     sold = _free_run(md, 2.0, q0, qd0)
-    Ed = np.array([md.energy(t, y[:md.n], y[md.n:]) for t, y in zip(sold.t, sold.y.T)])
+    Ed = np.array([md.energy(t, y[: md.n], y[md.n :]) for t, y in zip(sold.t, sold.y.T)])
     assert np.all(np.diff(Ed) <= 1e-12 * Ed[0])
 
 
 def test_moving_coupling_power_balance():
     """E(t) - E(0) = int [K_us delta (db/dt . q) - q'^T C0 q' - C_us delta' (b . q')] dt: the
     moving contact's time-varying stiffness and the convective damper term, in one balance."""
-    over = {"runway": {"n_modes": 8, "moving_weight": False}, "aero": {"lift": False},
-            "motion": {"speed_kmh": 200.0}}
+    over = {"runway": {"n_modes": 8, "moving_weight": False}, "aero": {"lift": False}, "motion": {"speed_kmh": 200.0}}
     m = build_model(load_case("taxi-60", over))
     rng = np.random.default_rng(11)
     q0, qd0 = 1e-3 * rng.normal(size=m.n), 1e-2 * rng.normal(size=m.n)
     sol = _free_run(m, 1.0, q0, qd0, with_power=True)
     n = m.n
-    E = np.array([m.energy(t, y[:n], y[n:2 * n]) for t, y in zip(sol.t, sol.y.T)])
+    E = np.array([m.energy(t, y[:n], y[n : 2 * n]) for t, y in zip(sol.t, sol.y.T)])
     work = sol.y[-1]
     assert np.max(np.abs(E - E[0] - work)) < 1e-7 * E[0]
     # the convective term matters at this speed: dropping it breaks the balance
@@ -187,15 +182,16 @@ def test_rigid_wings_equal_heavier_fuselage():
     ac = m.case.aircraft
     wings = sum(w.root_mass * w.semi_span + sum(s.mass for s in w.stores) for _, w in m.case.wings)
     Mq = np.diag([ac.sprung_mass + wings, ac.unsprung_mass])
-    Kq = np.array([[ac.strut_stiffness, -ac.strut_stiffness],
-                   [-ac.strut_stiffness, ac.strut_stiffness + ac.tyre_stiffness]])
-    Cq = np.array([[ac.strut_damping, -ac.strut_damping],
-                   [-ac.strut_damping, ac.strut_damping + ac.tyre_damping]])
+    Kq = np.array([[ac.strut_stiffness, -ac.strut_stiffness], [-ac.strut_stiffness, ac.strut_stiffness + ac.tyre_stiffness]])
+    Cq = np.array([[ac.strut_damping, -ac.strut_damping], [-ac.strut_damping, ac.strut_damping + ac.tyre_damping]])
     mats = m.matrices(0.0)
     assert np.allclose(mats.M, Mq) and np.allclose(mats.K, Kq) and np.allclose(mats.C, Cq)
     # and very stiff flexible wings tend to the rigid ones
-    stiff = build_model(load_case("taxi-60", {"wing": {"root_stiffness": 7.174e12, "damping_rate": 0.0},
-                                              "runway": {"coupling": "frozen", "n_modes": 0}}))
+    stiff = build_model(
+        load_case(
+            "taxi-60", {"wing": {"root_stiffness": 7.174e12, "damping_rate": 0.0}, "runway": {"coupling": "frozen", "n_modes": 0}}
+        )
+    )
     lam_stiff = stiff.frozen_eigenvalues()
     lam_rigid = m.frozen_eigenvalues()
     slow = lam_stiff[np.abs(lam_stiff) < 1000]
@@ -236,8 +232,15 @@ def test_channel_map_covers_every_coordinate(taxi60):
     names = channel_names(taxi60)
     assert names[:3] == ["z1.disp", "z1.vel", "z1.acc"]
     assert "runway.3.acc" in names and "wingR.3.vel" in names
-    for phys in ("tyre.force", "strut.force", "wingL.tip.disp", "wingR.tip.disp", "wingL.root_moment",
-                 "wingR.root_moment", "runway.contact.disp"):
+    for phys in (
+        "tyre.force",
+        "strut.force",
+        "wingL.tip.disp",
+        "wingR.tip.disp",
+        "wingL.root_moment",
+        "wingR.root_moment",
+        "runway.contact.disp",
+    ):
         assert phys in names
     omap = output_map(taxi60, 1.0)
     rng = np.random.default_rng(0)
@@ -248,5 +251,4 @@ def test_channel_map_covers_every_coordinate(taxi60):
     psi, dpsi = taxi60.contact(1.0)
     delta = q[1] - psi @ q[8:] - 0.01
     delta_dot = qd[1] - psi @ qd[8:] - dpsi @ q[8:] - 0.3
-    assert y[names.index("tyre.force")] == pytest.approx(
-        taxi60.tyre_stiffness * delta + taxi60.tyre_damping * delta_dot, rel=1e-12)
+    assert y[names.index("tyre.force")] == pytest.approx(taxi60.tyre_stiffness * delta + taxi60.tyre_damping * delta_dot, rel=1e-12)

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from mcsim.analytic import analytic_statistics, modal_system
 from scipy.integrate import quad
 
-from mcsim.analytic import analytic_statistics, modal_system
 from mcsim import build_model, load_case
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.psd import psd_model
@@ -22,19 +22,19 @@ def _spectral_variance(ms, Phi, band, c, t):
     def Y(w):
         s = 1j * w
         N = ms.g + ms.e * s
-        return (ms.C_modal[c] * N * (np.exp(s * t) - np.exp(lam * t)) / (s - lam)).sum() + \
-            (ms.D[c] + ms.E[c] * s) * np.exp(s * t)
+        return (ms.C_modal[c] * N * (np.exp(s * t) - np.exp(lam * t)) / (s - lam)).sum() + (ms.D[c] + ms.E[c] * s) * np.exp(s * t)
 
     lo, hi = band[0] * V, band[1] * V
     edges = np.linspace(lo, hi, 41)
-    total = sum(quad(lambda w: Phi(w / V) / V * abs(Y(w)) ** 2, a, b, limit=400, epsabs=0, epsrel=1e-11)[0]
-                for a, b in zip(edges[:-1], edges[1:]))
+    total = sum(
+        quad(lambda w: Phi(w / V) / V * abs(Y(w)) ** 2, a, b, limit=400, epsabs=0, epsrel=1e-11)[0]
+        for a, b in zip(edges[:-1], edges[1:])
+    )
     return 2.0 * total
 
 
 def test_iso8608_pem_equals_spectral_quadrature_on_a_frozen_quarter_car():
-    case = load_case("taxi-60", {**ISO, "duration": 4.0, "wing": {"n_modes": 0},
-                                 "runway": {"n_modes": 0, "coupling": "frozen"}})
+    case = load_case("taxi-60", {**ISO, "duration": 4.0, "wing": {"n_modes": 0}, "runway": {"n_modes": 0, "coupling": "frozen"}})
     chans = ["z1.disp", "z1.acc", "z2.vel", "tyre.force", "strut.force"]
     pem = analytic_statistics(case, "pem", channels=chans)
     assert pem.attrs["quadrature"].startswith("Gauss-Legendre") and pem.attrs["quadrature_changes"][-1] < 1e-4
@@ -53,7 +53,7 @@ def test_pem_for_iso_and_table_psds_agrees_with_monte_carlo(tmp_path, kind):
     if kind == "table":
         csv = tmp_path / "psd.csv"
         W = np.array([0.1, 0.5, 2.0, 6.0, 15.0])
-        csv.write_text("\n".join(f"{w},{2e-6 * w ** -2.2}" for w in W))
+        csv.write_text("\n".join(f"{w},{2e-6 * w**-2.2}" for w in W))
         over = {"profile": {"psd": {"kind": "table", "file": str(csv)}}}
     else:
         over = ISO

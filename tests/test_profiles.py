@@ -12,8 +12,7 @@ from scipy import stats
 
 from mcsim import CaseError, MCSimError, load_case
 from mcsim.profiles import case_sampler, welch_psd, write_profiles
-from mcsim.psd import (GaussianRoughness, TabulatedRoughness, iso8608_class_G0,
-                       iso8608_class_range, psd_model)
+from mcsim.psd import GaussianRoughness, TabulatedRoughness, iso8608_class_G0, iso8608_class_range, psd_model
 from mcsim.roughness import ProfileSampler, hermite_evaluate
 
 Z = 5.0  # standard errors
@@ -127,8 +126,9 @@ def test_different_seeds_are_independent():
 
 
 def test_modulated_patch_local_variance():
-    case = load_case("taxi-60", {"profile": {"modulation": {
-        "shape": "patch", "start": 300.0, "end": 500.0, "factor": 3.0, "taper": 20.0}}})
+    case = load_case(
+        "taxi-60", {"profile": {"modulation": {"shape": "patch", "start": 300.0, "end": 500.0, "factor": 3.0, "taper": 20.0}}}
+    )
     sampler = case_sampler(case, x_start=200.0, x_end=600.0)
     h, _ = sampler.sample(range(1500), seed=77)
     x = sampler.x
@@ -150,8 +150,7 @@ def test_spatially_varying_amplitude_from_table():
     """A_r(x) rising linearly from A_r to 4 A_r: e(x) = sqrt(A_r(x) / A_r)."""
     xs = np.linspace(0.0, 400.0, 9)
     e = np.sqrt(1.0 + 3.0 * xs / 400.0)
-    case = load_case("taxi-60", {"profile": {"modulation": {"shape": "table", "x": xs.tolist(),
-                                                            "e": e.tolist()}}})
+    case = load_case("taxi-60", {"profile": {"modulation": {"shape": "table", "x": xs.tolist(), "e": e.tolist()}}})
     sampler = case_sampler(case, x_end=400.0)
     h, dh = sampler.sample(range(1200), seed=3)
     idx = np.searchsorted(sampler.x, [50.0, 200.0, 350.0])
@@ -229,8 +228,9 @@ def test_tabulated_psd(tmp_path):
 def test_profiles_file_layout(tmp_path):
     case = load_case("taxi-80")
     out = tmp_path / "p.h5"
-    sampler = write_profiles(case, str(out), count=5, seed=11, length=120.0, slope=True,
-                             csv_dir=str(tmp_path / "csv"), plot=str(tmp_path / "p.png"))
+    sampler = write_profiles(
+        case, str(out), count=5, seed=11, length=120.0, slope=True, csv_dir=str(tmp_path / "csv"), plot=str(tmp_path / "p.png")
+    )
     with h5py.File(out, "r") as f:
         assert f["h"].shape == (5, sampler.n) and f["h_slope"].shape == (5, sampler.n)
         assert np.array_equal(f["x"][...], sampler.x)
@@ -248,15 +248,18 @@ def test_profiles_file_layout(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 10000
 
 
-@pytest.mark.parametrize("over, fragment", [
-    ({"profile": {"psd": {"A_r": -1.0}}}, "profile.psd.A_r"),
-    ({"profile": {"psd": {"k_r": math.nan}}}, "profile.psd.k_r"),
-    ({"profile": {"modulation": {"shape": "bumpy"}}}, "profile.modulation.shape"),
-    ({"profile": {"modulation": {"shape": "patch", "start": 500.0, "end": 100.0}}}, "profile.modulation.end"),
-    ({"profile": {"psd": {"kind": "iso8608", "road_class": "Z"}}}, "profile.psd.road_class"),
-    ({"profile": {"psd": {"kind": "iso8608", "n_min": 3.0}}}, "profile.psd.n_max"),
-    ({"profile": {"psd": {"kind": "table", "file": "/nonexistent/psd.csv"}}}, "does not exist"),
-])
+@pytest.mark.parametrize(
+    "over, fragment",
+    [
+        ({"profile": {"psd": {"A_r": -1.0}}}, "profile.psd.A_r"),
+        ({"profile": {"psd": {"k_r": math.nan}}}, "profile.psd.k_r"),
+        ({"profile": {"modulation": {"shape": "bumpy"}}}, "profile.modulation.shape"),
+        ({"profile": {"modulation": {"shape": "patch", "start": 500.0, "end": 100.0}}}, "profile.modulation.end"),
+        ({"profile": {"psd": {"kind": "iso8608", "road_class": "Z"}}}, "profile.psd.road_class"),
+        ({"profile": {"psd": {"kind": "iso8608", "n_min": 3.0}}}, "profile.psd.n_max"),
+        ({"profile": {"psd": {"kind": "table", "file": "/nonexistent/psd.csv"}}}, "does not exist"),
+    ],
+)
 def test_bad_profile_cases(over, fragment):
     with pytest.raises(CaseError, match=None) as err:
         load_case("taxi-60", over)
@@ -271,19 +274,21 @@ def test_aliasing_grid_and_zero_length_refused():
         ProfileSampler(psd, x_start=0.0, x_end=0.0)
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--dx", "0.6"], "aliases"),
-    (["--length", "0"], "length"),
-    (["--count", "0"], "count"),
-    (["--seed", "-4"], "seed"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--dx", "0.6"], "aliases"),
+        (["--length", "0"], "length"),
+        (["--count", "0"], "count"),
+        (["--seed", "-4"], "seed"),
+    ],
+)
 def test_profiles_cli_refusals_leave_no_file(tmp_path, capsys, args, fragment):
     from mcsim.cli import main
 
     out = tmp_path / "p.h5"
     with pytest.raises(SystemExit) as ex:
-        main(["profiles", "taxi-60", "-o", str(out), "--plot", str(tmp_path / "p.png"),
-              "--csv", str(tmp_path / "csv")] + args)
+        main(["profiles", "taxi-60", "-o", str(out), "--plot", str(tmp_path / "p.png"), "--csv", str(tmp_path / "csv")] + args)
     err = capsys.readouterr().err
     assert ex.value.code == 2 and fragment in err and err.count("\n") == 1
     assert os.listdir(tmp_path) == []

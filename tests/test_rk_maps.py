@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
-
 from mcsim.analytic import analytic_statistics
 from mcsim.analytic.pem import pem_statistics
+
 from mcsim import MCSimError, load_case
 from mcsim.psd import psd_model
 from mcsim.rk_maps import pseudo_inputs, segment_maps, segment_points
@@ -15,7 +15,7 @@ from mcsim.tableaus import RK4, RK6
 
 def test_segment_points_share_equal_stage_times():
     offs, point = segment_points(RK6.c, 16)
-    assert offs.size == 65 and offs[0] == 0.0 and offs[-1] == 16.0   # 4 new times per step
+    assert offs.size == 65 and offs[0] == 0.0 and offs[-1] == 16.0  # 4 new times per step
     assert np.allclose(offs[point], np.arange(16)[:, None] + RK6.c[None, :], atol=1e-12)
     offs4, point4 = segment_points(RK4.c, 2)
     assert np.allclose(offs4, [0.0, 0.5, 1.0, 1.5, 2.0]) and point4.tolist() == [[0, 1, 1, 2], [2, 3, 3, 4]]
@@ -32,7 +32,7 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
     kt, ct = 25.0, 0.7
     MK0, MC0 = Minv @ K0, Minv @ C0
 
-    def bvec(t):            # a contact vector that changes with time, and its rate
+    def bvec(t):  # a contact vector that changes with time, and its rate
         return np.array([1.0, -np.sin(2 + 3 * t), 0.5 * np.cos(t)]), np.array([0.0, -3 * np.cos(2 + 3 * t), -0.5 * np.sin(t)])
 
     def u(t):
@@ -53,7 +53,7 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
     y0 = rng.standard_normal(2 * n)
     y, ym = y0.copy(), y0.copy()
     for k in range(n_seg):
-        for m in range(stride):          # the tableau, stage by stage
+        for m in range(stride):  # the tableau, stage by stage
             t = (k * stride + m) * dt
             ks = []
             for i in range(tab.stages):
@@ -65,7 +65,7 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
 
 def test_pseudo_inputs_against_direct_exponentials():
     x = np.array([100.0, 100.37, 777.7, 1188.0])
-    groups = np.array([[0.0021, 0.0047, 3000], [0.5, 0.013, 7], [3.0, 0.002, 130]])   # uniform runs
+    groups = np.array([[0.0021, 0.0047, 3000], [0.5, 0.013, 7], [3.0, 0.002, 130]])  # uniform runs
     W = np.concatenate([W0 + dW * np.arange(int(n)) for W0, dW, n in groups])
     J = W.size
     root = np.random.default_rng(0).random(J)
@@ -77,8 +77,11 @@ def test_pseudo_inputs_against_direct_exponentials():
     assert np.allclose(out[1::2], 1j * W * ref, rtol=0, atol=1e-10 * W.max())
 
 
-CASE = {"duration": 3.0, "motion": {"speed_kmh": 50.0},
-        "profile": {"modulation": {"shape": "patch", "start": 110.0, "end": 125.0, "factor": 2.0, "taper": 5.0}}}
+CASE = {
+    "duration": 3.0,
+    "motion": {"speed_kmh": 50.0},
+    "profile": {"modulation": {"shape": "patch", "start": 110.0, "end": 125.0, "factor": 2.0, "taper": 5.0}},
+}
 
 
 @pytest.mark.parametrize("psd, tol", [({}, 1e-5), ({"psd": {"kind": "iso8608", "road_class": "B"}}, 1e-4)])

@@ -6,17 +6,27 @@ import os
 
 import numpy as np
 import pytest
+from mcsim.validation.validate import applicable_methods, validate
 
 from mcsim import MCSimError, load_case
-from mcsim.validation.validate import applicable_methods, validate
 
 
 def test_frozen_case_agrees_with_exact_and_pem_and_rejects_published(tmp_path):
     case = load_case("taxi-40", {"runway": {"coupling": "frozen"}, "duration": 6.0})
     assert applicable_methods(case) == ["exact", "published", "pem"]
     out = tmp_path / "v"
-    chans = ["z1.disp", "z1.vel", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "wingL.2.vel",
-             "wingL.root_moment", "runway.1.disp", "runway.2.vel"]
+    chans = [
+        "z1.disp",
+        "z1.vel",
+        "z2.disp",
+        "z2.acc",
+        "tyre.force",
+        "wingL.1.disp",
+        "wingL.2.vel",
+        "wingL.root_moment",
+        "runway.1.disp",
+        "runway.2.vel",
+    ]
     summary = validate(case, n=2000, seed=3, out_dir=str(out), channels=chans)
     res = summary["results"]
     for m in ("exact", "pem"):
@@ -38,7 +48,7 @@ def test_frozen_case_agrees_with_exact_and_pem_and_rejects_published(tmp_path):
 def test_moving_case_uses_pem_only_and_refusals(tmp_path):
     assert applicable_methods(load_case("taxi-60")) == ["pem"]
     iso = {"profile": {"psd": {"kind": "iso8608"}}, "runway": {"coupling": "frozen"}}
-    assert applicable_methods(load_case("taxi-60", iso)) == ["pem"]     # the closed forms are Gaussian
+    assert applicable_methods(load_case("taxi-60", iso)) == ["pem"]  # the closed forms are Gaussian
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "f").write_text("x")
@@ -53,8 +63,7 @@ def test_convergence_studies():
     N = n_study(case, counts=(125, 250, 500, 1000, 2000), replications=4)
     assert N["reference"] == "exact"
     assert abs(N["slope"] + 0.5) < 0.1, N
-    D = dt_study(load_case("landing-1.2", {"duration": 1.0, "motion": {"acceleration": 0.0}}),
-                 steps=(5e-4, 2.5e-4, 1.25e-4))
+    D = dt_study(load_case("landing-1.2", {"duration": 1.0, "motion": {"acceleration": 0.0}}), steps=(5e-4, 2.5e-4, 1.25e-4))
     assert abs(D["slope"] - 4.0) < 0.3, D
     P = np_study(load_case("taxi-60"), modes=(3, 30, 300, 1200, 3000), n=64, duration=0.5)
     rows = {r["n_p"]: r for r in P["rows"]}
@@ -103,8 +112,9 @@ def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishe
     the sixth-order reference by far more than the sampling error. With its measured bias b(t)
     subtracted, Monte Carlo and pem agree; without it, the test flags the integrator."""
     from mcsim.analytic import analytic_statistics
-    from mcsim.engine import make_plan, run_ensemble
     from mcsim.validation.validate import compare, integrator_bias
+
+    from mcsim.engine import make_plan, run_ensemble
 
     case = load_case("takeoff-2.0", {"duration": 2.0})
     chans = ["wingL.3.acc", "z1.disp", "tyre.force"]

@@ -42,32 +42,31 @@ def test_uniform_beam_matches_beta_l(wing):
 def test_tip_mass_frequency_equation(wing):
     ratio = 0.7  # tip mass / beam mass
     m_tip = ratio * wing.root_mass * wing.semi_span
-    spec = dataclasses.replace(wing, stores=(dataclasses.replace(wing.stores[0], position=1.0, mass=m_tip),),
-                               n_modes=3)
+    spec = dataclasses.replace(wing, stores=(dataclasses.replace(wing.stores[0], position=1.0, mass=m_tip),), n_modes=3)
 
     def freq_eq(x):
-        return (1 + np.cos(x) * np.cosh(x)
-                + ratio * x * (np.cos(x) * np.sinh(x) - np.sin(x) * np.cosh(x)))
+        return 1 + np.cos(x) * np.cosh(x) + ratio * x * (np.cos(x) * np.sinh(x) - np.sin(x) * np.cosh(x))
 
     grid = np.linspace(0.5, 12.0, 4000)
     vals = freq_eq(grid)
-    roots = [brentq(freq_eq, a, b, xtol=1e-14) for a, b, fa, fb in
-             zip(grid[:-1], grid[1:], vals[:-1], vals[1:]) if fa * fb < 0][:3]
+    roots = [brentq(freq_eq, a, b, xtol=1e-14) for a, b, fa, fb in zip(grid[:-1], grid[1:], vals[:-1], vals[1:]) if fa * fb < 0][:3]
     modes = wing_modes(spec)
     ref = np.array(roots) ** 2 * scale(wing)
     assert np.max(np.abs(modes.omega / ref - 1)) < 1e-7
 
 
-@pytest.mark.parametrize("taper, stiffness, mass, published, tol", [
-    # Kirchhoff's exact (Bessel-function) solutions, as tabulated e.g. by Naguleswaran and Blevins:
-    # wedge (constant breadth, depth tapering linearly to zero) and cone
-    ("wedge", P.polypow([1, -1], 3), [1, -1], [5.3151, 15.2072, 30.0198], 2e-5),
-    ("cone", P.polypow([1, -1], 4), P.polypow([1, -1], 2), [8.7193, 21.1457, 38.4538], 2e-5),
-])
+@pytest.mark.parametrize(
+    "taper, stiffness, mass, published, tol",
+    [
+        # Kirchhoff's exact (Bessel-function) solutions, as tabulated e.g. by Naguleswaran and Blevins:
+        # wedge (constant breadth, depth tapering linearly to zero) and cone
+        ("wedge", P.polypow([1, -1], 3), [1, -1], [5.3151, 15.2072, 30.0198], 2e-5),
+        ("cone", P.polypow([1, -1], 4), P.polypow([1, -1], 2), [8.7193, 21.1457, 38.4538], 2e-5),
+    ],
+)
 def test_tapered_beams_exact(wing, taper, stiffness, mass, published, tol):
     # a sharp tip is outside what a case accepts (P > 0 on the span), so build the spec directly
-    spec = dataclasses.replace(wing, stores=(), n_modes=3, stiffness_poly=tuple(stiffness),
-                               mass_poly=tuple(mass))
+    spec = dataclasses.replace(wing, stores=(), n_modes=3, stiffness_poly=tuple(stiffness), mass_poly=tuple(mass))
     omega = _solve(spec, 3, 320)[4]
     lam = omega / scale(wing)
     assert np.max(np.abs(lam / np.array(published) - 1)) < tol
@@ -78,8 +77,7 @@ def test_double_tapered_beam_mabie_rogers(wing):
     # tip's, both linear; lambda referred to the tip section. Published to 4-5 digits, which our
     # converged values match to 3e-4 (their own precision; the exact cone above agrees to 1e-6).
     r = [1.0, -0.75]
-    spec = dataclasses.replace(wing, stores=(), n_modes=5, stiffness_poly=tuple(P.polypow(r, 4)),
-                               mass_poly=tuple(P.polypow(r, 2)))
+    spec = dataclasses.replace(wing, stores=(), n_modes=5, stiffness_poly=tuple(P.polypow(r, 4)), mass_poly=tuple(P.polypow(r, 2)))
     lam_tip = wing_modes(spec).omega / scale(wing) * 4.0
     published = np.array([23.289, 73.9, 165.23, 299.7, 478.1])
     assert np.max(np.abs(lam_tip / published - 1)) < 5e-4
@@ -134,8 +132,14 @@ def test_lift_participation_against_quadrature(wing):
     modes = wing_modes(wing)
     L = wing.semi_span
     for i in range(modes.n_modes):
-        ref = quad(lambda s: modes.shape(s)[i] * np.sqrt(1 - s / L), 0, L, limit=400,
-                   points=[st.position * L for st in wing.stores], epsabs=1e-13)[0]
+        ref = quad(
+            lambda s: modes.shape(s)[i] * np.sqrt(1 - s / L),
+            0,
+            L,
+            limit=400,
+            points=[st.position * L for st in wing.stores],
+            epsabs=1e-13,
+        )[0]
         assert modes.lift_participation[i] == pytest.approx(ref, rel=1e-7, abs=1e-10)
     assert np.allclose(modes.shape(L), 1.0)
     assert np.allclose(modes.shape(0.0), 0.0)

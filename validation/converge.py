@@ -18,8 +18,8 @@ import math
 import os
 
 import numpy as np
-
 from mcsim.analytic import analytic_statistics
+
 from mcsim.applicability import applicability
 from mcsim.config import Case
 from mcsim.engine import make_plan, run_ensemble
@@ -32,12 +32,10 @@ N_CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "run
 
 
 def _reference(case: Case, channels):
-    return analytic_statistics(case, "exact" if applicability(case, "exact") is None else "pem",
-                               channels=channels)
+    return analytic_statistics(case, "exact" if applicability(case, "exact") is None else "pem", channels=channels)
 
 
-def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, seed=1000,
-            channels=N_CHANNELS, workers=None) -> dict:
+def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, seed=1000, channels=N_CHANNELS, workers=None) -> dict:
     """RMS relative variance error against N; returns counts, errors and the fitted slope."""
     ref = _reference(case, channels)
     live = ref.var > 1e-9 * ref.var.max(axis=1, keepdims=True)
@@ -45,34 +43,42 @@ def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, s
     for n in counts:
         sq = []
         for r in range(replications):
-            mc = run_ensemble(make_plan(case, n=n, seed=seed + r, channels=channels), workers=workers,
-                              progress=False)
+            mc = run_ensemble(make_plan(case, n=n, seed=seed + r, channels=channels), workers=workers, progress=False)
             rel = (mc.var[live] - ref.var[live]) / ref.var[live]
             sq.append(np.mean(rel * rel))
         errs.append(math.sqrt(np.mean(sq)))
     slope, icpt = np.polyfit(np.log(counts), np.log(errs), 1)
-    return {"counts": list(counts), "rms_relative_error": errs, "slope": float(slope),
-            "intercept": float(icpt), "reference": ref.attrs["method"], "replications": replications}
+    return {
+        "counts": list(counts),
+        "rms_relative_error": errs,
+        "slope": float(slope),
+        "intercept": float(icpt),
+        "reference": ref.attrs["method"],
+        "replications": replications,
+    }
 
 
-def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4",
-             channels=("z1.disp", "z2.disp", "wingL.1.disp")) -> dict:
+def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4", channels=("z1.disp", "z2.disp", "wingL.1.disp")) -> dict:
     """Max relative error of the deterministic response against the closed-form mean, each run
     compared on its own output times."""
     import dataclasses
 
     from mcsim.analytic import mean, modal_system
+
     from mcsim.model import build_model
 
     base = dataclasses.replace(
-        case, runway=dataclasses.replace(case.runway, coupling="frozen"),
+        case,
+        runway=dataclasses.replace(case.runway, coupling="frozen"),
         motion=dataclasses.replace(case.motion, acceleration=0.0),
-        profile=dataclasses.replace(case.profile, psd=dataclasses.replace(case.profile.psd, A_r=0.0)))
+        profile=dataclasses.replace(case.profile, psd=dataclasses.replace(case.profile.psd, A_r=0.0)),
+    )
     ms = modal_system(build_model(base), list(channels))
     errs = []
     for dt in steps:
-        mc = run_ensemble(make_plan(dataclasses.replace(base, dt=dt), n=2, seed=0, method=method,
-                                    channels=list(channels)), workers=1, progress=False)
+        mc = run_ensemble(
+            make_plan(dataclasses.replace(base, dt=dt), n=2, seed=0, method=method, channels=list(channels)), workers=1, progress=False
+        )
         ref = mean(ms, base, mc.t)
         errs.append(float(np.max(np.abs(mc.mean - ref) / np.abs(ref).max(axis=1, keepdims=True))))
     # points at rounding level (1e-11 of the response) say nothing about the order
@@ -80,23 +86,21 @@ def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4",
     if keep.sum() < 2:
         raise MCSimError("dt study: every error is at rounding level; take larger steps")
     slope = float(np.polyfit(np.log(np.array(steps)[keep]), np.log(np.array(errs)[keep]), 1)[0])
-    return {"steps": list(steps), "max_relative_error": errs, "slope": slope, "method": method,
-            "fitted": [bool(k) for k in keep]}
+    return {"steps": list(steps), "max_relative_error": errs, "slope": slope, "method": method, "fitted": [bool(k) for k in keep]}
 
 
-def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, duration=2.0,
-             workers=None) -> dict:
+def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, duration=2.0, workers=None) -> dict:
     """End-of-run statistics against n_p, relative to the largest n_p."""
     import dataclasses
 
     rows = []
     chans = ["runway.contact.disp", "tyre.force", "z2.disp"]
     for n_p in modes:
-        c = dataclasses.replace(case, duration=duration,
-                                runway=dataclasses.replace(case.runway, n_modes=n_p))
+        c = dataclasses.replace(case, duration=duration, runway=dataclasses.replace(case.runway, n_modes=n_p))
         mc = run_ensemble(make_plan(c, n=n, seed=7, channels=chans), workers=workers, progress=False)
-        rows.append({"n_p": n_p, "contact_mean": float(mc.mean[0, -1]), "tyre_var": float(mc.var[1, -1]),
-                     "z2_var": float(mc.var[2, -1])})
+        rows.append(
+            {"n_p": n_p, "contact_mean": float(mc.mean[0, -1]), "tyre_var": float(mc.var[1, -1]), "z2_var": float(mc.var[2, -1])}
+        )
     last = rows[-1]
     for r in rows:
         r["contact_mean_rel"] = r["contact_mean"] / last["contact_mean"] - 1.0
@@ -106,10 +110,9 @@ def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, dura
 
 
 def _plots(tmp, N, D, P):
-    import matplotlib
+    from mcsim.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
     c, e = np.array(N["counts"]), np.array(N["rms_relative_error"])
@@ -133,8 +136,11 @@ def _plots(tmp, N, D, P):
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     m = [r["n_p"] for r in P["rows"]][:-1]
-    for key, label in (("contact_mean_rel", "runway.contact.disp mean"), ("tyre_var_rel", "tyre.force variance"),
-                       ("z2_var_rel", "z2.disp variance")):
+    for key, label in (
+        ("contact_mean_rel", "runway.contact.disp mean"),
+        ("tyre_var_rel", "tyre.force variance"),
+        ("z2_var_rel", "z2.disp variance"),
+    ):
         ax.loglog(m, [max(abs(r[key]), 1e-16) for r in P["rows"][:-1]], "o-", label=label)
     ax.set_xlabel("runway modes n_p")
     ax.set_ylabel(f"|relative difference| to n_p = {P['rows'][-1]['n_p']}")
@@ -144,8 +150,15 @@ def _plots(tmp, N, D, P):
     plt.close(fig)
 
 
-def converge(case: Case, out_dir: str, *, counts=(125, 250, 500, 1000, 2000), replications=4,
-             modes=(3, 10, 30, 100, 300, 1000, 3000), workers=None) -> dict:
+def converge(
+    case: Case,
+    out_dir: str,
+    *,
+    counts=(125, 250, 500, 1000, 2000),
+    replications=4,
+    modes=(3, 10, 30, 100, 300, 1000, 3000),
+    workers=None,
+) -> dict:
     """All three studies into ``out_dir``: ``converge.json`` and three figures."""
     N = n_study(case, counts=counts, replications=replications, workers=workers)
     D = dt_study(case)

@@ -12,13 +12,12 @@
 from __future__ import annotations
 
 import numpy as np
-
 from mcsim.analytic import analytic_statistics
+
 from mcsim import load_case
 from mcsim.engine import make_plan, run_ensemble
 
-CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "wingL.root_moment",
-            "runway.1.disp", "runway.contact.disp"]
+CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "wingL.root_moment", "runway.1.disp", "runway.contact.disp"]
 
 
 def coupling_study(name="taxi-60"):
@@ -47,14 +46,22 @@ def contact_study(names=("landing-0.6", "landing-0.9", "landing-1.2"), n=1000, s
 
 
 def report() -> str:
-    out = ["### Frozen against moving coupling (taxi-60, variances)", "",
-           "| channel | moving / frozen - 1 at t = 20 s | max difference over the run / peak |", "|---|---|---|"]
+    out = [
+        "### Frozen against moving coupling (taxi-60, variances)",
+        "",
+        "| channel | moving / frozen - 1 at t = 20 s | max difference over the run / peak |",
+        "|---|---|---|",
+    ]
     for c, end, peak in coupling_study():
         out.append(f"| {c} | {100 * end:+.2f} % | {100 * peak:.2f} % |")
-    out += ["", "### Linear against unilateral tyre contact (landings, Monte Carlo N = 1000)", "",
-            "| case | realisations in which the linear tyre pulls | largest fraction pulling at one time | "
-            "lift-off with unilateral contact | max variance change (tyre.force, z2.acc, z1.disp, root moment) |",
-            "|---|---|---|---|---|"]
+    out += [
+        "",
+        "### Linear against unilateral tyre contact (landings, Monte Carlo N = 1000)",
+        "",
+        "| case | realisations in which the linear tyre pulls | largest fraction pulling at one time | "
+        "lift-off with unilateral contact | max variance change (tyre.force, z2.acc, z1.disp, root moment) |",
+        "|---|---|---|---|---|",
+    ]
     for name, lf, peakf, uf, peak in contact_study():
         ch = ", ".join(f"{100 * v:.1f} %" for v in peak.values())
         out.append(f"| {name} | {100 * lf:.1f} % | {100 * peakf:.1f} % | {100 * uf:.1f} % | {ch} |")

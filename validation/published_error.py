@@ -9,9 +9,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from mcsim.analytic import modal_system, variance
 from scipy.special import wofz
 
-from mcsim.analytic import modal_system, variance
 from mcsim import build_model, load_case
 
 CHANNELS = ["z1.disp", "z2.disp", "wingL.1.disp", "tyre.force", "runway.1.disp"]
@@ -35,10 +35,10 @@ def table(cases=("taxi-40", "taxi-60", "taxi-80")) -> str:
             a = -l
             x = a * theta / math.sqrt(2)
             f = 1 / _erfc(x) if abs(x) < 25 else np.inf
-            ftxt = f"{abs(f):.4g} at {math.degrees(np.angle(f)):.1f} deg" if np.isfinite(f) else \
-                f"~ 10^{(x.real ** 2) / math.log(10):.0f}"
-            lines.append(f"| {a.real:.4g} {'+' if a.imag >= 0 else '-'} {abs(a.imag):.4g}i | "
-                         f"{abs(a * theta):.4g} | {ftxt} |")
+            ftxt = (
+                f"{abs(f):.4g} at {math.degrees(np.angle(f)):.1f} deg" if np.isfinite(f) else f"~ 10^{(x.real**2) / math.log(10):.0f}"
+            )
+            lines.append(f"| {a.real:.4g} {'+' if a.imag >= 0 else '-'} {abs(a.imag):.4g}i | {abs(a * theta):.4g} | {ftxt} |")
         t = np.array([case.duration])
         ex = variance(ms, case.profile.psd, t)[:, 0]
         pub = variance(ms, case.profile.psd, t, method="published")[:, 0]

@@ -24,9 +24,9 @@ import math
 import os
 
 import numpy as np
+from mcsim.analytic import analytic_statistics
 from scipy.stats import norm
 
-from mcsim.analytic import analytic_statistics
 from mcsim.applicability import METHODS, applicability, applicable_methods
 from mcsim.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
@@ -35,9 +35,11 @@ from mcsim.io import atomic_directory
 
 __all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
 
-DEFAULT_CHANNELS = [f"{c}.{s}" for c in ("z1", "z2", "wingL.1", "wingL.2", "wingL.3", "runway.1",
-                                          "runway.2", "runway.3") for s in ("disp", "vel", "acc")] + \
-    ["tyre.force", "wingL.tip.disp", "wingL.root_moment"]
+DEFAULT_CHANNELS = [
+    f"{c}.{s}"
+    for c in ("z1", "z2", "wingL.1", "wingL.2", "wingL.3", "runway.1", "runway.2", "runway.3")
+    for s in ("disp", "vel", "acc")
+] + ["tyre.force", "wingL.tip.disp", "wingL.root_moment"]
 FAMILY_ALPHA = 0.01
 
 
@@ -60,36 +62,44 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
         b_mean, b_var = (bias[0][i], bias[1][i]) if bias is not None else (0.0, 0.0)
         se_mean, se_var = _standard_errors(var, N)
         for stat, mc_val, an_val, b, lo, hi, se in (
-                ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], se_mean),
-                ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], se_var)):
+            ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], se_mean),
+            ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], se_var),
+        ):
             sel = live & np.isfinite(an_val)
             if not np.any(sel):
                 continue
-            target = (an_val + b)[sel]          # what the discretised ensemble estimates
+            target = (an_val + b)[sel]  # what the discretised ensemble estimates
             z = (mc_val[sel] - target) / se[sel]
             inside = (lo[sel] <= target) & (target <= hi[sel])
             # a variance must be finite and not negative beyond rounding
-            finite_ok = bool(np.all(np.isfinite(an_val)) and
-                             (stat == "mean" or np.all(an_val >= -1e-9 * np.max(np.abs(an_val)))))
+            finite_ok = bool(np.all(np.isfinite(an_val)) and (stat == "mean" or np.all(an_val >= -1e-9 * np.max(np.abs(an_val)))))
             max_z = float(np.max(np.abs(z)))
-            out.append({"channel": ch, "method": method, "statistic": stat,
-                        "coverage": float(np.mean(inside)), "max_abs_z": max_z,
-                        "rms_z": float(np.sqrt(np.mean(z * z))), "z_threshold": float(threshold),
-                        "agrees": bool(finite_ok and max_z < threshold)})
+            out.append(
+                {
+                    "channel": ch,
+                    "method": method,
+                    "statistic": stat,
+                    "coverage": float(np.mean(inside)),
+                    "max_abs_z": max_z,
+                    "rms_z": float(np.sqrt(np.mean(z * z))),
+                    "z_threshold": float(threshold),
+                    "agrees": bool(finite_ok and max_z < threshold),
+                }
+            )
     return out
 
 
 def _figure(path, ch, mc, analytics, bias=None):
-    import matplotlib
+    from mcsim.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     i = mc.channel(ch)
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     N = mc.n_realizations
-    for ax, (val, lo, hi, name) in zip(axes[:2], ((mc.mean, mc.mean_lo, mc.mean_hi, "mean"),
-                                                  (mc.var, mc.var_lo, mc.var_hi, "variance"))):
+    for ax, (val, lo, hi, name) in zip(
+        axes[:2], ((mc.mean, mc.mean_lo, mc.mean_hi, "mean"), (mc.var, mc.var_lo, mc.var_hi, "variance"))
+    ):
         ax.fill_between(mc.t, lo[i], hi[i], color="C0", alpha=0.3, lw=0, label="MC 95%")
         ax.plot(mc.t, val[i], "C0-", lw=0.7, label=f"MC, N = {N}")
         for k, (method, an) in enumerate(analytics.items()):
@@ -118,8 +128,7 @@ def _figure(path, ch, mc, analytics, bias=None):
     plt.close(fig)
 
 
-def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels=None,
-             workers=None, progress=False) -> dict:
+def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels=None, workers=None, progress=False) -> dict:
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``."""
     import time
 
@@ -145,15 +154,25 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
             notes.append(f"{m}: {exc}")
     bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n)
     if bias is None:
-        notes.append(f"integrator: the engine's {plan.method} bias is not measured (it needs a fixed-step "
-                     "method); the comparisons carry it")
+        notes.append(
+            f"integrator: the engine's {plan.method} bias is not measured (it needs a fixed-step method); the comparisons carry it"
+        )
     n_compared = 2 * len(chosen) * mc.t.size
     results = []
     for m, an in analytics.items():
         results += compare(mc, an, m, n_compared, bias)
-    summary = {"case": case.name, "n": n, "seed": seed, "engine_method": plan.method,
-               "methods": list(analytics), "family_alpha": FAMILY_ALPHA, "results": results,
-               "integrator": integrator, "notes": notes, "wall_time": None}
+    summary = {
+        "case": case.name,
+        "n": n,
+        "seed": seed,
+        "engine_method": plan.method,
+        "methods": list(analytics),
+        "family_alpha": FAMILY_ALPHA,
+        "results": results,
+        "integrator": integrator,
+        "notes": notes,
+        "wall_time": None,
+    }
     with atomic_directory(out_dir) as tmp:
         for ch in chosen:
             _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias)
@@ -176,6 +195,7 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     method (no fixed tableau to reproduce).
     """
     from mcsim.analytic.pem import pem_statistics
+
     from mcsim.tableaus import FIXED_METHODS
 
     if method not in FIXED_METHODS:
@@ -195,9 +215,16 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
         sd = math.sqrt(peak) if peak > 0 else 1.0
         rel_var = float(np.max(np.abs(b_var[k])) / peak) if peak > 0 else 0.0
         rel_mean = float(np.max(np.abs(b_mean[k])) / sd)
-        rows.append({"channel": ch, "method": method, "reference": ref_method,
-                     "var_bias_of_peak": rel_var, "mean_bias_of_peak_sd": rel_mean,
-                     "negligible": bool(rel_var < math.sqrt(2.0 / (n - 1)) and rel_mean < 1.0 / math.sqrt(n))})
+        rows.append(
+            {
+                "channel": ch,
+                "method": method,
+                "reference": ref_method,
+                "var_bias_of_peak": rel_var,
+                "mean_bias_of_peak_sd": rel_mean,
+                "negligible": bool(rel_var < math.sqrt(2.0 / (n - 1)) and rel_mean < 1.0 / math.sqrt(n)),
+            }
+        )
     return (b_mean, b_var), rows
 
 
@@ -207,32 +234,47 @@ def integrator_summary(rows) -> tuple[dict, int]:
 
 
 def _report(case, summary, chosen) -> str:
-    lines = [f"# Validation of {case.name}", "",
-             f"{case.description}. Monte Carlo with N = {summary['n']} (seed {summary['seed']}) against "
-             f"{', '.join(summary['methods'])}. Verdicts at a family false-alarm rate of "
-             f"{100 * FAMILY_ALPHA:g} % (Bonferroni over every channel, statistic and time: "
-             f"|z| < {summary['results'][0]['z_threshold']:.2f}).", ""]
+    lines = [
+        f"# Validation of {case.name}",
+        "",
+        f"{case.description}. Monte Carlo with N = {summary['n']} (seed {summary['seed']}) against "
+        f"{', '.join(summary['methods'])}. Verdicts at a family false-alarm rate of "
+        f"{100 * FAMILY_ALPHA:g} % (Bonferroni over every channel, statistic and time: "
+        f"|z| < {summary['results'][0]['z_threshold']:.2f}).",
+        "",
+    ]
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         ok = sum(r["agrees"] for r in rs)
-        lines.append(f"- **{m}**: {ok} of {len(rs)} (channel, statistic) comparisons agree; "
-                     f"median variance coverage {np.median([r['coverage'] for r in rs if r['statistic'] == 'var']):.3f}.")
-    lines += ["", "| channel | method | statistic | coverage | max abs z | rms z | agrees |",
-              "|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"- **{m}**: {ok} of {len(rs)} (channel, statistic) comparisons agree; "
+            f"median variance coverage {np.median([r['coverage'] for r in rs if r['statistic'] == 'var']):.3f}."
+        )
+    lines += ["", "| channel | method | statistic | coverage | max abs z | rms z | agrees |", "|---|---|---|---|---|---|---|"]
     for r in summary["results"]:
-        lines.append(f"| {r['channel']} | {r['method']} | {r['statistic']} | {r['coverage']:.3f} | "
-                     f"{r['max_abs_z']:.3g} | {r['rms_z']:.3g} | {'yes' if r['agrees'] else 'NO'} |")
+        lines.append(
+            f"| {r['channel']} | {r['method']} | {r['statistic']} | {r['coverage']:.3f} | "
+            f"{r['max_abs_z']:.3g} | {r['rms_z']:.3g} | {'yes' if r['agrees'] else 'NO'} |"
+        )
     if summary["integrator"]:
         rows = summary["integrator"]
         worst, below = integrator_summary(rows)
-        lines += ["", f"**Integrator.** The engine's {worst['method']} at its step against {worst['reference']} "
-                  f"(pseudo-excitation statistics of both; subtracted above as b(t)): the largest variance bias is "
-                  f"{worst['var_bias_of_peak']:.2e} of the channel's peak ({worst['channel']}); "
-                  f"{below} of {len(rows)} channels stay below one standard "
-                  f"error of the ensemble at their peak (mean and variance).", "",
-                  "| channel | variance bias / peak | mean bias / peak sd | below one SE |", "|---|---|---|---|"]
-        lines += [f"| {r['channel']} | {r['var_bias_of_peak']:.2e} | {r['mean_bias_of_peak_sd']:.2e} | "
-                  f"{'yes' if r['negligible'] else 'NO'} |" for r in rows]
+        lines += [
+            "",
+            f"**Integrator.** The engine's {worst['method']} at its step against {worst['reference']} "
+            f"(pseudo-excitation statistics of both; subtracted above as b(t)): the largest variance bias is "
+            f"{worst['var_bias_of_peak']:.2e} of the channel's peak ({worst['channel']}); "
+            f"{below} of {len(rows)} channels stay below one standard "
+            f"error of the ensemble at their peak (mean and variance).",
+            "",
+            "| channel | variance bias / peak | mean bias / peak sd | below one SE |",
+            "|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['channel']} | {r['var_bias_of_peak']:.2e} | {r['mean_bias_of_peak_sd']:.2e} | "
+            f"{'yes' if r['negligible'] else 'NO'} |"
+            for r in rows
+        ]
     if summary["notes"]:
         lines += ["", "Not evaluated:", ""] + [f"- {n}" for n in summary["notes"]]
     lines += ["", "Figures: " + ", ".join(f"`{c.replace('.', '_')}.png`" for c in chosen), ""]

@@ -15,12 +15,42 @@ from ..grid import DEFAULT_OUTPUT_DT
 from .checkpoint import CheckpointBackend, HDF5Checkpoint, MemoryCheckpoint, read_checkpoint, write_checkpoint
 from .driver import run_ensemble
 from .plan import CONTACTS, METHODS, RunPlan, make_plan
-from .preparation import (DENSE_EIGEN_LIMIT, MCSimWarning, Prepared, WorkerInputs, kernel_model, model_of,
-                      prepare, stability_eigenvalues, worker_inputs)
+from .preparation import (
+    DENSE_EIGEN_LIMIT,
+    MCSimWarning,
+    Prepared,
+    WorkerInputs,
+    kernel_model,
+    model_of,
+    prepare,
+    stability_eigenvalues,
+    worker_inputs,
+)
 from .worker import BlockResult, integrate, run_block
 
-__all__ = ["RunPlan", "make_plan", "prepare", "run_block", "run_ensemble", "integrate", "default_channels",
-           "MCSimWarning", "CONTACTS", "METHODS", "DEFAULT_OUTPUT_DT", "WorkerInputs", "Prepared",
-           "worker_inputs", "model_of", "stability_eigenvalues", "kernel_model", "DENSE_EIGEN_LIMIT",
-           "BlockResult", "CheckpointBackend", "HDF5Checkpoint", "MemoryCheckpoint", "read_checkpoint",
-           "write_checkpoint"]
+__all__ = [
+    "RunPlan",
+    "make_plan",
+    "prepare",
+    "run_block",
+    "run_ensemble",
+    "integrate",
+    "default_channels",
+    "MCSimWarning",
+    "CONTACTS",
+    "METHODS",
+    "DEFAULT_OUTPUT_DT",
+    "WorkerInputs",
+    "Prepared",
+    "worker_inputs",
+    "model_of",
+    "stability_eigenvalues",
+    "kernel_model",
+    "DENSE_EIGEN_LIMIT",
+    "BlockResult",
+    "CheckpointBackend",
+    "HDF5Checkpoint",
+    "MemoryCheckpoint",
+    "read_checkpoint",
+    "write_checkpoint",
+]

@@ -101,15 +101,16 @@ class HDF5Checkpoint(CheckpointBackend):
                 if f.attrs.get("schema") != SCHEMA or "committed_chunks" not in f.attrs:
                     raise MCSimError(f"checkpoint '{path}' is incomplete or not an mcsim checkpoint")
                 if f.attrs["plan"] != plan.to_json():
-                    raise MCSimError(f"checkpoint '{path}' belongs to a different run (case, n, seed, block, "
-                                     "method, contact, channels or grid differ); accepted: the same command")
+                    raise MCSimError(
+                        f"checkpoint '{path}' belongs to a different run (case, n, seed, block, "
+                        "method, contact, channels or grid differ); accepted: the same command"
+                    )
                 arrays = {k: f[k][...] for k in EnsembleMoments.ARRAYS}
                 scalars = {k: int(f.attrs[k]) for k in EnsembleMoments.SCALARS}
                 digest = f.attrs["sha256"]
                 committed = int(f.attrs["committed_chunks"])
         except OSError as exc:
-            raise MCSimError(f"checkpoint '{path}' cannot be read ({' '.join(str(exc).split())}); "
-                             "delete it to start afresh") from None
+            raise MCSimError(f"checkpoint '{path}' cannot be read ({' '.join(str(exc).split())}); delete it to start afresh") from None
         if committed != scalars["chunks_done"] or _digest(arrays, scalars, plan) != digest:
             raise MCSimError(f"checkpoint '{path}' fails its checksum; delete it to start afresh")
         acc.load_state({**arrays, **scalars})
@@ -126,8 +127,7 @@ class MemoryCheckpoint(CheckpointBackend):
 
     def write(self, plan, acc: EnsembleMoments) -> None:
         arrays, scalars = _split(acc)
-        self._stored = (plan.to_json(), {k: v.copy() for k, v in arrays.items()}, dict(scalars),
-                        _digest(arrays, scalars, plan))
+        self._stored = (plan.to_json(), {k: v.copy() for k, v in arrays.items()}, dict(scalars), _digest(arrays, scalars, plan))
 
     def read(self, plan, acc: EnsembleMoments) -> None:
         if self._stored is None:

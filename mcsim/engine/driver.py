@@ -24,8 +24,7 @@ class _Progress:
             try:
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=total, unit="real", dynamic_ncols=True, smoothing=0.1,
-                                file=sys.stderr)
+                self.bar = tqdm(total=total, unit="real", dynamic_ncols=True, smoothing=0.1, file=sys.stderr)
             except ImportError:  # pragma: no cover
                 self.bar = None
 
@@ -38,10 +37,17 @@ class _Progress:
             self.bar.close()
 
 
-def run_ensemble(plan, *, workers: int | None = None, dask: str | None = None,
-                 checkpoint: str | CheckpointBackend | None = None, resume: bool = False,
-                 checkpoint_every: float = 30.0, progress: bool | None = None,
-                 stop_after_blocks: int | None = None):
+def run_ensemble(
+    plan,
+    *,
+    workers: int | None = None,
+    dask: str | None = None,
+    checkpoint: str | CheckpointBackend | None = None,
+    resume: bool = False,
+    checkpoint_every: float = 30.0,
+    progress: bool | None = None,
+    stop_after_blocks: int | None = None,
+):
     """Run the ensemble of ``plan`` and return its :class:`~mcsim.results.EnsembleResult`.
 
     Parameters
@@ -63,13 +69,22 @@ def run_ensemble(plan, *, workers: int | None = None, dask: str | None = None,
     """
     from ..results import EnsembleResult
 
-    backend = HDF5Checkpoint(checkpoint) if isinstance(checkpoint, (str, bytes)) or \
-        hasattr(checkpoint, "__fspath__") else checkpoint
+    backend: CheckpointBackend | None
+    if checkpoint is None or isinstance(checkpoint, CheckpointBackend):
+        backend = checkpoint
+    else:
+        backend = HDF5Checkpoint(checkpoint)  # a path
     prep = prepare(plan, warn=False)
     n_ch = len(plan.channels)
-    acc = EnsembleMoments(n_out=prep.inputs.t.size, n_ch=n_ch, pairs=prep.inputs.pairs,
-                          pairs2=prep.inputs.pairs2, coarse=prep.inputs.coarse, n_total=plan.n,
-                          n_trajectories=plan.trajectories)
+    acc = EnsembleMoments(
+        n_out=prep.inputs.t.size,
+        n_ch=n_ch,
+        pairs=prep.inputs.pairs,
+        pairs2=prep.inputs.pairs2,
+        coarse=prep.inputs.coarse,
+        n_total=plan.n,
+        n_trajectories=plan.trajectories,
+    )
     if resume:
         if backend is None or not backend.exists():
             raise MCSimError(f"resume: no checkpoint '{checkpoint}' to continue from")
@@ -106,8 +121,8 @@ def run_ensemble(plan, *, workers: int | None = None, dask: str | None = None,
     try:
         runner = executor(plan, worker_inputs(plan), workers=workers, dask=dask)
         # a bounded window of blocks in flight; results fold strictly in block order
-        futures = {b: runner.submit(b) for b in blocks[:runner.window]}
-        upcoming = iter(blocks[runner.window:])
+        futures = {b: runner.submit(b) for b in blocks[: runner.window]}
+        upcoming = iter(blocks[runner.window :])
         while next_block < plan.n_blocks:
             res = futures.pop(next_block).result()
             consistent = False  # a fold interrupted half-way must not be checkpointed
@@ -118,8 +133,7 @@ def run_ensemble(plan, *, workers: int | None = None, dask: str | None = None,
             b = next(upcoming, None)
             if b is not None:
                 futures[b] = runner.submit(b)
-            stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks \
-                and next_block < plan.n_blocks
+            stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks and next_block < plan.n_blocks
             if backend is not None and (stop or time.perf_counter() - last_ckpt > checkpoint_every):
                 backend.write(plan, acc)
                 last_ckpt = time.perf_counter()

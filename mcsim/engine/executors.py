@@ -46,8 +46,7 @@ class DaskBlocks:
                 k = 0
             if k < 1:
                 raise MCSimError(f"dask = {address!r}: accepted local:K with K >= 1, or a scheduler address")
-            self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+            self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None)
             self.client = Client(self.cluster)
         else:
             self.client = Client(address)

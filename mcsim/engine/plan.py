@@ -47,11 +47,6 @@ class RunPlan:
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
 
-    @classmethod
-    def from_json(cls, text: str) -> "RunPlan":
-        return cls(**{k: (tuple(tuple(x) if isinstance(x, list) else x for x in v)
-                          if isinstance(v, list) else v) for k, v in json.loads(text).items()})
-
     @property
     def n_blocks(self) -> int:
         return -(-self.n // self.block)
@@ -60,10 +55,24 @@ class RunPlan:
         return np.arange(b * self.block, min(self.n, (b + 1) * self.block))
 
 
-def make_plan(case: Case, *, n: int, seed: int, block: int = 64, method: str = "rk4",
-              contact: str = "linear", channels=None, output_dt: float | None = None,
-              cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.0, trajectories: int = 0,
-              rtol: float = 1e-7, atol: float = 1e-10, max_steps: int = 2_000_000) -> RunPlan:
+def make_plan(
+    case: Case,
+    *,
+    n: int,
+    seed: int,
+    block: int = 64,
+    method: str = "rk4",
+    contact: str = "linear",
+    channels=None,
+    output_dt: float | None = None,
+    cov_pairs=(),
+    cov2_pairs=(),
+    cov2_dt: float = 0.0,
+    trajectories: int = 0,
+    rtol: float = 1e-7,
+    atol: float = 1e-10,
+    max_steps: int = 2_000_000,
+) -> RunPlan:
     """Validate a run's settings and resolve its defaults into a :class:`RunPlan`.
 
     ``channels`` may hold exact names or shell patterns (``wingL.*``); ``block`` is rounded up
@@ -89,11 +98,22 @@ def make_plan(case: Case, *, n: int, seed: int, block: int = 64, method: str = "
             raise MCSimError(f"{name} = {v!r}: accepted a number > 0")
     if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
         raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
-    plan = RunPlan(case_toml=case_to_toml(case), n=n, seed=seed, block=block, method=method,
-                   contact=contact, channels=tuple(chosen), output_dt=float(output_dt),
-                   cov_pairs=parse_pairs(cov_pairs, chosen, "covariance"),
-                   cov2_pairs=parse_pairs(cov2_pairs, chosen, "two-time covariance"),
-                   cov2_dt=float(cov2_dt), trajectories=min(trajectories, n), rtol=float(rtol),
-                   atol=float(atol), max_steps=check_int("max_steps", max_steps, 1))
+    plan = RunPlan(
+        case_toml=case_to_toml(case),
+        n=n,
+        seed=seed,
+        block=block,
+        method=method,
+        contact=contact,
+        channels=tuple(chosen),
+        output_dt=float(output_dt),
+        cov_pairs=parse_pairs(cov_pairs, chosen, "covariance"),
+        cov2_pairs=parse_pairs(cov2_pairs, chosen, "two-time covariance"),
+        cov2_dt=float(cov2_dt),
+        trajectories=min(trajectories, n),
+        rtol=float(rtol),
+        atol=float(atol),
+        max_steps=check_int("max_steps", max_steps, 1),
+    )
     prepare(plan)
     return plan

@@ -11,6 +11,7 @@ import dataclasses
 import functools
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -23,11 +24,20 @@ from ..profiles import case_sampler
 from ..rk_maps import runway_maps
 from ..tableaus import FIXED_METHODS, max_stable_step
 
-__all__ = ["MCSimWarning", "WorkerInputs", "Prepared", "prepare", "worker_inputs", "model_of",
-           "stability_eigenvalues", "kernel_model", "DENSE_EIGEN_LIMIT"]
+__all__ = [
+    "MCSimWarning",
+    "WorkerInputs",
+    "Prepared",
+    "prepare",
+    "worker_inputs",
+    "model_of",
+    "stability_eigenvalues",
+    "kernel_model",
+    "DENSE_EIGEN_LIMIT",
+]
 
 _INPUT_RESOLUTION = 0.63  # warn beyond omega_in dt: fewer than 10 steps per shortest input period
-DENSE_EIGEN_LIMIT = 400   # coordinates; beyond, a dense eigen-decomposition takes seconds to minutes
+DENSE_EIGEN_LIMIT = 400  # coordinates; beyond, a dense eigen-decomposition takes seconds to minutes
 
 
 class MCSimWarning(UserWarning):
@@ -65,8 +75,7 @@ def stability_eigenvalues(case_toml: str) -> np.ndarray:
     op = LinearOperator((2 * n, 2 * n), matvec=matvec, dtype=float)
     big = eigs(op, k=16, which="LM", return_eigenvectors=False, tol=1e-8)
     case = model.case
-    reduced = dataclasses.replace(case, runway=dataclasses.replace(case.runway, n_modes=40,
-                                                                   x_ref=model.x_ref))
+    reduced = dataclasses.replace(case, runway=dataclasses.replace(case.runway, n_modes=40, x_ref=model.x_ref))
     small = build_model(reduced).frozen_eigenvalues()
     return np.concatenate([big, small])
 
@@ -77,16 +86,26 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
     mp = model.mean_profile
     m = case.motion
     ac = case.aircraft
-    return KernelModel(*model.structured_form(),
-                       tyre_stiffness=model.tyre_stiffness, tyre_damping=model.tyre_damping,
-                       moving_load=model.moving_load, gear_load=model.gear_load,
-                       strut_stiffness=ac.strut_stiffness, strut_damping=ac.strut_damping,
-                       x_ref=model.x_ref, a0=m.a0, speed=m.speed, acceleration=m.acceleration,
-                       frozen=bool(model.frozen), unilateral=contact == "unilateral",
-                       mean_coefficients=np.asarray(mp.coefficients, dtype=float),
-                       mean_slope_coefficients=np.asarray(mp.slope_coefficients, dtype=float),
-                       mean_amplitude=float(case.profile.mean.amplitude),
-                       mean_wavenumber=float(mp.wavenumber), mean_origin=float(mp.height(m.a0)))
+    return KernelModel(
+        *model.structured_form(),
+        tyre_stiffness=model.tyre_stiffness,
+        tyre_damping=model.tyre_damping,
+        moving_load=model.moving_load,
+        gear_load=model.gear_load,
+        strut_stiffness=ac.strut_stiffness,
+        strut_damping=ac.strut_damping,
+        x_ref=model.x_ref,
+        a0=m.a0,
+        speed=m.speed,
+        acceleration=m.acceleration,
+        frozen=bool(model.frozen),
+        unilateral=contact == "unilateral",
+        mean_coefficients=np.asarray(mp.coefficients, dtype=float),
+        mean_slope_coefficients=np.asarray(mp.slope_coefficients, dtype=float),
+        mean_amplitude=float(case.profile.mean.amplitude),
+        mean_wavenumber=float(mp.wavenumber),
+        mean_origin=float(mp.height(m.a0)),
+    )
 
 
 @dataclass(frozen=True)
@@ -95,15 +114,15 @@ class WorkerInputs:
 
     model: KernelModel
     program: OutputProgram
-    sampler: object
+    sampler: Any  # a ProfileSampler, or a stand-in with its sample(indices, seed), x, dx
     grid: OutputGrid
     q0: np.ndarray
     qd0: np.ndarray
     pairs: np.ndarray
     pairs2: np.ndarray
     coarse: np.ndarray
-    runway_maps: RunwayMaps | None   # fixed-step methods only
-    first_step: float                # the adaptive stepper's first step: the case's dt
+    runway_maps: RunwayMaps | None  # fixed-step methods only
+    first_step: float  # the adaptive stepper's first step: the case's dt
 
     @property
     def t(self) -> np.ndarray:
@@ -152,19 +171,22 @@ def _prepared(plan) -> Prepared:
         if dt > limit:
             raise MCSimError(
                 f"dt = {case.dt:g} s is beyond the stability limit of {plan.method} for this case's "
-                f"fastest eigenvalue (|lambda| = {np.abs(lam).max():.6g} 1/s); accepted dt <= {limit:.6g} s")
+                f"fastest eigenvalue (|lambda| = {np.abs(lam).max():.6g} 1/s); accepted dt <= {limit:.6g} s"
+            )
     # the contact stretch the traces must cover
     x_lo, x_hi = case.contact_range()
     sampler = case_sampler(case, x_start=x_lo, x_end=x_hi)
     if sampler.n < 2:
         sampler = case_sampler(case, x_start=x_lo, x_end=x_lo + sampler.dx)
     T = case.duration
-    v_max = max(abs(case.forward_speed(0.0)), abs(case.forward_speed(T)))   # V is linear in t
+    v_max = max(abs(case.forward_speed(0.0)), abs(case.forward_speed(T)))  # V is linear in t
     omega_in = v_max * sampler.band
     if plan.method in FIXED_METHODS and sampler.psd.variance > 0 and omega_in * dt > _INPUT_RESOLUTION:
-        notes.append(f"dt = {dt:.4g} s under-resolves the road input: at {v_max:.4g} m/s the band "
-                     f"carrying 99.9% of the roughness reaches {omega_in:.4g} rad/s (omega dt = "
-                     f"{omega_in * dt:.2f} > {_INPUT_RESOLUTION}); take dt <= {_INPUT_RESOLUTION / omega_in:.3g} s")
+        notes.append(
+            f"dt = {dt:.4g} s under-resolves the road input: at {v_max:.4g} m/s the band "
+            f"carrying 99.9% of the roughness reaches {omega_in:.4g} rad/s (omega dt = "
+            f"{omega_in * dt:.2f} > {_INPUT_RESOLUTION}); take dt <= {_INPUT_RESOLUTION / omega_in:.3g} s"
+        )
     q0, qd0 = model.initial_state()
     names = list(plan.channels)
 
@@ -175,14 +197,23 @@ def _prepared(plan) -> Prepared:
     km = kernel_model(model, plan.contact)
     maps = None
     if plan.method in FIXED_METHODS:
-        maps = RunwayMaps(*runway_maps(FIXED_METHODS[plan.method], dt, km.runway_stiffness,
-                                       km.runway_damping))
+        maps = RunwayMaps(*runway_maps(FIXED_METHODS[plan.method], dt, km.runway_stiffness, km.runway_damping))
     from ..channels import output_map
 
     program = OutputProgram(*output_map(model, 0.0, names).program(model.n_vehicle))
-    inputs = WorkerInputs(model=km, program=program, sampler=sampler, grid=grid, q0=q0, qd0=qd0,
-                          pairs=index_pairs(plan.cov_pairs), pairs2=index_pairs(plan.cov2_pairs),
-                          coarse=coarse, runway_maps=maps, first_step=case.dt)
+    inputs = WorkerInputs(
+        model=km,
+        program=program,
+        sampler=sampler,
+        grid=grid,
+        q0=q0,
+        qd0=qd0,
+        pairs=index_pairs(plan.cov_pairs),
+        pairs2=index_pairs(plan.cov2_pairs),
+        coarse=coarse,
+        runway_maps=maps,
+        first_step=case.dt,
+    )
     return Prepared(model=model, inputs=inputs, warnings=notes)
 
 

@@ -22,8 +22,8 @@ class BlockResult:
     block: int
     chunks: list
     status: np.ndarray
-    trajectories: np.ndarray   # (k, n_ch, n_out) for the block's indices below plan.trajectories
-    steps: np.ndarray          # steps taken per realisation (adaptive) or the fixed count
+    trajectories: np.ndarray  # (k, n_ch, n_out) for the block's indices below plan.trajectories
+    steps: np.ndarray  # steps taken per realisation (adaptive) or the fixed count
 
 
 _local = threading.local()
@@ -41,29 +41,53 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
     """Integrate realisations ``indices``: ``(Y (n_out, n_ch, B), status, lifted, liftoff, steps)``."""
     prep = inputs if inputs is not None else worker_inputs(plan)
     h, hs = prep.sampler.sample(indices, plan.seed)
-    road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T),
-                              float(prep.sampler.x[0]), float(prep.sampler.dx))
+    road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(prep.sampler.x[0]), float(prep.sampler.dx))
     B = len(indices)
     n_out = prep.t.size
     Y = _buffer((n_out, prep.program.kind.size, B))
     if plan.method not in FIXED_METHODS:
         Y.fill(np.nan)  # an adaptive run that stops early leaves later outputs unset
-    rec = kernels.Recording(Y=Y, status=np.zeros(B, dtype=np.int8), lifted=np.zeros(B, dtype=np.int8),
-                            liftoff=np.zeros((n_out, B), dtype=np.int8))
+    rec = kernels.Recording(
+        Y=Y, status=np.zeros(B, dtype=np.int8), lifted=np.zeros(B, dtype=np.int8), liftoff=np.zeros((n_out, B), dtype=np.int8)
+    )
     grid = prep.grid
     if plan.method in FIXED_METHODS:
         tab = FIXED_METHODS[plan.method]
-        kernels.integrate_fixed_structured(kernels.Tableau(tab.A, tab.b, tab.c), prep.model, road,
-                                           prep.q0, prep.qd0, grid.dt, grid.n_steps, grid.stride,
-                                           prep.runway_maps, prep.program, rec)
+        kernels.integrate_fixed_structured(
+            kernels.Tableau(tab.A, tab.b, tab.c),
+            prep.model,
+            road,
+            prep.q0,
+            prep.qd0,
+            grid.dt,
+            grid.n_steps,
+            grid.stride,
+            prep.runway_maps,
+            prep.program,
+            rec,
+        )
         steps = np.full(B, grid.n_steps, dtype=np.int64)
     else:
         tab = ADAPTIVE_METHODS[plan.method]
         steps = np.zeros(B, dtype=np.int64)
         atol = np.full(prep.n_state, plan.atol)
-        kernels.integrate_adaptive(kernels.Tableau(tab.A, tab.b, tab.c), tab.error_weights,
-                                   bool(tab.fsal), prep.model, road, prep.q0, prep.qd0, prep.t,
-                                   plan.rtol, atol, prep.first_step, plan.max_steps, prep.program, rec, steps)
+        kernels.integrate_adaptive(
+            kernels.Tableau(tab.A, tab.b, tab.c),
+            tab.error_weights,
+            bool(tab.fsal),
+            prep.model,
+            road,
+            prep.q0,
+            prep.qd0,
+            prep.t,
+            plan.rtol,
+            atol,
+            prep.first_step,
+            plan.max_steps,
+            prep.program,
+            rec,
+            steps,
+        )
     # a state that stayed finite can still carry non-finite outputs: never report NaN as success
     bad = ~np.all(np.isfinite(Y), axis=(0, 1))
     rec.status[(rec.status == STATUS_OK) & bad] = STATUS_NONFINITE
@@ -78,8 +102,7 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     ok = status == STATUS_OK
     chunks = []
     for a in range(0, len(idx), CHUNK):
-        chunks.append(chunk_moments(Y, a, min(a + CHUNK, len(idx)), ok, liftoff, lifted,
-                                    prep.pairs, prep.pairs2, prep.coarse))
+        chunks.append(chunk_moments(Y, a, min(a + CHUNK, len(idx)), ok, liftoff, lifted, prep.pairs, prep.pairs2, prep.coarse))
     keep = idx < plan.trajectories
     traj = np.ascontiguousarray(np.transpose(Y[:, :, keep], (2, 1, 0)))
     return BlockResult(block=b, chunks=chunks, status=status, trajectories=traj, steps=steps)
