@@ -5,12 +5,12 @@ import math
 import h5py
 import numpy as np
 import pytest
-from mcsim.analytic import analytic_statistics, causal_block, covariance, mean, modal_system, phi, variance
 from reference import deterministic
 from scipy.integrate import quad
 from scipy.special import erfc
 
 from mcsim import MCSimError, build_model, load_case, output_map
+from mcsim.analytic import analytic_statistics, causal_block, covariance, mean, modal_system, phi, variance
 from mcsim.engine import make_plan, run_ensemble
 
 FROZEN_QC = {"wing": {"n_modes": 0}, "runway": {"n_modes": 0, "coupling": "frozen"}, "duration": 5.0}

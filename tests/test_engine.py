@@ -24,10 +24,52 @@ Z = 5.0
 # ---------------------------------------------------------------------------- steppers
 
 
-def test_tableaus_are_consistent():
+def _rooted_trees(order):
+    """Rooted trees with ``order`` nodes, as canonical nested tuples of children (Butcher)."""
+    trees = {()}
+    for _ in range(order - 1):
+
+        def grow(t):
+            yield tuple(sorted(t + ((),)))
+            for i, c in enumerate(t):
+                for g in grow(c):
+                    yield tuple(sorted(t[:i] + (g,) + t[i + 1 :]))
+
+        trees = {g for t in trees for g in grow(t)}
+    return sorted(trees)
+
+
+def _order_residuals(A, b, order):
+    """``b . Phi(t) - 1 / gamma(t)`` for every rooted tree with ``order`` nodes."""
+
+    def phi(t):  # the stage vector of a subtree: prod over children of A @ phi(child)
+        v = np.ones(len(b))
+        for c in t:
+            v = v * (A @ phi(c))
+        return v
+
+    def gamma(t):
+        return (1 + sum(_size(c) for c in t)) * np.prod([gamma(c) for c in t])
+
+    return [float(b @ phi(t) - 1.0 / gamma(t)) for t in _rooted_trees(order)]
+
+
+def _size(t):
+    return 1 + sum(_size(c) for c in t)
+
+
+def test_tableaus_satisfy_their_order_conditions_and_no_more():
+    """Butcher's order conditions, tree by tree (1, 1, 2, 4, 9, 20 trees of orders 1-6): every
+    method meets all of its order and fails some of the next; dopri54's embedded weights are of
+    order 4."""
+    assert [len(_rooted_trees(k)) for k in range(1, 7)] == [1, 1, 2, 4, 9, 20]
     for tab in list(FIXED_METHODS.values()) + [DOPRI54]:
-        assert np.allclose(tab.A.sum(axis=1), tab.c) and tab.b.sum() == pytest.approx(1.0)
-    assert DOPRI54.error_weights.sum() == pytest.approx(0.0, abs=1e-15)
+        for k in range(1, tab.order + 1):
+            assert np.max(np.abs(_order_residuals(tab.A, tab.b, k))) < 1e-14, (tab.name, k)
+        assert np.max(np.abs(_order_residuals(tab.A, tab.b, tab.order + 1))) > 1e-6, tab.name
+    for k in range(1, 5):
+        assert np.max(np.abs(_order_residuals(DOPRI54.A, DOPRI54.b_low, k))) < 1e-14
+    assert np.max(np.abs(_order_residuals(DOPRI54.A, DOPRI54.b_low, 5))) > 1e-6
     with pytest.raises(ValueError):
         ButcherTableau(name="bad", order=1, A=[[0, 0], [0.5, 0]], b=[0.5, 0.6], c=[0, 0.5])
     # RK4's stability limits: 2 sqrt 2 on the imaginary axis, 2.7853 on the negative real axis

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
-from mcsim.analytic import analytic_statistics, modal_system
 from scipy.integrate import quad
 
 from mcsim import build_model, load_case
+from mcsim.analytic import analytic_statistics, modal_system
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.psd import psd_model
 

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
-from mcsim.analytic import analytic_statistics
-from mcsim.analytic.pem import pem_statistics
 
 from mcsim import MCSimError, load_case
+from mcsim.analytic import analytic_statistics
+from mcsim.analytic.pem import pem_statistics
 from mcsim.psd import psd_model
 from mcsim.rk_maps import pseudo_inputs, segment_maps, segment_points
 from mcsim.tableaus import RK4, RK6

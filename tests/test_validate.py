@@ -6,9 +6,9 @@ import os
 
 import numpy as np
 import pytest
-from mcsim.validation.validate import applicable_methods, validate
 
 from mcsim import MCSimError, load_case
+from mcsim.validation.validate import applicable_methods, validate
 
 
 def test_frozen_case_agrees_with_exact_and_pem_and_rejects_published(tmp_path):
@@ -112,9 +112,8 @@ def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishe
     the sixth-order reference by far more than the sampling error. With its measured bias b(t)
     subtracted, Monte Carlo and pem agree; without it, the test flags the integrator."""
     from mcsim.analytic import analytic_statistics
-    from mcsim.validation.validate import compare, integrator_bias
-
     from mcsim.engine import make_plan, run_ensemble
+    from mcsim.validation.validate import compare, integrator_bias
 
     case = load_case("takeoff-2.0", {"duration": 2.0})
     chans = ["wingL.3.acc", "z1.disp", "tyre.force"]

@@ -18,8 +18,8 @@ import math
 import os
 
 import numpy as np
-from mcsim.analytic import analytic_statistics
 
+from mcsim.analytic import analytic_statistics
 from mcsim.applicability import applicability
 from mcsim.config import Case
 from mcsim.engine import make_plan, run_ensemble
@@ -64,7 +64,6 @@ def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4", channe
     import dataclasses
 
     from mcsim.analytic import mean, modal_system
-
     from mcsim.model import build_model
 
     base = dataclasses.replace(

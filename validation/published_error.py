@@ -9,10 +9,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mcsim.analytic import modal_system, variance
 from scipy.special import wofz
 
 from mcsim import build_model, load_case
+from mcsim.analytic import modal_system, variance
 
 CHANNELS = ["z1.disp", "z2.disp", "wingL.1.disp", "tyre.force", "runway.1.disp"]
 

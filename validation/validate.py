@@ -24,9 +24,9 @@ import math
 import os
 
 import numpy as np
-from mcsim.analytic import analytic_statistics
 from scipy.stats import norm
 
+from mcsim.analytic import analytic_statistics
 from mcsim.applicability import METHODS, applicability, applicable_methods
 from mcsim.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
@@ -195,7 +195,6 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     method (no fixed tableau to reproduce).
     """
     from mcsim.analytic.pem import pem_statistics
-
     from mcsim.tableaus import FIXED_METHODS
 
     if method not in FIXED_METHODS:
