@@ -10,7 +10,7 @@ from mcsim.analytic import analytic_statistics
 from mcsim.analytic.pem import pem_statistics
 from mcsim.psd import psd_model
 from mcsim.rk_maps import pseudo_inputs, segment_maps, segment_points
-from mcsim.tableaus import RK4, RK6
+from mcsim.tableaus import FIXED_METHODS, RK4, RK6
 
 
 def test_segment_points_share_equal_stage_times():
@@ -146,3 +146,22 @@ def test_non_finite_statistics_are_refused(monkeypatch):
     monkeypatch.setattr(pem, "deterministic_mean", lambda *a, **k: real(*a, **k) * np.nan)
     with pytest.raises(MCSimError, match="not finite"):
         pem.pem_statistics(load_case("taxi-60", {"duration": 0.3}), channels=["z1.disp"])
+
+
+@pytest.mark.parametrize("method", sorted(FIXED_METHODS))
+def test_runway_maps_equal_the_numpy_reference_step_map(method):
+    """The kernel's per-mode runway recursion is the plain NumPy composition of the tableau's
+    stages for z' = [[0, 1], [-k, -c]] z + [0, 1] u."""
+    from mcsim.rk_maps import runway_maps, step_map_reference
+
+    tab = FIXED_METHODS[method]
+    rk, rc, dt = np.array([4e4, 9.0, 2.5e6]), np.array([3.0, 0.1, 40.0]), 6.25e-4
+    _, _, P, Q = runway_maps(tab, dt, rk, rc)
+    for j in range(rk.size):
+        A = np.array([[0.0, 1.0], [-rk[j], -rc[j]]])
+        R, g = step_map_reference(tab, lambda t, A=A: A, lambda t: np.array([0.0, 1.0]), 0.0, dt)
+        assert np.max(np.abs(R - P[j])) <= 1e-15 * np.max(np.abs(R))
+        assert np.max(np.abs(g.T - Q[:, j])) <= 1e-15 * max(np.max(np.abs(g)), dt)
+    # not vacuous: a different step gives a different map
+    R2, _ = step_map_reference(tab, lambda t: np.array([[0.0, 1.0], [-rk[0], -rc[0]]]), lambda t: np.array([0.0, 1.0]), 0.0, 2 * dt)
+    assert np.max(np.abs(R2 - P[0])) > 1e-3
