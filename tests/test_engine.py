@@ -247,6 +247,25 @@ def test_resumed_run_equals_uninterrupted(tmp_path, reference_run):
         run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
 
 
+def test_memory_checkpoint_resumes_to_the_uninterrupted_result(reference_run):
+    """The checkpoint interface with the in-memory backend: stop, resume, same bits; and the
+    same refusals as the file (another plan, a tampered state)."""
+    from mcsim.engine import MemoryCheckpoint
+
+    plan = _small(block=16)
+    store = MemoryCheckpoint()
+    with pytest.raises(MCSimError, match="no memory checkpoint to continue from"):
+        run_ensemble(plan, checkpoint=store, resume=True, progress=False)
+    assert run_ensemble(plan, workers=2, checkpoint=store, stop_after_blocks=3, progress=False) is None
+    assert store.exists()
+    _equal(reference_run, run_ensemble(plan, workers=1, checkpoint=store, resume=True, progress=False))
+    with pytest.raises(MCSimError, match="different run"):
+        run_ensemble(_small(block=16, seed=12), checkpoint=store, resume=True, progress=False)
+    store._stored[1]["mean"][0, 0] += 1.0
+    with pytest.raises(MCSimError, match="checksum"):
+        run_ensemble(plan, checkpoint=store, resume=True, progress=False)
+
+
 def test_killed_process_resumes_to_identical_result(tmp_path):
     """SIGKILL a real `mcsim run` once it has committed a checkpoint; --resume finishes it."""
     out = tmp_path / "run.h5"

@@ -12,7 +12,7 @@
 
 from ..channels import default_channels
 from ..grid import DEFAULT_OUTPUT_DT
-from .checkpoint import CheckpointBackend, HDF5Checkpoint, MemoryCheckpoint, read_checkpoint, write_checkpoint
+from .checkpoint import CheckpointBackend, HDF5Checkpoint, MemoryCheckpoint
 from .driver import run_ensemble
 from .plan import CONTACTS, METHODS, RunPlan, make_plan
 from .preparation import (
@@ -51,6 +51,4 @@ __all__ = [
     "CheckpointBackend",
     "HDF5Checkpoint",
     "MemoryCheckpoint",
-    "read_checkpoint",
-    "write_checkpoint",
 ]

@@ -122,6 +122,9 @@ class MemoryCheckpoint(CheckpointBackend):
     def __init__(self):
         self._stored = None
 
+    def describe(self) -> str:
+        return "memory checkpoint"
+
     def exists(self) -> bool:
         return self._stored is not None
 
@@ -138,13 +141,3 @@ class MemoryCheckpoint(CheckpointBackend):
         if _digest(arrays, scalars, plan) != digest:
             raise MCSimError("the memory checkpoint fails its checksum")
         acc.load_state({**{k: v.copy() for k, v in arrays.items()}, **scalars})
-
-
-def write_checkpoint(path: str, plan, acc: EnsembleMoments) -> None:
-    """Atomically replace the checkpoint file at ``path`` with the fold's state."""
-    HDF5Checkpoint(path).write(plan, acc)
-
-
-def read_checkpoint(path: str, plan, acc: EnsembleMoments) -> None:
-    """Load and fully verify the checkpoint file at ``path`` into ``acc``."""
-    HDF5Checkpoint(path).read(plan, acc)

@@ -87,11 +87,11 @@ def run_ensemble(
     )
     if resume:
         if backend is None or not backend.exists():
-            raise MCSimError(f"resume: no checkpoint '{checkpoint}' to continue from")
+            raise MCSimError(f"resume: no {backend.describe() if backend else 'checkpoint'} to continue from")
         backend.read(plan, acc)
     chunks_per_block = plan.block // CHUNK
     if acc.chunks_done % chunks_per_block and acc.chunks_done != -(-plan.n // CHUNK):
-        raise MCSimError(f"checkpoint '{checkpoint}' is not at a block boundary; delete it to start afresh")
+        raise MCSimError(f"{backend.describe() if backend else 'checkpoint'} is not at a block boundary; delete it to start afresh")
     first = acc.chunks_done // chunks_per_block
     blocks = list(range(first, plan.n_blocks))
     progress = sys.stderr.isatty() if progress is None else progress
