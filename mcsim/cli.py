@@ -247,6 +247,8 @@ def run_cmd(
             c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
         ] or result.channels[:4]
         result.plot(shown, plot)
+    for status, count in result.failures().items():
+        click.echo(f"mcsim: warning: {count} of {plan.n} realisations failed: {status.message}", err=True)
     wall = result.attrs["wall_time"]
     click.echo(
         f"{plan.n} realisations of {result.attrs['case']} ({result.n_failed} failed) in "

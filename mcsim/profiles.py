@@ -152,7 +152,7 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     """Figure of a profile file: traces over a stretch, ensemble Welch PSD against the target."""
     import h5py
 
-    from .plotting import pyplot
+    from .plotting import pyplot, save_png
 
     plt = pyplot()
 
@@ -193,6 +193,4 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     ax2.legend(fontsize=8)
     fig.tight_layout()
     check_writable(png_path, "plot file")
-    with atomic_path(png_path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+    save_png(fig, png_path, dpi=110)

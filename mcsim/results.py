@@ -3,7 +3,7 @@
 HDF5 layout (``schema = "mcsim.ensemble/1"``): ``t`` (n_t, s), ``channels`` (n_ch strings),
 ``mean``, ``var``, ``mean_lo``, ``mean_hi``, ``var_lo``, ``var_hi`` (n_ch x n_t; 95 % intervals,
 Student-t for the mean, chi-square for the variance), ``n_realizations`` (successful ones),
-``status`` (per realisation: 0 ok, 1 non-finite, 2 max steps), ``liftoff_fraction`` (n_t);
+``status`` (per realisation, :class:`mcsim.status.Status`: 0 ok, 1 non-finite, 2 max steps), ``liftoff_fraction`` (n_t);
 optionally ``cov/<a>|<b>`` (n_t, equal-time covariance), ``cov2/t`` and ``cov2/<a>|<b>``
 (n_c x n_c, two-time covariance ``K(t1, t2)``), ``trajectories`` (M x n_ch x n_t). Attributes:
 the resolved case as TOML, seed, method, contact, dt, the run plan, versions.
@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import MCSimError
 from .stats import mean_interval, variance_interval
+from .status import Status
 
 __all__ = ["Statistics", "EnsembleResult"]
 
@@ -200,6 +201,11 @@ class EnsembleResult(Statistics):
     def n_failed(self) -> int:
         return int(np.sum(self.status > 0))
 
+    def failures(self) -> dict:
+        """Realisations that did not succeed, counted per :class:`~mcsim.status.Status`."""
+        codes, counts = np.unique(self.status[self.status != Status.OK], return_counts=True)
+        return {Status(int(c)): int(k) for c, k in zip(codes, counts)}
+
     def _write_more(self, f) -> None:
         f.create_dataset("n_realizations", data=self.n_realizations)
         if self.trajectories is not None:
@@ -215,11 +221,9 @@ class EnsembleResult(Statistics):
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:
         """Mean and variance time histories of ``channels`` with their 95 % bands; ``reference``
         maps a channel to ``(t, mean, var)`` of an analytical method, drawn as lines."""
-        from .plotting import pyplot
+        from .plotting import pyplot, save_png
 
         plt = pyplot()
-
-        from .io import atomic_path
 
         fig, axes = plt.subplots(len(channels), 2, figsize=(10, 2.4 * len(channels)), squeeze=False)
         for row, name in enumerate(channels):
@@ -240,15 +244,14 @@ class EnsembleResult(Statistics):
         for ax in axes[-1]:
             ax.set_xlabel("t (s)")
         fig.tight_layout()
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=100)
-        plt.close(fig)
+        save_png(fig, path, dpi=100)
 
     def summary(self) -> dict:
         return {
             "case": self.attrs.get("case"),
             "n_realizations": self.n_realizations,
             "n_failed": self.n_failed,
+            "failures": {s.name: k for s, k in self.failures().items()},
             "lifted_fraction": self.lifted_fraction,
             "wall_time": self.attrs.get("wall_time"),
             "method": self.attrs.get("method"),

@@ -341,6 +341,7 @@ def test_nonfinite_realisations_are_never_success(monkeypatch):
     res = run_ensemble(plan, workers=1, progress=False)
     engine._prepared.cache_clear()
     assert res.n_realizations == 0 and np.all(res.status == Status.NONFINITE)
+    assert res.failures() == {Status.NONFINITE: 32} and "diverged" in Status.NONFINITE.message
     assert np.all(np.isnan(res.var))
 
 
@@ -355,7 +356,8 @@ def test_adaptive_max_steps_status_and_agreement_with_rk4():
     vscale = fixed.var.max(axis=1, keepdims=True)
     assert np.max(np.abs(adapt.var - fixed.var) / vscale) < 1e-4
     capped = run_ensemble(make_plan(case, n=16, seed=2, channels=chans, method="dopri54", max_steps=50), workers=1, progress=False)
-    assert np.all(capped.status == 2) and capped.n_realizations == 0
+    assert np.all(capped.status == Status.MAX_STEPS) and capped.n_realizations == 0
+    assert capped.failures() == {Status.MAX_STEPS: 16} and capped.summary()["failures"] == {"MAX_STEPS": 16}
 
 
 def test_unilateral_contact_lifts_off_and_never_pulls():

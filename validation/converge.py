@@ -109,7 +109,7 @@ def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, dura
 
 
 def _plots(tmp, N, D, P):
-    from mcsim.plotting import pyplot
+    from mcsim.plotting import pyplot, save_png
 
     plt = pyplot()
 
@@ -121,8 +121,7 @@ def _plots(tmp, N, D, P):
     ax.set_ylabel(f"RMS relative variance error vs {N['reference']}")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(tmp, "error_vs_n.png"), dpi=100)
-    plt.close(fig)
+    save_png(fig, os.path.join(tmp, "error_vs_n.png"), dpi=100)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     s, e = np.array(D["steps"]), np.array(D["max_relative_error"])
     ax.loglog(s, e, "o-", label=f"{D['method']}, fitted slope {D['slope']:.2f}")
@@ -131,8 +130,7 @@ def _plots(tmp, N, D, P):
     ax.set_ylabel("max relative error of the deterministic response")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(tmp, "error_vs_dt.png"), dpi=100)
-    plt.close(fig)
+    save_png(fig, os.path.join(tmp, "error_vs_dt.png"), dpi=100)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     m = [r["n_p"] for r in P["rows"]][:-1]
     for key, label in (
@@ -145,8 +143,7 @@ def _plots(tmp, N, D, P):
     ax.set_ylabel(f"|relative difference| to n_p = {P['rows'][-1]['n_p']}")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(tmp, "error_vs_np.png"), dpi=100)
-    plt.close(fig)
+    save_png(fig, os.path.join(tmp, "error_vs_np.png"), dpi=100)
 
 
 def converge(

@@ -48,7 +48,7 @@ def run_cases(n=500, seed=0, analytic="all", workers=None):
 
 
 def _figure(path, group, stat, mc, an):
-    from mcsim.plotting import pyplot
+    from mcsim.plotting import pyplot, save_png
 
     plt = pyplot()
 
@@ -81,8 +81,7 @@ def _figure(path, group, stat, mc, an):
         fontsize=9,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    save_png(fig, path, dpi=80)
 
 
 def _end(res, ch, stat="var", frac=0.25):

@@ -90,7 +90,7 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
 
 
 def _figure(path, ch, mc, analytics, bias=None):
-    from mcsim.plotting import pyplot
+    from mcsim.plotting import pyplot, save_png
 
     plt = pyplot()
 
@@ -124,8 +124,7 @@ def _figure(path, ch, mc, analytics, bias=None):
     axes[2].set_xlabel("t (s)")
     axes[2].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_png(fig, path, dpi=90)
 
 
 def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels=None, workers=None, progress=False) -> dict:
