@@ -78,9 +78,10 @@ def _short(name: str, duration: float = 2.0):
 
 def entries():
     """``{label: callable(path)}``: each writes one result file at ``path``."""
-    from golden_api import analytic_statistics, make_plan, pem_statistics, run_ensemble, write_profiles
-
     from mcsim import builtin_case_names, load_case
+    from mcsim.analytic import analytic_statistics, pem_statistics
+    from mcsim.engine import make_plan, run_ensemble
+    from mcsim.profiles import write_profiles
 
     out = {}
     for name in builtin_case_names():

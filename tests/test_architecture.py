@@ -142,8 +142,13 @@ def test_installed_package_imports_each_module_once():
 
 
 def test_wheel_installs_analytic_and_validation_inside_mcsim(tmp_path):
+    import shutil
+
+    # build from a copy: setuptools writes build/ beside the sources, and a test writes nothing in the tree
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", "build", "*.egg-info", ".git", "__pycache__", "*.h5"))
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), ROOT],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(src)],
         capture_output=True,
         text=True,
         timeout=600,
