@@ -126,11 +126,15 @@ for pkg in (mcsim, mcsim.analytic, mcsim.validation):
 files = {}
 for name, mod in list(sys.modules.items()):
     f = getattr(mod, "__file__", None)
-    if f and ("mcsim" in name or name.split(".")[0] in ("analytic", "validation")):
+    if f and name.split(".")[0] in ("mcsim", "analytic", "validation"):
         files.setdefault(f, []).append(name)
 twice = {f: n for f, n in files.items() if len(n) > 1}
 assert not twice, twice
 assert not any(n.split(".")[0] in ("analytic", "validation") for n in sys.modules), "bare top-level names"
+root = sys.argv[1] if len(sys.argv) > 1 else None
+if root:   # every project module must come from this installation, none from elsewhere
+    stray = sorted(n for f, ns in files.items() for n in ns if not f.startswith(root))
+    assert not stray, f"not from {root}: {stray}"
 print(mcsim.analytic.__file__)
 """
 
@@ -159,12 +163,19 @@ def test_wheel_installs_analytic_and_validation_inside_mcsim(tmp_path):
     wheel = next(p for p in tmp_path.iterdir() if p.suffix == ".whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "mcsim/analytic/pem.py" in names and "mcsim/validation/validate.py" in names
+    # every source file of the tree is in the wheel, under mcsim/
+    for folder, package in FOLDERS.items():
+        for dirpath, _, files in os.walk(os.path.join(ROOT, folder)):
+            for f in files:
+                if f.endswith(".py"):
+                    rel = os.path.relpath(os.path.join(dirpath, f), os.path.join(ROOT, folder))
+                    assert "/".join(package.split(".") + rel.split(os.sep)) in names, (folder, rel)
     assert not any(n.startswith(("analytic/", "validation/")) for n in names)
     target = tmp_path / "site"
     subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)], check=True, timeout=600
     )
     env = dict(os.environ, PYTHONPATH=str(target))
-    out = subprocess.run([sys.executable, "-c", _ONCE], cwd="/", env=env, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-c", _ONCE, str(target)], cwd="/", env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().startswith(str(target))
