@@ -31,7 +31,13 @@ class OutputGrid:
     stride: int
 
     def coarse(self, cov2_dt: float) -> np.ndarray:
-        """Output indices of the two-time covariance grid of spacing about ``cov2_dt``."""
+        """Output indices of the two-time covariance grid of spacing about ``cov2_dt`` (s)."""
+        if (
+            isinstance(cov2_dt, bool)
+            or not isinstance(cov2_dt, (int, float, np.floating))
+            or not (math.isfinite(cov2_dt) and cov2_dt > 0)
+        ):
+            raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
         every = max(1, int(round(cov2_dt / (self.stride * self.dt))))
         return np.arange(0, self.t.size, every, dtype=np.int64)
 

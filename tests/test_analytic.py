@@ -159,7 +159,7 @@ def test_cli_layout_matches_the_simulator(tmp_path, capsys):
         assert f["mean"].shape == (n_ch, n_t) and f["var"].shape == (n_ch, n_t)
         assert f.attrs["method"] == "exact" and f.attrs["schema"] == "mcsim.analytic/1"
         chans = [c.decode() for c in f["channels"][...]]
-    from mcsim.engine import default_channels
+    from mcsim.channels import default_channels
 
     assert chans == default_channels(build_model(load_case(str(toml))))
     bad = tmp_path / "b.h5"

@@ -10,8 +10,6 @@
 * :mod:`.driver` - :func:`run_ensemble`: blocks folded strictly in index order, checkpoints, resume.
 """
 
-from ..channels import default_channels
-from ..grid import DEFAULT_OUTPUT_DT
 from .checkpoint import CheckpointBackend, HDF5Checkpoint, MemoryCheckpoint
 from .driver import run_ensemble
 from .plan import CONTACTS, METHODS, RunPlan, make_plan
@@ -35,11 +33,9 @@ __all__ = [
     "run_block",
     "run_ensemble",
     "integrate",
-    "default_channels",
     "MCSimWarning",
     "CONTACTS",
     "METHODS",
-    "DEFAULT_OUTPUT_DT",
     "WorkerInputs",
     "Prepared",
     "worker_inputs",

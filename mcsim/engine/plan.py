@@ -12,7 +12,7 @@ import numpy as np
 from ..channels import default_channels, parse_pairs, select_channels
 from ..config import Case, case_to_toml
 from ..errors import MCSimError, check_int
-from ..grid import DEFAULT_OUTPUT_DT
+from ..grid import DEFAULT_OUTPUT_DT, output_grid
 from ..roughness import check_seed
 from ..stats import CHUNK
 from ..tableaus import ADAPTIVE_METHODS, FIXED_METHODS
@@ -90,14 +90,13 @@ def make_plan(
     trajectories = check_int("trajectories", trajectories, 0)
     model = model_of(case_to_toml(case))
     chosen = select_channels(model, channels) if channels else default_channels(model)
+    grid = output_grid(case, output_dt)  # the one validator of output_dt and cov2_dt
+    if cov2_pairs:
+        grid.coarse(cov2_dt)
     output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
-    if not (math.isfinite(output_dt) and output_dt > 0):
-        raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 (s)")
     for name, v in (("rtol", rtol), ("atol", atol)):
         if not (math.isfinite(v) and v > 0):
             raise MCSimError(f"{name} = {v!r}: accepted a number > 0")
-    if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
-        raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
     plan = RunPlan(
         case_toml=case_to_toml(case),
         n=n,
