@@ -10,6 +10,7 @@ The physical model is defined once here and consumed by both the simulator and :
 * :func:`channel_names`, :func:`output_map` - output channels shared by every result file.
 """
 
+from . import _numba_cache  # noqa: F401  (first: sets the kernel cache folder before Numba reads its config)
 from ._version import __version__
 from .builtin_cases import DEFAULT_CASE, builtin_case_names
 from .channels import OutputMap, channel_names, output_map

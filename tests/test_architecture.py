@@ -119,6 +119,7 @@ def test_the_checker_sees_an_upward_import(tmp_path):
 
 _ONCE = """
 import importlib, pkgutil, sys, mcsim, mcsim.analytic, mcsim.validation
+assert getattr(mcsim, "__file__", None) and mcsim.__version__, "mcsim resolved as a namespace package"
 for pkg in (mcsim, mcsim.analytic, mcsim.validation):
     for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
         if not info.name.endswith("__main__"):
@@ -179,3 +180,33 @@ def test_wheel_installs_analytic_and_validation_inside_mcsim(tmp_path):
     out = subprocess.run([sys.executable, "-c", _ONCE, str(target)], cwd="/", env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().startswith(str(target))
+
+
+_COMPILE = """
+import os, sys, mcsim
+from mcsim.kinematics import contact_kinematics_kernel
+contact_kinematics_kernel(1.0, 2.0, 3.0, 4.0)
+print(os.path.dirname(mcsim.__file__))
+"""
+
+
+def test_kernel_cache_goes_to_the_user_cache_not_the_package(tmp_path):
+    """Numba's cache beside an installed package outlives pip's uninstall and shadows the next
+    install (the README's two commands in order): it belongs in the user cache folder."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    import time
+
+    start = time.time() - 1.0
+    out = subprocess.run([sys.executable, "-c", _COMPILE], cwd="/", env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    cached = [f for _, _, fs in os.walk(tmp_path / "mcsim" / "numba") for f in fs]
+    assert any(f.startswith("kinematics.contact_kinematics") and f.endswith(".nbi") for f in cached), cached
+    package = out.stdout.strip()
+    beside = [
+        os.path.join(d, f)
+        for d, _, fs in os.walk(package)
+        for f in fs
+        if f.endswith((".nbi", ".nbc")) and os.path.getmtime(os.path.join(d, f)) >= start
+    ]
+    assert not beside, beside
