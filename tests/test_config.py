@@ -46,7 +46,12 @@ def test_round_trip_through_toml(tmp_path, name):
     path = tmp_path / "case.toml"
     path.write_text(case_to_toml(case))
     again = load_case(path)
-    assert case_to_dict(again) | {"name": None} == case_to_dict(case) | {"name": None}
+    # the same dataclasses field by field; the file resolves x_ref (to the same point) and names the case
+    assert again.resolved_x_ref == case.resolved_x_ref
+    import dataclasses
+
+    unresolved = dataclasses.replace(again.runway, x_ref=case.runway.x_ref)
+    assert dataclasses.replace(again, name=case.name, runway=unresolved) == case
 
 
 def test_layering_wing_sides_and_overrides(tmp_path):

@@ -374,7 +374,10 @@ def test_unilateral_contact_lifts_off_and_never_pulls():
     assert np.any(lin.trajectories[:, i] > W * 1.01)  # the linear tyre pulls
     assert 0 < uni.lifted_fraction <= 1 and lin.lifted_fraction > 0
     assert np.any(uni.liftoff_fraction > 0)
-    assert not np.array_equal(uni.var, lin.var)
+    # in lift-off the unilateral force is capped at exactly the static load, and it changes the
+    # statistics materially (not by rounding): the linear force variance is larger
+    assert np.any(uni.trajectories[:, i] == W)
+    assert np.max(lin.var[i] - uni.var[i]) > 1e-2 * np.max(lin.var[i])
     # a smooth taxi run never lifts off: both contacts give the same numbers, bit for bit
     taxi = load_case("taxi-40", {"duration": 1.0})
     a = run_ensemble(make_plan(taxi, n=32, seed=1, contact="unilateral"), workers=1, progress=False)
