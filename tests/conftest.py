@@ -18,3 +18,18 @@ def undamped(extra=None):
     for key, value in (extra or {}).items():
         over.setdefault(key, {}).update(value) if isinstance(value, dict) else over.update({key: value})
     return over
+
+
+def assert_figure(path, *, min_width=400, min_height=300, min_colours=4):
+    """A PNG that decodes, has a plausible size and is not blank: several colours (axes, lines,
+    bands), drawn on a good part of the canvas."""
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    img = mpimg.imread(str(path))
+    assert img.ndim == 3 and img.shape[0] >= min_height and img.shape[1] >= min_width, img.shape
+    rgb = np.round(img[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
+    colours = np.unique(rgb, axis=0)
+    assert len(colours) >= min_colours, f"{len(colours)} colours"
+    ink = np.mean(np.any(rgb < 250, axis=1))
+    assert 0.01 < ink < 0.9, f"ink covers {ink:.3f} of the canvas"

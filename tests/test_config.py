@@ -5,7 +5,6 @@ import math
 import pytest
 
 from mcsim import CaseError, builtin_case_names, case_to_toml, load_case
-from mcsim.config import case_to_dict
 
 
 def test_nine_builtin_cases_from_the_paper():

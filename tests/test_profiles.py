@@ -8,6 +8,7 @@ import os
 import h5py
 import numpy as np
 import pytest
+from conftest import assert_figure
 from scipy import stats
 
 from mcsim import CaseError, MCSimError, load_case
@@ -245,7 +246,7 @@ def test_profiles_file_layout(tmp_path):
     assert files == [f"trace_{k:05d}.csv" for k in range(5)]
     data = np.loadtxt(tmp_path / "csv" / files[2], delimiter=",", skiprows=1)
     assert np.allclose(data[:, 1], h[2], rtol=1e-9, atol=1e-15)
-    assert (tmp_path / "p.png").stat().st_size > 10000
+    assert_figure(tmp_path / "p.png")
 
 
 @pytest.mark.parametrize(

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+from conftest import assert_figure
 
 from mcsim import MCSimError, load_case
 from mcsim.validation.validate import applicable_methods, validate
@@ -42,7 +43,7 @@ def test_frozen_case_agrees_with_exact_and_pem_and_rejects_published(tmp_path):
     assert data["case"] == case.name and data["n"] == 2000 and data["seed"] == 3
     assert set(data["results"][0]) >= {"channel", "method", "coverage", "max_abs_z", "rms_z", "agrees"}
     assert (out / "report.md").read_text().startswith("# Validation of")
-    assert (out / "tyre_force.png").stat().st_size > 10000
+    assert_figure(out / "tyre_force.png")
 
 
 def test_moving_case_uses_pem_only_and_refusals(tmp_path):
