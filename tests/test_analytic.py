@@ -169,11 +169,30 @@ def test_cli_layout_matches_the_simulator(tmp_path, capsys):
     assert ex.value.code == 2 and "coupling" in err and err.count("\n") == 1 and not bad.exists()
 
 
-def test_published_error_table_generates():
+def test_published_error_table_against_scipy_erfc():
+    """The table's factor 1/erfc(alpha theta / sqrt 2) for the real (overdamped) modes, against
+    scipy's real erfc (cephes, not the Faddeeva route the table takes), from the model's own
+    eigenvalues; and the published / exact column is the ratio of the two variances it prints."""
+    from scipy.special import erfc
+
     from mcsim.validation.published_error import table
 
-    text = table(("taxi-80",))
-    assert "| tyre.force |" in text and "423.6" in text
+    text = table(("taxi-40",))
+    case = load_case("taxi-40", {"runway": {"coupling": "frozen"}})
+    theta = math.sqrt(2 * case.profile.psd.k_r) / case.motion.speed
+    lam = build_model(case).frozen_eigenvalues()
+    real = sorted(-z.real for z in lam if abs(z.imag) < 1e-9)
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| ") and " + 0i " in line}
+    assert len(real) == 2 and len(rows) == 2
+    for alpha in real:
+        line = rows[f"{alpha:.4g} + 0i"]
+        printed = float(line.split("|")[3].split(" at ")[0])
+        assert printed == pytest.approx(1.0 / erfc(alpha * theta / math.sqrt(2)), rel=1e-3)
+    # the strut mode's factor is of the order of 1e65: the published variance is off the scale
+    assert printed > 1e60
+    for line in text.splitlines():
+        if line.startswith("| tyre.force |"):
+            assert float(line.split("|")[3]) > 1e50
 
 
 def test_pem_equals_exact_on_frozen_constant_speed():

@@ -134,9 +134,17 @@ def test_node_budget_and_tolerance_are_enforced():
 
 
 def test_large_runway_mode_counts_take_the_per_node_runs():
+    """Above MAPS_MAX_STATE states "auto" takes the per-node runs, and they give the statistics
+    of the step maps (forced here) to the runs' Hermite interpolation of the inputs."""
     case = load_case("taxi-60", {"duration": 0.5, "runway": {"n_modes": 90}})
-    res = analytic_statistics(case, "pem", channels=["z1.disp"])
+    chans = ["z1.disp", "tyre.force", "runway.contact.disp"]
+    res = analytic_statistics(case, "pem", channels=chans)
     assert res.attrs["propagation"] == "runs"
+    maps = pem_statistics(case, channels=chans, propagation="maps")
+    assert maps.attrs["propagation"] == "maps"
+    peak = maps.var.max(axis=1, keepdims=True)
+    assert np.max(np.abs(res.var - maps.var) / peak) < 1e-5
+    assert np.array_equal(res.mean, maps.mean)
 
 
 def test_non_finite_statistics_are_refused(monkeypatch):
