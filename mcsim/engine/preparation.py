@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ..channels import output_map
 from ..config import loads_case
 from ..errors import MCSimError
 from ..grid import OutputGrid, output_grid
@@ -198,8 +199,6 @@ def _prepared(plan) -> Prepared:
     maps = None
     if plan.method in FIXED_METHODS:
         maps = RunwayMaps(*runway_maps(FIXED_METHODS[plan.method], dt, km.runway_stiffness, km.runway_damping))
-    from ..channels import output_map
-
     program = OutputProgram(*output_map(model, 0.0, names).program(model.n_vehicle))
     inputs = WorkerInputs(
         model=km,
