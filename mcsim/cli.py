@@ -109,8 +109,8 @@ def modes_cmd(case, as_json):
 @cli.command("profiles")
 @click.argument("case", metavar="CASE")
 @click.option("--count", "-n", type=int, default=10, show_default=True, help="number of traces")
-@click.option("--seed", "-s", type=int, default=0, show_default=True, help="master seed (>= 0)")
-@click.option("-o", "--output", required=True, help="HDF5 file to write")
+@click.option("--seed", "-s", type=int, default=0, show_default=True, help="master seed, 0 <= seed < 2**63")
+@click.option("-o", "--output", required=True, help="HDF5 file to write (replaced atomically if it exists)")
 @click.option("--length", type=float, default=None, help="trace length from x = 0 (m); default the runway")
 @click.option("--dx", type=float, default=None, help="grid spacing (m); default a quarter of the aliasing limit")
 @click.option("--slope", is_flag=True, help="also store the slopes dh/dx")
@@ -118,11 +118,18 @@ def modes_cmd(case, as_json):
 @click.option("--plot", default=None, help="also write a PNG: traces and Welch PSD against the target")
 def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, plot):
     """Sample random runway profiles of CASE's roughness PSD (and modulation)."""
+    from .io import Outputs
     from .profiles import write_profiles
 
-    sampler = write_profiles(
-        load_case(case), output, count=count, seed=seed, length=length, dx=dx, slope=slope, csv_dir=csv_dir, plot=plot
-    )
+    with Outputs() as out:  # every output path checked and locked before the case is even read
+        out.file(output, "output file")
+        if csv_dir is not None:
+            out.folder(csv_dir, "CSV folder")
+        if plot is not None:
+            out.file(plot, "plot file")
+        sampler = write_profiles(
+            load_case(case), output, count=count, seed=seed, length=length, dx=dx, slope=slope, csv_dir=csv_dir, plot=plot
+        )
     click.echo(
         f"wrote {count} traces x {sampler.n} points (dx = {sampler.dx:.5g} m) to {output}"
         + (f", CSV in {csv_dir}" if csv_dir else "")
@@ -140,7 +147,7 @@ def _split(values):
 @cli.command("run")
 @click.argument("case", metavar="CASE")
 @click.option("--n", "n", type=int, required=True, help="number of realisations (>= 2)")
-@click.option("--seed", "-s", type=int, default=0, show_default=True, help="master seed (>= 0)")
+@click.option("--seed", "-s", type=int, default=0, show_default=True, help="master seed, 0 <= seed < 2**63")
 @click.option("-o", "--output", required=True, help="HDF5 result file")
 @click.option(
     "--block",
@@ -198,55 +205,65 @@ def run_cmd(
 ):
     """Monte Carlo ensemble of CASE: statistics of every channel, in HDF5."""
     import os
-    import warnings
 
-    from .engine import MCSimWarning, make_plan, run_ensemble
-    from .io import check_writable
+    from .budget import check_disk
+    from .engine import make_plan, run_budget, run_ensemble
+    from .engine.executors import check_dask_address
+    from .errors import RunFailure, check_float
+    from .io import Outputs
 
-    check_writable(output, "output file")
-    if plot:
-        check_writable(plot, "plot file")
-    ckpt = output + ".ckpt"
-    if os.path.exists(ckpt) and not resume:
-        raise MCSimError(f"an unfinished run left '{ckpt}': add --resume to continue it, or delete it")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MCSimWarning)
-        plan = make_plan(
-            load_case(case),
-            n=n,
-            seed=seed,
-            block=block,
-            method=method,
-            contact=contact,
-            channels=_split(channels) or None,
-            output_dt=output_dt,
-            cov_pairs=_split(cov),
-            cov2_pairs=_split(cov2),
-            cov2_dt=cov2_dt,
-            trajectories=trajectories,
-            rtol=rtol,
-            atol=atol,
+    checkpoint_every = check_float("checkpoint-every", checkpoint_every, lo=0.0, hi=1e6, unit="s")
+    if dask is not None:
+        check_dask_address(dask)
+    with Outputs() as out:
+        out.file(output, "output file")
+        if plot is not None:
+            out.file(plot, "plot file")
+        ckpt = out.file(output + ".ckpt", "checkpoint")
+        if os.path.exists(ckpt) and not resume:
+            raise MCSimError(f"an unfinished run left '{ckpt}': add --resume to continue it, or delete it")
+        if resume and not os.path.exists(ckpt):
+            raise MCSimError(f"--resume: no checkpoint '{ckpt}' to continue from; accepted without --resume to start afresh")
+        with _warnings_as_lines():
+            plan = make_plan(
+                load_case(case),
+                n=n,
+                seed=seed,
+                block=block,
+                method=method,
+                contact=contact,
+                channels=_split(channels) or None,
+                output_dt=output_dt,
+                cov_pairs=_split(cov),
+                cov2_pairs=_split(cov2),
+                cov2_dt=cov2_dt,
+                trajectories=trajectories,
+                rtol=rtol,
+                atol=atol,
+            )
+        budget = run_budget(plan, workers)
+        check_disk("output file", output, budget.output)
+        result = run_ensemble(
+            plan,
+            workers=workers,
+            dask=dask,
+            checkpoint=ckpt,
+            resume=resume,
+            checkpoint_every=checkpoint_every,
+            progress=False if quiet else None,
         )
-    for w in caught:
-        if issubclass(w.category, MCSimWarning):
-            click.echo(f"mcsim: warning: {w.message}", err=True)
-    result = run_ensemble(
-        plan,
-        workers=workers,
-        dask=dask,
-        checkpoint=ckpt,
-        resume=resume,
-        checkpoint_every=checkpoint_every,
-        progress=False if quiet else None,
-    )
-    result.to_hdf5(output)
-    if os.path.exists(ckpt):
-        os.remove(ckpt)
-    if plot:
-        shown = [
-            c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
-        ] or result.channels[:4]
-        result.plot(shown, plot)
+        problem = result.untrustworthy()
+        if problem:
+            if os.path.exists(ckpt):
+                os.remove(ckpt)  # the run is finished, not unfinished: nothing to resume
+            raise RunFailure(f"{problem}; no result was written")
+        result.to_hdf5(output)
+        if plot:
+            shown = [
+                c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
+            ] or result.channels[:4]
+            result.plot(shown, plot)
+        out.after_commit(lambda: os.path.exists(ckpt) and os.remove(ckpt))
     for status, count in result.failures().items():
         click.echo(f"mcsim: warning: {count} of {plan.n} realisations failed: {status.message}", err=True)
     wall = result.attrs["wall_time"]
@@ -279,16 +296,21 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
     from mcsim.analytic import analytic_statistics
 
     from .channels import select_channels
-    from .io import check_writable
+    from .errors import RunFailure
+    from .io import Outputs
 
-    check_writable(output, "output file")
-    c = load_case(case)
-    chosen = select_channels(build_model(c), _split(channels)) if channels else None
-    t0 = time.perf_counter()
-    res = analytic_statistics(
-        c, method, channels=chosen, output_dt=output_dt, cov_pairs=_split(cov), cov2_pairs=_split(cov2), cov2_dt=cov2_dt
-    )
-    res.to_hdf5(output)
+    with Outputs() as out:
+        out.file(output, "output file")
+        c = load_case(case)
+        chosen = select_channels(build_model(c), _split(channels)) if channels else None
+        t0 = time.perf_counter()
+        with _warnings_as_lines():
+            res = analytic_statistics(
+                c, method, channels=chosen, output_dt=output_dt, cov_pairs=_split(cov), cov2_pairs=_split(cov2), cov2_dt=cov2_dt
+            )
+        if not (np.all(np.isfinite(res.mean)) and np.all(np.isfinite(res.var))):
+            raise RunFailure(f"{method} statistics of {c.name} are not finite; no result was written")
+        res.to_hdf5(output)
     click.echo(
         f"{method} statistics of {c.name}: {len(res.channels)} channels x {res.t.size} times in "
         f"{time.perf_counter() - t0:.2f} s -> {output}"
@@ -308,9 +330,16 @@ def validate_cmd(case, n, seed, output, channels, workers):
 
     from mcsim.validation.validate import integrator_summary, validate
 
-    c = load_case(case)
-    out = output or f"validation-{c.name}"
-    summary = validate(c, n=n, seed=seed, out_dir=out, channels=_split(channels) or None, workers=workers)
+    from .io import Outputs
+
+    with Outputs() as declared:
+        if output is not None:
+            declared.folder(output, "output folder")  # before the case is read
+        c = load_case(case)
+        out = output or f"validation-{c.name}"
+        declared.folder(out, "output folder")
+        with _warnings_as_lines():
+            summary = validate(c, n=n, seed=seed, out_dir=out, channels=_split(channels) or None, workers=workers)
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         click.echo(
@@ -336,16 +365,24 @@ def converge_cmd(case, output, max_n, replications, workers):
     """Error against N (with the N^-1/2 line), against dt (the order) and against n_p."""
     from mcsim.validation.converge import converge
 
-    if max_n < 250:
-        raise MCSimError(f"max-n = {max_n}: accepted an integer >= 250")
-    c = load_case(case)
-    counts = []
-    k = max_n
-    while k >= 125 and len(counts) < 6:
-        counts.insert(0, k)
-        k //= 2
-    out = output or f"converge-{c.name}"
-    res = converge(c, out, counts=tuple(counts), replications=replications, workers=workers)
+    from .errors import check_int
+    from .io import Outputs
+
+    check_int("max-n", max_n, 250, hi=10**7)
+    check_int("replications", replications, 1, hi=1000)
+    with Outputs() as declared:
+        if output is not None:
+            declared.folder(output, "output folder")
+        c = load_case(case)
+        counts = []
+        k = max_n
+        while k >= 125 and len(counts) < 6:
+            counts.insert(0, k)
+            k //= 2
+        out = output or f"converge-{c.name}"
+        declared.folder(out, "output folder")
+        with _warnings_as_lines():
+            res = converge(c, out, counts=tuple(counts), replications=replications, workers=workers)
     click.echo(f"N study: slope {res['n_study']['slope']:.3f} (expected -0.5) against {res['n_study']['reference']}")
     click.echo(f"dt study: observed order {res['dt_study']['slope']:.2f} ({res['dt_study']['method']})")
     rows = res["np_study"]["rows"]
@@ -370,11 +407,16 @@ def paper_cmd(output, n, seed, analytic, workers):
     """The paper's Figures 2-7 with Monte Carlo bands, and its section 3 checked."""
     from mcsim.validation.paper import paper
 
+    from .errors import check_int
+    from .io import Outputs
+
     if analytic not in ("taxi", "all", "none"):
         raise MCSimError(f"analytic = {analytic!r}: accepted taxi, all or none")
-    if n < 2:
-        raise MCSimError(f"n = {n}: accepted an integer >= 2")
-    res = paper(output, n=n, seed=seed, analytic=analytic, workers=workers)
+    check_int("n", n, 2, hi=10**7)
+    with Outputs() as declared:
+        declared.folder(output, "output folder")
+        with _warnings_as_lines():
+            res = paper(output, n=n, seed=seed, analytic=analytic, workers=workers)
     held = sum(c["holds"] for c in res["statements"])
     click.echo(f"{held} of {len(res['statements'])} checked statements hold; figures 2-7 and paper.md in {output}/")
 
@@ -396,23 +438,103 @@ def paper_cmd(output, n, seed, analytic, workers):
 def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem):
     """Engine speed on taxi-60 against solve_ivp and a NumPy RK4, and its cost against n_p."""
     from .bench import format_table, main_json, run_bench
+    from .errors import check_float, check_int
 
-    if n < 16:
-        raise MCSimError(f"n = {n}: accepted an integer >= 16")
+    check_int("n", n, 16, hi=10**7)
+    check_float("baseline-duration", baseline_duration, lo=0.0, lo_open=True, hi=3600.0, unit="s")
     res = run_bench(n=n, baseline_duration=baseline_duration, workers=workers, scaling=not no_scaling, memory=memory, pem=pem)
     click.echo(main_json(res) if as_json else format_table(res))
 
 
+@cli.command("verify")
+@click.argument("files", metavar="FILE...", nargs=-1, required=True)
+def verify_cmd(files):
+    """Check result, analytic, profile and checkpoint files: every dataset's fletcher32 checksum
+    and SHA-256 and the content digest. Prints 'ok' or what is damaged; exit 1 if any is."""
+    from .errors import RunFailure
+    from .io import verify_file
+
+    damaged = 0
+    for path in files:
+        problems = verify_file(path)
+        damaged += bool(problems)
+        click.echo(f"{path}: " + ("ok" if not problems else "damaged: " + "; ".join(problems)))
+    if damaged:
+        raise RunFailure(f"{damaged} of {len(files)} files are damaged")
+
+
+class _warnings_as_lines:
+    """Print the tool's warnings as ``mcsim: warning: ...`` lines, each once."""
+
+    def __enter__(self):
+        import warnings
+
+        self._ctx = warnings.catch_warnings(record=True)
+        self._caught = self._ctx.__enter__()
+        from .errors import MCSimWarning
+
+        warnings.simplefilter("always", MCSimWarning)
+        return self
+
+    def __exit__(self, *exc):
+        from .errors import MCSimWarning
+
+        self._ctx.__exit__(*exc)
+        seen = set()
+        for w in self._caught:
+            text = str(w.message)
+            if issubclass(w.category, MCSimWarning) and text not in seen:
+                seen.add(text)
+                click.echo(f"mcsim: warning: {' '.join(text.split())}", err=True)
+        return False
+
+
+def _on_sigterm(signum, frame):
+    from .errors import Terminated
+
+    raise Terminated()
+
+
+def _install_signal_handlers() -> None:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    # SIGTERM (a batch scheduler, kill) stops a run as Ctrl-C does: checkpoint, one line, exit 143
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    # past a file-size limit, a write fails with EFBIG (one line) instead of killing the process
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+
+def _resume_hint(argv) -> str:
+    import shlex
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "--resume" not in args:
+        args.append("--resume")
+    return "mcsim " + " ".join(shlex.quote(a) for a in args)
+
+
 def main(argv=None):
-    """Entry point: run the CLI, turning input errors into one line and exit status 2."""
+    """Entry point: run the CLI; every failure is one ``mcsim: error:`` line and a non-zero exit.
+
+    Exit status: 0 success; 1 the work failed (a write, a damaged file, a run whose result cannot
+    be trusted); 2 bad input (refused before any work); 70 an internal error (a bug: please
+    report it; ``MCSIM_DEBUG=1`` shows the traceback); 130 / 143 interrupted by SIGINT / SIGTERM.
+    """
     import os
+
+    from .errors import RunInterrupted, Terminated
 
     # the application, not the library, picks the backend: files only, never a window
     os.environ.setdefault("MPLBACKEND", "Agg")
+    _install_signal_handlers()
     try:
         cli.main(args=argv, prog_name="mcsim", standalone_mode=False)
     except MCSimError as exc:
-        click.echo(f"mcsim: error: {exc}", err=True)
+        click.echo(f"mcsim: error: {' '.join(str(exc).split())}", err=True)
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
@@ -420,9 +542,32 @@ def main(argv=None):
         msg = " ".join(exc.format_message().split())
         click.echo(f"mcsim: error: {msg}", err=True)
         sys.exit(2)
-    except click.exceptions.Abort:
-        click.echo("mcsim: aborted", err=True)
-        sys.exit(130)
+    except RunInterrupted as exc:
+        hint = f"; continue with: {_resume_hint(argv)}" if exc.checkpoint else ""
+        click.echo(f"mcsim: {exc}{hint}", err=True)
+        sys.exit(143 if exc.signal_name == "SIGTERM" else 130)
+    except (click.exceptions.Abort, KeyboardInterrupt) as exc:
+        click.echo(f"mcsim: interrupted ({'SIGTERM' if isinstance(exc, Terminated) else 'SIGINT'}); nothing was written", err=True)
+        sys.exit(143 if isinstance(exc, Terminated) else 130)
+    except MemoryError:
+        click.echo("mcsim: error: out of memory; nothing was written (a smaller n, block or fewer channels needs less)", err=True)
+        sys.exit(1)
+    except OSError as exc:
+        from .io import _os_reason
+
+        where = f" ('{exc.filename}')" if getattr(exc, "filename", None) else ""
+        click.echo(f"mcsim: error: {_os_reason(exc)}{where}; nothing was written", err=True)
+        sys.exit(1)
+    except Exception as exc:
+        if os.environ.get("MCSIM_DEBUG"):
+            raise
+        text = " ".join(str(exc).split())[:300]
+        click.echo(
+            f"mcsim: error: internal error ({type(exc).__name__}: {text}); nothing was written; "
+            "please report it with the command (MCSIM_DEBUG=1 shows the traceback)",
+            err=True,
+        )
+        sys.exit(70)
     sys.exit(0)
 
 

@@ -31,25 +31,31 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from .budget import CEILINGS
 from .builtin_cases import builtin_case_dict, builtin_case_names, deep_merge
 from .errors import CaseError
 from .kinematics import contact_kinematics
 from .psd import ISO8608_CLASSES, psd_model
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
+MAX_DURATION = 1e5  # s: a day of taxiing; a longer run is a unit mistake
+MAX_MEAN_HEIGHT = 100.0  # m: the mean profile of a runway (a slope of 0.5 over 200 m)
 
 # --------------------------------------------------------------------------------------------
 # field declarations: every parameter carries its accepted range and unit, so that validation
 # and the error messages come from one table.
 
 
-def _param(default: Any = dataclasses.MISSING, *, check: str, unit: str = "", doc: str = ""):
+def _param(default: Any = dataclasses.MISSING, *, check: str, unit: str = "", doc: str = "", bounds: tuple | None = None):
+    """A case key: its type and sign (``check``), unit, meaning, and its physical range ``bounds``
+    (inclusive ``(lo, hi)``; a value outside it is refused because the model's numbers stop
+    meaning anything there, long before double precision breaks)."""
     kw = {} if default is dataclasses.MISSING else {"default": default}
-    return field(metadata={"check": check, "unit": unit, "doc": doc}, **kw)
+    return field(metadata={"check": check, "unit": unit, "doc": doc, "bounds": bounds}, **kw)
 
 
-def _list_param(default_factory, *, check: str, unit: str = "", doc: str = ""):
-    return field(default_factory=default_factory, metadata={"check": check, "unit": unit, "doc": doc})
+def _list_param(default_factory, *, check: str, unit: str = "", doc: str = "", bounds: tuple | None = None):
+    return field(default_factory=default_factory, metadata={"check": check, "unit": unit, "doc": doc, "bounds": bounds})
 
 
 _RANGE_TEXT = {
@@ -65,6 +71,7 @@ _RANGE_TEXT = {
     "polyx": "an array of finite numbers (may be empty)",
     "optional_positive": "a finite number > 0 (omit for the default)",
     "string": "a string",
+    "optional_sha256": "64 hexadecimal digits (omit to record the file's digest when the case loads)",
 }
 
 
@@ -73,12 +80,24 @@ def _fail(key: str, value: Any, accepted: str, unit: str = "") -> CaseError:
     return CaseError(f"case key '{key}' = {value!r}: accepted {accepted}{unit_txt}")
 
 
-def _check_number(key: str, value: Any, check: str, unit: str) -> float:
+def _accepted(check: str, bounds: tuple | None) -> str:
+    if bounds is None:
+        return _RANGE_TEXT[check]
+    lo, hi = bounds
+    kind = "an integer" if check in ("count", "count1") else "a finite number"
+    left = "(" if check in ("positive", "optional_positive") and lo == 0 else "["
+    return f"{kind} in {left}{lo:g}, {hi:g}]"
+
+
+def _check_number(key: str, value: Any, check: str, unit: str, bounds: tuple | None = None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _fail(key, value, _RANGE_TEXT[check], unit)
-    v = float(value)
-    if not math.isfinite(v):
-        raise _fail(key, value, _RANGE_TEXT[check], unit)
+        raise _fail(key, value, _accepted(check, bounds), unit)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond double precision
+        raise _fail(key, value, _accepted(check, bounds), unit) from None
+    if not math.isfinite(v) or (bounds is not None and not bounds[0] <= v <= bounds[1]):
+        raise _fail(key, value, _accepted(check, bounds), unit)
     if check in ("positive", "optional_positive") and not v > 0:
         raise _fail(key, value, _RANGE_TEXT[check], unit)
     if check in ("nonneg", "optional_nonneg") and not v >= 0:
@@ -88,13 +107,13 @@ def _check_number(key: str, value: Any, check: str, unit: str) -> float:
     return v
 
 
-def _check_value(key: str, value: Any, check: str, unit: str) -> Any:
-    """Check one raw TOML value against its declared range and return it converted."""
+def _check_value(key: str, value: Any, check: str, unit: str, bounds: tuple | None = None) -> Any:
+    """Check one raw TOML value against its declared type and range and return it converted."""
     if check in ("count", "count1"):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(key, value, _RANGE_TEXT[check], unit)
-        if value < (1 if check == "count1" else 0):
-            raise _fail(key, value, _RANGE_TEXT[check], unit)
+            raise _fail(key, value, _accepted(check, bounds), unit)
+        if value < (1 if check == "count1" else 0) or (bounds is not None and not bounds[0] <= value <= bounds[1]):
+            raise _fail(key, value, _accepted(check, bounds), unit)
         return int(value)
     if check == "bool":
         if not isinstance(value, bool):
@@ -108,14 +127,25 @@ def _check_value(key: str, value: Any, check: str, unit: str) -> Any:
     if check in ("poly", "polyx"):
         if not isinstance(value, list) or (check == "poly" and not value):
             raise _fail(key, value, _RANGE_TEXT[check], unit)
-        return tuple(_check_number(f"{key}[{i}]", v, "finite", unit) for i, v in enumerate(value))
+        if len(value) > _MAX_ARRAY:
+            raise _fail(key, f"<array of {len(value)}>", f"at most {_MAX_ARRAY} numbers", unit)
+        return tuple(_check_number(f"{key}[{i}]", v, "finite", unit, bounds) for i, v in enumerate(value))
     if check in ("optional_nonneg", "optional_positive") and value is None:
         return None
+    if check == "optional_sha256":
+        if value is None:
+            return None
+        if not (isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)):
+            raise _fail(key, value, _RANGE_TEXT[check], unit)
+        return value
     if check == "string":
         if not isinstance(value, str) or not value:
             raise _fail(key, value, _RANGE_TEXT[check], unit)
         return value
-    return _check_number(key, value, check, unit)
+    return _check_number(key, value, check, unit, bounds)
+
+
+_MAX_ARRAY = 100_000  # numbers in one array key (a modulation table of a 100 km runway at 1 m)
 
 
 def _build(cls, raw: dict, prefix: str, sub: dict | None = None):
@@ -139,7 +169,7 @@ def _build(cls, raw: dict, prefix: str, sub: dict | None = None):
             if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
                 continue
             raise CaseError(f"case key '{key}' is missing")
-        kwargs[f.name] = _check_value(key, raw[f.name], f.metadata["check"], f.metadata["unit"])
+        kwargs[f.name] = _check_value(key, raw[f.name], f.metadata["check"], f.metadata["unit"], f.metadata["bounds"])
     return cls(**kwargs)
 
 
@@ -151,14 +181,18 @@ def _build(cls, raw: dict, prefix: str, sub: dict | None = None):
 class AircraftSpec:
     """Fuselage and landing gear (paper section 3; SPEC section 2)."""
 
-    sprung_mass: float = _param(check="positive", unit="kg", doc="fuselage mass M_s, wings excluded")
-    unsprung_mass: float = _param(check="positive", unit="kg", doc="landing-gear mass M_us")
-    strut_stiffness: float = _param(check="positive", unit="N/m", doc="linearised strut K_s")
-    strut_damping: float = _param(check="nonneg", unit="N s/m", doc="linearised strut C_s")
-    tyre_stiffness: float = _param(check="positive", unit="N/m", doc="tyre K_us")
-    tyre_damping: float = _param(check="nonneg", unit="N s/m", doc="tyre C_us")
+    sprung_mass: float = _param(check="positive", unit="kg", doc="fuselage mass M_s, wings excluded", bounds=(1.0, 1e7))
+    unsprung_mass: float = _param(check="positive", unit="kg", doc="landing-gear mass M_us", bounds=(0.1, 1e6))
+    strut_stiffness: float = _param(check="positive", unit="N/m", doc="linearised strut K_s", bounds=(1.0, 1e11))
+    strut_damping: float = _param(check="nonneg", unit="N s/m", doc="linearised strut C_s", bounds=(0, 1e10))
+    tyre_stiffness: float = _param(check="positive", unit="N/m", doc="tyre K_us", bounds=(1.0, 1e11))
+    tyre_damping: float = _param(check="nonneg", unit="N s/m", doc="tyre C_us", bounds=(0, 1e10))
     gravity: float = _param(
-        STANDARD_GRAVITY, check="positive", unit="m/s^2", doc="gravity for the static gear load and the landing initial state"
+        STANDARD_GRAVITY,
+        check="positive",
+        unit="m/s^2",
+        doc="gravity for the static gear load and the landing initial state",
+        bounds=(0.1, 100.0),
     )
 
 
@@ -166,9 +200,9 @@ class AircraftSpec:
 class MotionSpec:
     """Forward motion x_c(t) = a0 + V0 t + acceleration t^2 / 2 (paper eq. 1 with m = 2)."""
 
-    a0: float = _param(check="nonneg", unit="m", doc="contact position at t = 0")
-    speed_kmh: float = _param(check="nonneg", unit="km/h", doc="forward speed at t = 0")
-    acceleration: float = _param(0.0, check="finite", unit="m/s^2", doc="negative brakes")
+    a0: float = _param(check="nonneg", unit="m", doc="contact position at t = 0", bounds=(0, 1e5))
+    speed_kmh: float = _param(check="nonneg", unit="km/h", doc="forward speed at t = 0", bounds=(0, 1500.0))
+    acceleration: float = _param(0.0, check="finite", unit="m/s^2", doc="negative brakes", bounds=(-50.0, 50.0))
 
     @property
     def speed(self) -> float:
@@ -181,7 +215,9 @@ class InitialSpec:
     """Initial state (SPEC section 5): ``static`` for taxi and take-off, ``touchdown`` for landing."""
 
     state: str = _param("static", check="choice:static|touchdown")
-    sink_velocity: float = _param(0.0, check="nonneg", unit="m/s", doc="vertical speed at touchdown (state = touchdown)")
+    sink_velocity: float = _param(
+        0.0, check="nonneg", unit="m/s", doc="vertical speed at touchdown (state = touchdown)", bounds=(0, 30.0)
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -189,39 +225,48 @@ class StoreSpec:
     """A concentrated mass on a wing."""
 
     position: float = _param(check="fraction", unit="fraction of semi-span")
-    mass: float = _param(check="positive", unit="kg")
+    mass: float = _param(check="positive", unit="kg", bounds=(1e-3, 1e6))
 
 
 @dataclass(frozen=True, kw_only=True)
 class WingSpec:
     """One flexible, variable-section, clamped-free wing (SPEC section 2)."""
 
-    n_modes: int = _param(check="count", doc="retained bending modes n_w; 0 is a rigid wing")
-    semi_span: float = _param(check="positive", unit="m", doc="L_w")
-    root_stiffness: float = _param(check="positive", unit="N m^2", doc="E_w I_w(0)")
-    root_mass: float = _param(check="positive", unit="kg/m", doc="rho_w A_w(0)")
+    n_modes: int = _param(check="count", doc="retained bending modes n_w; 0 is a rigid wing", bounds=(0, 40))
+    semi_span: float = _param(check="positive", unit="m", doc="L_w", bounds=(0.1, 500.0))
+    root_stiffness: float = _param(check="positive", unit="N m^2", doc="E_w I_w(0)", bounds=(1.0, 1e13))
+    root_mass: float = _param(check="positive", unit="kg/m", doc="rho_w A_w(0)", bounds=(1e-3, 1e6))
     mass_poly: tuple = _list_param(
-        lambda: (1.0,), check="poly", doc="Q(xi): m(s) = root_mass * Q(s / L_w), coefficients of xi^0, xi^1, ..."
+        lambda: (1.0,),
+        check="poly",
+        doc="Q(xi): m(s) = root_mass * Q(s / L_w), coefficients of xi^0, xi^1, ...",
+        bounds=(-1e6, 1e6),
     )
-    stiffness_poly: tuple = _list_param(lambda: (1.0,), check="poly", doc="P(xi): EI(s) = root_stiffness * P(s / L_w)")
-    damping_rate: float = _param(check="nonneg", unit="1/s", doc="D = c_w(0) / (rho_w A_w(0))")
+    stiffness_poly: tuple = _list_param(
+        lambda: (1.0,), check="poly", doc="P(xi): EI(s) = root_stiffness * P(s / L_w)", bounds=(-1e6, 1e6)
+    )
+    damping_rate: float = _param(check="nonneg", unit="1/s", doc="D = c_w(0) / (rho_w A_w(0))", bounds=(0, 1e4))
     stores: tuple = _list_param(tuple, check="stores")
-    fe_elements: int = _param(160, check="count1", doc="cubic Hermite elements of the modal analysis")
+    fe_elements: int = _param(160, check="count1", doc="cubic Hermite elements of the modal analysis", bounds=(8, 2000))
 
 
 @dataclass(frozen=True, kw_only=True)
 class RunwaySpec:
     """Euler-Bernoulli runway beam on a damped Winkler foundation, simply supported (SPEC section 3)."""
 
-    n_modes: int = _param(check="count", doc="runway modes n_p; 0 is a rigid runway")
-    length: float = _param(check="positive", unit="m", doc="L_p")
-    mass_per_length: float = _param(check="positive", unit="kg/m", doc="m_p")
-    bending_stiffness: float = _param(check="positive", unit="N m^2", doc="E_p I_p")
-    foundation_stiffness: float = _param(check="positive", unit="N/m^2", doc="k_f")
-    foundation_damping_ratio: float = _param(check="nonneg", doc="xi_f: c_f = 2 xi_f sqrt(k_f m_p)")
+    n_modes: int = _param(check="count", doc="runway modes n_p; 0 is a rigid runway", bounds=(0, 20000))
+    length: float = _param(check="positive", unit="m", doc="L_p", bounds=(1.0, 1e5))
+    mass_per_length: float = _param(check="positive", unit="kg/m", doc="m_p", bounds=(1.0, 1e7))
+    bending_stiffness: float = _param(check="positive", unit="N m^2", doc="E_p I_p", bounds=(1.0, 1e13))
+    foundation_stiffness: float = _param(check="positive", unit="N/m^2", doc="k_f", bounds=(1.0, 1e13))
+    foundation_damping_ratio: float = _param(check="nonneg", doc="xi_f: c_f = 2 xi_f sqrt(k_f m_p)", bounds=(0, 100.0))
     coupling: str = _param("moving", check="choice:moving|frozen")
     x_ref: float | None = _param(
-        None, check="optional_nonneg", unit="m", doc="frozen contact point; default the contact position at mid-run"
+        None,
+        check="optional_nonneg",
+        unit="m",
+        doc="frozen contact point; default the contact position at mid-run",
+        bounds=(0, 1e5),
     )
     moving_weight: bool = _param(True, check="bool", doc="include the static gear load on the runway")
 
@@ -231,8 +276,8 @@ class GaussianPSD:
     """The paper's PSD Phi(W) = A_r exp(-k_r W^2), two-sided in W (rad/m) (SPEC section 4)."""
 
     kind: str = _param("gaussian", check="choice:gaussian")
-    A_r: float = _param(check="nonneg", unit="m^3/rad")
-    k_r: float = _param(check="positive", unit="m^2/rad^2")
+    A_r: float = _param(check="nonneg", unit="m^3/rad", bounds=(0, 1.0))
+    k_r: float = _param(check="positive", unit="m^2/rad^2", bounds=(1e-6, 1e8))
 
     @property
     def variance(self) -> float:
@@ -251,11 +296,11 @@ class ISO8608PSD:
 
     kind: str = _param("iso8608", check="choice:iso8608")
     road_class: str = _param("C", check="choice:" + "|".join(ISO8608_CLASSES))
-    G0: float | None = _param(None, check="optional_positive", unit="m^3", doc="G_d(n0)")
-    waviness: float = _param(2.0, check="positive", doc="w")
-    n0: float = _param(0.1, check="positive", unit="cycles/m")
-    n_min: float = _param(0.011, check="positive", unit="cycles/m")
-    n_max: float = _param(2.83, check="positive", unit="cycles/m")
+    G0: float | None = _param(None, check="optional_positive", unit="m^3", doc="G_d(n0)", bounds=(1e-12, 10.0))
+    waviness: float = _param(2.0, check="positive", doc="w", bounds=(0.1, 10.0))
+    n0: float = _param(0.1, check="positive", unit="cycles/m", bounds=(1e-3, 10.0))
+    n_min: float = _param(0.011, check="positive", unit="cycles/m", bounds=(1e-5, 100.0))
+    n_max: float = _param(2.83, check="positive", unit="cycles/m", bounds=(1e-4, 1000.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -270,6 +315,11 @@ class TablePSD:
     kind: str = _param("table", check="choice:table")
     file: str = _param(check="string", doc="path, relative to the case file")
     convention: str = _param("two-sided-rad", check="choice:two-sided-rad|one-sided-cycles")
+    sha256: str | None = _param(
+        None,
+        check="optional_sha256",
+        doc="SHA-256 of the file, recorded when the case loads (or pinned here); every later read must match it",
+    )
 
 
 PSD_KINDS = {"gaussian": GaussianPSD, "iso8608": ISO8608PSD, "table": TablePSD}
@@ -286,22 +336,24 @@ class ModulationSpec:
     """
 
     shape: str = _param("none", check="choice:none|patch|touchdown|table")
-    factor: float = _param(1.0, check="nonneg", doc="e inside the patch or zone")
-    start: float = _param(0.0, check="finite", unit="m")
-    end: float = _param(0.0, check="finite", unit="m")
-    taper: float = _param(10.0, check="positive", unit="m")
-    x: tuple = _list_param(tuple, check="polyx", unit="m")
-    e: tuple = _list_param(tuple, check="polyx")
+    factor: float = _param(1.0, check="nonneg", doc="e inside the patch or zone", bounds=(0, 1000.0))
+    start: float = _param(0.0, check="finite", unit="m", bounds=(-1e5, 1e5))
+    end: float = _param(0.0, check="finite", unit="m", bounds=(-1e5, 1e5))
+    taper: float = _param(10.0, check="positive", unit="m", bounds=(1e-3, 1e5))
+    x: tuple = _list_param(tuple, check="polyx", unit="m", bounds=(-1e5, 1e5))
+    e: tuple = _list_param(tuple, check="polyx", bounds=(0, 1000.0))
 
 
 @dataclass(frozen=True, kw_only=True)
 class MeanProfileSpec:
     """Mean runway profile h_m(x) = slope x + amplitude sin(2 pi x / wavelength) + sum_i c_i x^i."""
 
-    slope: float = _param(0.0, check="finite", unit="m/m")
-    amplitude: float = _param(0.0, check="finite", unit="m")
-    wavelength: float = _param(0.0, check="nonneg", unit="m", doc="required > 0 when amplitude != 0")
-    polynomial: tuple = _list_param(tuple, check="polyx", doc="coefficients of x^1, x^2, ... (m^(1-i)); added to the above")
+    slope: float = _param(0.0, check="finite", unit="m/m", bounds=(-0.5, 0.5))
+    amplitude: float = _param(0.0, check="finite", unit="m", bounds=(-10.0, 10.0))
+    wavelength: float = _param(0.0, check="nonneg", unit="m", doc="required > 0 when amplitude != 0", bounds=(0, 1e6))
+    polynomial: tuple = _list_param(
+        tuple, check="polyx", doc="coefficients of x^1, x^2, ... (m^(1-i)); added to the above", bounds=(-1e6, 1e6)
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -316,9 +368,9 @@ class AeroSpec:
     """Aerodynamic lift L(s, t) = L0 V^2 sqrt(1 - s / L_w) (paper eq. 9)."""
 
     lift: bool = _param(True, check="bool")
-    air_density: float = _param(1.20, check="nonneg", unit="kg/m^3")
-    lift_coefficient: float = _param(0.8, check="nonneg")
-    aspect_ratio: float = _param(7.08, check="positive", doc="A_T: total wing area (2 L_w)^2 / A_T")
+    air_density: float = _param(1.20, check="nonneg", unit="kg/m^3", bounds=(0, 10.0))
+    lift_coefficient: float = _param(0.8, check="nonneg", bounds=(0, 10.0))
+    aspect_ratio: float = _param(7.08, check="positive", doc="A_T: total wing area (2 L_w)^2 / A_T", bounds=(0.1, 100.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -418,10 +470,20 @@ def _check_case(case: Case) -> None:
         raise _fail("duration", case.duration, "a finite number > 0", "s")
     if not (0 < case.dt <= case.duration):
         raise _fail("dt", case.dt, f"a finite number in (0, duration = {case.duration:g}]", "s")
+    steps = case.duration / case.dt
+    if steps > CEILINGS["steps_per_realisation"]:
+        raise _fail(
+            "dt",
+            case.dt,
+            f"a step of at least duration / {CEILINGS['steps_per_realisation']:.0e} = "
+            f"{case.duration / CEILINGS['steps_per_realisation']:.3g} s (it gives {steps:.3g} steps per realisation)",
+            "s",
+        )
     mean = case.profile.mean
     if mean.amplitude != 0.0 and not mean.wavelength > 0.0:
         raise _fail("profile.mean.wavelength", mean.wavelength, "a finite number > 0 when profile.mean.amplitude != 0", "m")
     _check_profile(case.profile)
+    _check_mean_profile(case)
     m = case.motion
     L = case.runway.length
     T = case.duration
@@ -447,6 +509,25 @@ def _check_case(case: Case) -> None:
         raise _fail("runway.x_ref", case.runway.x_ref, f"a position 0 <= x_ref <= runway.length = {L:g}", "m")
 
 
+def _check_mean_profile(case: Case) -> None:
+    """The mean profile stays a runway's: heights within +-MAX_MEAN_HEIGHT over the runway."""
+    mean = case.profile.mean
+    L = case.runway.length
+    worst, at = 0.0, 0.0
+    for j in range(2001):
+        x = L * j / 2000
+        h = mean.slope * x + sum(c * x ** (i + 1) for i, c in enumerate(mean.polynomial))
+        if mean.amplitude:
+            h += mean.amplitude * math.sin(2 * math.pi * x / mean.wavelength)
+        if not abs(h) <= worst:
+            worst, at = abs(h), x
+    if not worst <= MAX_MEAN_HEIGHT:
+        raise CaseError(
+            f"case section 'profile.mean': the mean profile reaches |h_m| = {worst:.3g} m at x = {at:.4g} m; "
+            f"accepted mean profiles within +-{MAX_MEAN_HEIGHT:g} m over the runway (0 <= x <= runway.length = {L:g} m)"
+        )
+
+
 def _check_profile(profile: ProfileSpec) -> None:
     psd = profile.psd
     if isinstance(psd, ISO8608PSD) and not psd.n_min < psd.n_max:
@@ -462,7 +543,19 @@ def _check_profile(profile: ProfileSpec) -> None:
         if any(v < 0 for v in mod.e):
             raise _fail("profile.modulation.e", list(mod.e), "values >= 0")
     # the PSD itself (a table file is read here, so a bad one fails when the case loads)
-    psd_model(psd)
+    model = psd_model(psd)
+    if not (math.isfinite(model.variance) and model.variance >= 0.0):
+        raise CaseError(
+            f"case section 'profile.psd': its variance {model.variance!r} m^2 is not a finite number; accepted PSDs of finite variance"
+        )
+
+
+def _bind_table(psd):
+    """A table PSD with the digest of its file recorded: a case's numbers are bound to the
+    table's content, not its path (results, checkpoints and caches key on the resolved case)."""
+    if isinstance(psd, TablePSD):
+        return dataclasses.replace(psd, sha256=psd_model(psd).sha256)
+    return psd
 
 
 _TOP_KEYS = {"name", "base", "description", "duration", "dt", "aircraft", "motion", "initial", "wing", "runway", "profile", "aero"}
@@ -477,7 +570,7 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
     for key in ("duration", "dt"):
         if key not in data:
             raise CaseError(f"case key '{key}' is missing")
-    duration = _check_value("duration", data["duration"], "positive", "s")
+    duration = _check_value("duration", data["duration"], "positive", "s", (0, MAX_DURATION))
     dt = _check_value("dt", data["dt"], "positive", "s")
     for key in ("name", "base", "description"):
         if key in data and not isinstance(data[key], str):
@@ -508,7 +601,7 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
         wing_right=_build_wing(wing.get("right", {}), "wing.right"),
         runway=_build(RunwaySpec, data.get("runway", {}), "runway"),
         profile=ProfileSpec(
-            psd=_build(PSD_KINDS[kind], psd_raw, "profile.psd"),
+            psd=_bind_table(_build(PSD_KINDS[kind], psd_raw, "profile.psd")),
             mean=_build(MeanProfileSpec, profile.get("mean", {}), "profile.mean"),
             modulation=_build(ModulationSpec, profile.get("modulation", {}), "profile.modulation"),
         ),
@@ -524,6 +617,10 @@ def loads_case(text: str, *, name: str | None = None) -> Case:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"case text is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise CaseError("case text: arrays or tables nested too deeply") from None
+    if "name" in data and not (isinstance(data["name"], str) and data["name"]):
+        raise _fail("name", data["name"], "a non-empty string")
     merged = resolve_dict(data)
     name = name or merged.pop("name", None)
     merged.pop("name", None)
@@ -609,6 +706,10 @@ def load_case(spec: str | os.PathLike, overrides: dict | None = None) -> Case:
             raise CaseError(f"case file '{spec}' is not valid TOML: {exc}") from None
         except UnicodeDecodeError:
             raise CaseError(f"case file '{spec}' is not valid TOML: not UTF-8 text") from None
+        except RecursionError:
+            raise CaseError(f"case file '{spec}': arrays or tables nested too deeply; accepted a case file") from None
+        if "name" in data and not (isinstance(data["name"], str) and data["name"]):
+            raise _fail("name", data["name"], "a non-empty string")
         name = data.get("name") or os.path.splitext(os.path.basename(spec))[0]
         psd = data.get("profile", {}).get("psd") if isinstance(data.get("profile"), dict) else None
         if isinstance(psd, dict) and isinstance(psd.get("file"), str) and not os.path.isabs(psd["file"]):

@@ -9,11 +9,13 @@ so that comparisons are array against array.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MCSimError
+from .budget import check_steps
+from .errors import MCSimError, MCSimWarning
 
 __all__ = ["OutputGrid", "output_grid", "DEFAULT_OUTPUT_DT"]
 
@@ -52,6 +54,19 @@ def output_grid(case, output_dt: float | None = None) -> OutputGrid:
     ):
         raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 (s)")
     T = case.duration
+    if output_dt > T:
+        raise MCSimError(f"output_dt = {output_dt!r}: accepted a number > 0 and <= duration = {T:g} (s)")
+    check_steps("dt", case.dt, T / case.dt, "steps_per_realisation", f"duration {T:g} s / dt; raise dt or shorten the run")
     stride = max(1, int(round(output_dt / case.dt)))
     n_steps = stride * int(math.ceil(T / (stride * case.dt) - 1e-9))
-    return OutputGrid(t=np.linspace(0.0, T, n_steps // stride + 1), dt=T / n_steps, n_steps=n_steps, stride=stride)
+    check_steps("output_dt", output_dt, n_steps // stride + 1, "output_times", "raise output_dt")
+    grid = OutputGrid(t=np.linspace(0.0, T, n_steps // stride + 1), dt=T / n_steps, n_steps=n_steps, stride=stride)
+    if not math.isclose(stride * grid.dt, output_dt, rel_tol=1e-9, abs_tol=0.0) or not math.isclose(grid.dt, case.dt, rel_tol=1e-9):
+        # outputs fall on whole steps that fill the duration: say so when that moved either
+        warnings.warn(
+            f"output_dt = {output_dt:g} s with dt = {case.dt:g} s over {T:g} s: outputs every {stride * grid.dt:.6g} s "
+            f"({stride} steps of {grid.dt:.6g} s)",
+            MCSimWarning,
+            stacklevel=2,
+        )
+    return grid

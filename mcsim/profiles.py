@@ -20,9 +20,10 @@ import os
 
 import numpy as np
 
+from .budget import check_disk, check_memory
 from .config import Case, case_to_toml
 from .errors import MCSimError
-from .io import atomic_directory, atomic_path, check_writable, provenance
+from .io import atomic_directory, atomic_path, check_sealed, outputs, provenance, seal
 from .psd import Envelope, psd_model
 from .roughness import ProfileSampler, check_seed
 from .track import MeanProfile
@@ -31,6 +32,7 @@ __all__ = ["case_sampler", "write_profiles", "welch_psd", "plot_profiles", "SCHE
 
 SCHEMA = "mcsim.profiles/1"
 _CHUNK = 256  # traces per write: memory stays bounded whatever the count
+MAX_TRACES = 10**7  # traces in one file (disk and memory are checked as well)
 
 
 def case_sampler(case: Case, *, x_start: float = 0.0, x_end: float | None = None, dx: float | None = None) -> ProfileSampler:
@@ -71,81 +73,95 @@ def write_profiles(
 ) -> ProfileSampler:
     """Sample ``count`` traces of ``case``'s roughness and write them (see module docstring).
 
-    Nothing is left behind when any step fails: every output is written under a temporary name
-    and moved into place at the end.
+    Every output path is checked before any sampling; the outputs are written under temporary
+    names and moved into place together at the end, so a failure at any step leaves every
+    existing file as it was (:class:`mcsim.io.Outputs`).
     """
     import h5py
 
-    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise MCSimError(f"count = {count!r}: accepted an integer >= 1")
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 1 <= count <= MAX_TRACES:
+        raise MCSimError(f"count = {count!r}: accepted an integer in [1, {MAX_TRACES}]")
     seed = check_seed(seed)
-    if length is not None and not (math.isfinite(length) and length > 0):
+    if length is not None and (
+        isinstance(length, bool) or not isinstance(length, (int, float)) or not (math.isfinite(length) and length > 0)
+    ):
         raise MCSimError(f"length = {length!r} m: accepted a number > 0")
-    check_writable(path, "output file")
-    if plot:
-        check_writable(plot, "plot file")
-    sampler = case_sampler(case, x_end=length, dx=dx)
-    psd = sampler.psd
-    mean = MeanProfile(case.profile.mean).height(sampler.x)
-    attrs = {
-        "schema": SCHEMA,
-        "psd": json.dumps(psd.describe()),
-        "psd_kind": psd.kind,
-        "psd_convention": "two-sided wavenumber PSD Phi(W), W in rad/m, variance = int Phi dW",
-        "variance": psd.variance,
-        "captured_variance": sampler.captured_variance,
-        "band_0999": sampler.band,
-        "modulation": json.dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(case.profile.modulation).items()}),
-        "dx": sampler.dx,
-        "n_fft": sampler.n_fft,
-        "seed": seed,
-        "count": int(count),
-        "stream": "trace k draws from numpy.random.default_rng(SeedSequence([k, seed]))",
-        "method": "spectral representation by FFT with Gaussian coefficients; h_R = e(x) h_0(x)",
-        "case": case.name,
-        "case_toml": case_to_toml(case),
-        **provenance(),
-    }
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        f.create_dataset("x", data=sampler.x)
-        f.create_dataset("h_mean", data=mean)
-        chunks = (min(count, 16), sampler.n)
-        dh = f.create_dataset("h", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
-        ds = f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True) if slope else None
-        for name, value in attrs.items():
-            f.attrs[name] = value
-        for start in range(0, count, _CHUNK):
-            idx = np.arange(start, min(count, start + _CHUNK))
-            h, hs = sampler.sample(idx, seed)
-            dh[idx[0] : idx[-1] + 1] = h
-            if ds is not None:
-                ds[idx[0] : idx[-1] + 1] = hs
-        f.flush()
-    if csv_dir:
-        _write_csv(csv_dir, path, sampler)
-    if plot:
-        plot_profiles(path, plot)
+    with outputs() as out:
+        out.file(path, "output file")
+        if csv_dir:
+            out.folder(csv_dir, "CSV folder")
+        if plot:
+            out.file(plot, "plot file")
+        sampler = case_sampler(case, x_end=length, dx=dx)
+        per_trace = 8.0 * sampler.n * (2 if slope else 1)
+        check_memory(f"{min(count, _CHUNK)} traces of {sampler.n} points at a time", 4 * min(count, _CHUNK) * 8.0 * sampler.n_fft)
+        check_disk("output file", path, count * per_trace)
+        if csv_dir:
+            check_disk("CSV folder", csv_dir, count * sampler.n * 40.0)
+        psd = sampler.psd
+        mean = MeanProfile(case.profile.mean).height(sampler.x)
+        attrs = {
+            "schema": SCHEMA,
+            "psd": json.dumps(psd.describe()),
+            "psd_kind": psd.kind,
+            "psd_convention": "two-sided wavenumber PSD Phi(W), W in rad/m, variance = int Phi dW",
+            "variance": psd.variance,
+            "captured_variance": sampler.captured_variance,
+            "band_0999": sampler.band,
+            "modulation": json.dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(case.profile.modulation).items()}),
+            "dx": sampler.dx,
+            "n_fft": sampler.n_fft,
+            "seed": seed,
+            "count": int(count),
+            "stream": "trace k draws from numpy.random.default_rng(SeedSequence([k, seed]))",
+            "method": "spectral representation by FFT with Gaussian coefficients; h_R = e(x) h_0(x)",
+            "case": case.name,
+            "case_toml": case_to_toml(case),
+            **provenance(),
+        }
+        with atomic_path(path) as tmp:
+            with h5py.File(tmp, "w") as f:
+                f.create_dataset("x", data=sampler.x, fletcher32=True)
+                f.create_dataset("h_mean", data=mean, fletcher32=True)
+                chunks = (min(count, 16), sampler.n)
+                dh = f.create_dataset("h", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
+                ds = (
+                    f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
+                    if slope
+                    else None
+                )
+                for name, value in attrs.items():
+                    f.attrs[name] = value
+                for start in range(0, count, _CHUNK):
+                    idx = np.arange(start, min(count, start + _CHUNK))
+                    h, hs = sampler.sample(idx, seed)
+                    dh[idx[0] : idx[-1] + 1] = h
+                    if ds is not None:
+                        ds[idx[0] : idx[-1] + 1] = hs
+                f.flush()
+                seal(f)
+            # the CSV and the figure read the new file before anything is moved into place
+            if csv_dir:
+                _write_csv(csv_dir, tmp)
+            if plot:
+                plot_profiles(tmp, plot)
     return sampler
 
 
-def _write_csv(csv_dir: str, h5_path: str, sampler: ProfileSampler) -> None:
+def _write_csv(csv_dir: str, h5_path: str) -> None:
     import h5py
 
-    try:
-        with atomic_directory(csv_dir) as tmp, h5py.File(h5_path, "r") as f:
-            x = f["x"][...]
-            for k in range(f["h"].shape[0]):
-                np.savetxt(
-                    os.path.join(tmp, f"trace_{k:05d}.csv"),
-                    np.column_stack([x, f["h"][k]]),
-                    delimiter=",",
-                    header="x,h",
-                    comments="",
-                    fmt="%.10g",
-                )
-    except BaseException:
-        os.remove(h5_path)  # all outputs or none
-        raise
+    with atomic_directory(csv_dir) as tmp, h5py.File(h5_path, "r") as f:
+        x = f["x"][...]
+        for k in range(f["h"].shape[0]):
+            np.savetxt(
+                os.path.join(tmp, f"trace_{k:05d}.csv"),
+                np.column_stack([x, f["h"][k]]),
+                delimiter=",",
+                header="x,h",
+                comments="",
+                fmt="%.10g",
+            )
 
 
 def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: float = 50.0) -> None:
@@ -159,6 +175,7 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     from .config import loads_case
 
     with h5py.File(h5_path, "r") as f:
+        check_sealed(f, h5_path, "profile file")
         x = f["x"][...]
         n_use = min(f["h"].shape[0], 256)
         h = f["h"][:n_use]
@@ -192,5 +209,4 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     ax2.set_ylabel("Phi (m^3/rad), two-sided")
     ax2.legend(fontsize=8)
     fig.tight_layout()
-    check_writable(png_path, "plot file")
     save_png(fig, png_path, dpi=110)

@@ -15,6 +15,7 @@ correlation function (closed form for the Gaussian, quadrature otherwise).
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from scipy.integrate import quad
@@ -24,6 +25,7 @@ from scipy.special import erf, erfinv
 from .errors import CaseError
 
 ISO8608_CLASSES = "ABCDEFGH"
+_MAX_TABLE_BYTES = 64 * 2**20  # a PSD table is a few thousand rows; a larger file is a wrong path
 
 __all__ = [
     "ISO8608_CLASSES",
@@ -239,13 +241,32 @@ class TabulatedRoughness(RoughnessPSD):
         return Pa * Wa / (s + 1.0) * ((Wb / Wa) ** (s + 1.0) - 1.0)
 
     @classmethod
-    def from_file(cls, path: str, convention: str = "two-sided-rad") -> TabulatedRoughness:
+    def from_file(cls, path: str, convention: str = "two-sided-rad", sha256: str | None = None) -> TabulatedRoughness:
+        """Read a table; with ``sha256`` (recorded when its case loaded) the file must still have it."""
+        import hashlib
+        import io
+
         key = "profile.psd.file"
         try:
-            data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+            with open(path, "rb") as fh:
+                raw = fh.read(_MAX_TABLE_BYTES + 1)
         except FileNotFoundError:
             raise CaseError(f"case key '{key}' = {path!r}: the file does not exist") from None
-        except (OSError, ValueError) as exc:
+        except OSError as exc:
+            raise CaseError(f"case key '{key}' = {path!r}: the file cannot be read: {exc.strerror or exc}") from None
+        if len(raw) > _MAX_TABLE_BYTES:
+            raise CaseError(f"case key '{key}' = {path!r}: the file exceeds {_MAX_TABLE_BYTES // 2**20} MiB; accepted a smaller table")
+        digest = hashlib.sha256(raw).hexdigest()
+        if sha256 is not None and digest != sha256:
+            raise CaseError(
+                f"case key '{key}' = {path!r}: the file changed since the case was loaded "
+                f"(sha256 {sha256[:12]}... recorded, {digest[:12]}... now)"
+            )
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # an empty file is reported below, not as a warning
+                data = np.loadtxt(io.StringIO(raw.decode("utf-8")), delimiter=",", comments="#", ndmin=2)
+        except (ValueError, UnicodeDecodeError) as exc:
             raise CaseError(
                 f"case key '{key}' = {path!r}: accepted a CSV of two numeric columns "
                 f"(wavenumber, PSD); reading failed: {' '.join(str(exc).split())}"
@@ -261,7 +282,14 @@ class TabulatedRoughness(RoughnessPSD):
             )
         if convention == "one-sided-cycles":
             x, y = 2.0 * math.pi * x, y / (4.0 * math.pi)
-        return cls(x, y, source=path)
+        table = cls(x, y, source=path)
+        if not (math.isfinite(table.variance) and np.all(np.isfinite(table._cum)) and np.all(np.isfinite(table.slope))):
+            raise CaseError(
+                f"case key '{key}' = {path!r}: the PSD's integral (the roughness variance) is not finite in double "
+                "precision; accepted a table whose variance is a finite number"
+            )
+        table.sha256 = digest
+        return table
 
     def __call__(self, W):
         W = np.abs(np.asarray(W, dtype=float))
@@ -307,7 +335,7 @@ def psd_model(spec) -> RoughnessPSD:
             G0, spec.waviness, spec.n0, spec.n_min, spec.n_max, road_class=None if spec.G0 is not None else spec.road_class
         )
     if kind == "table":
-        return TabulatedRoughness.from_file(spec.file, spec.convention)
+        return TabulatedRoughness.from_file(spec.file, spec.convention, getattr(spec, "sha256", None))
     raise TypeError(f"not a PSD spec: {spec!r}")
 
 

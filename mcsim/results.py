@@ -66,7 +66,7 @@ class Statistics:
     def _write_layout(self, f) -> None:
         import h5py
 
-        f.create_dataset("t", data=self.t)
+        f.create_dataset("t", data=self.t, fletcher32=True)
         f.create_dataset("channels", data=np.array(self.channels, dtype=h5py.string_dtype()))
         f.create_dataset("mean", data=self.mean, fletcher32=True)
         f.create_dataset("var", data=self.var, fletcher32=True)
@@ -76,7 +76,7 @@ class Statistics:
                 g.create_dataset(k, data=v, fletcher32=True)
         if self.cov2:
             g = f.create_group("cov2")
-            g.create_dataset("t", data=self.cov2_t)
+            g.create_dataset("t", data=self.cov2_t, fletcher32=True)
             for k, v in self.cov2.items():
                 g.create_dataset(k, data=v, fletcher32=True)
         for k, v in self.attrs.items():
@@ -92,21 +92,38 @@ class Statistics:
         """Fill ``kw`` with what :meth:`_write_more` wrote (subclasses)."""
 
     def to_hdf5(self, path: str) -> None:
-        """Write the result atomically (temporary name, fsync, rename)."""
+        """Write the result atomically (temporary name, fsync, rename), every array dataset with
+        a fletcher32 checksum and every dataset and the whole content with a SHA-256
+        (:func:`mcsim.io.seal`)."""
         import h5py
 
-        from .io import atomic_path
+        from .io import atomic_path, seal
 
         with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
             self._write_layout(f)
             self._write_more(f)
+            seal(f)
 
     @classmethod
-    def from_hdf5(cls, path: str):
-        """Read a file written by :meth:`to_hdf5`."""
+    def from_hdf5(cls, path: str, *, verify: bool = True):
+        """Read a file written by :meth:`to_hdf5`, refusing a damaged one (``verify``: check
+        every checksum and the content digest first; off only to salvage a damaged file)."""
         import h5py
 
-        with h5py.File(path, "r") as f:
+        from .io import check_sealed
+
+        try:
+            f = h5py.File(path, "r")
+        except FileNotFoundError:
+            raise MCSimError(f"result file '{path}' does not exist") from None
+        except OSError as exc:
+            raise MCSimError(f"result file '{path}' is not a readable HDF5 file ({' '.join(str(exc).split())[:120]})") from None
+        with f:
+            if verify:
+                check_sealed(f, path)
+            missing = [k for k in ("t", "channels", "mean", "var", *cls._EXTRA) if k not in f]
+            if missing:
+                raise MCSimError(f"result file '{path}' lacks {', '.join(missing)}; accepted a file written by {cls.__name__}.to_hdf5")
             kw = {
                 "t": f["t"][...],
                 "mean": f["mean"][...],
@@ -200,6 +217,22 @@ class EnsembleResult(Statistics):
     @property
     def n_failed(self) -> int:
         return int(np.sum(self.status > 0))
+
+    def untrustworthy(self) -> str | None:
+        """Why these statistics cannot be reported as a result, or None: every realisation
+        failed, or some mean or variance is not finite (the CLI then exits non-zero)."""
+        if self.n_realizations == 0:
+            worst = max(self.failures().items(), key=lambda kv: kv[1], default=(None, 0))[0]
+            why = f": {worst.message}" if worst is not None else ""
+            return f"all {self.status.size} realisations failed{why}"
+        bad = ~(np.all(np.isfinite(self.mean), axis=1) & np.all(np.isfinite(self.var), axis=1))
+        if np.any(bad):
+            names = [c for c, b in zip(self.channels, bad) if b]
+            return (
+                f"the statistics of {len(names)} of {len(self.channels)} channels are not finite "
+                f"({', '.join(names[:3])}{', ...' if len(names) > 3 else ''}) over {self.n_realizations} successful realisations"
+            )
+        return None
 
     def failures(self) -> dict:
         """Realisations that did not succeed, counted per :class:`~mcsim.status.Status`."""

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
+from .budget import check_memory, check_steps
 from .errors import MCSimError
 from .psd import Envelope, RoughnessPSD
 
@@ -43,9 +44,13 @@ def trace_generator(index: int, seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(index), int(seed)]))
 
 
+MAX_SEED = 2**63 - 1  # result files store the seed as a 64-bit integer
+
+
 def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise MCSimError(f"seed = {seed!r}: accepted an integer >= 0")
+    """A master seed: an integer in ``[0, 2**63 - 1]`` (one line naming ``seed`` otherwise)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED:
+        raise MCSimError(f"seed = {seed!r}: accepted an integer in [0, 2**63 - 1]")
     return int(seed)
 
 
@@ -94,6 +99,12 @@ class ProfileSampler:
             )
         self.dx = float(dx)
         self.x_start = float(x_start)
+        points = (x_end - x_start) / self.dx + 1
+        span_points = points + psd.correlation_length / self.dx
+        check_steps("profile dx", dx, points, "profile_points", f"trace length {x_end - x_start:g} m / dx; raise dx or shorten")
+        check_steps("profile dx", dx, span_points, "profile_points", f"FFT period of {span_points * self.dx:g} m / dx; raise dx")
+        # the spectrum, the grid and one trace with its slope and FFT workspace
+        check_memory(f"a profile of {points:.3g} points (dx = {dx:g} m)", 8.0 * (4 * points + 6 * span_points))
         self.n = int(math.ceil((x_end - x_start) / self.dx - 1e-9)) + 1
         self.x = self.x_start + self.dx * np.arange(self.n)
         # period: the trace plus many correlation lengths, so the periodic correlation is exact

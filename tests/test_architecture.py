@@ -16,7 +16,16 @@ FOLDERS = {"mcsim": "mcsim", "analytic": "mcsim.analytic", "validation": "mcsim.
 LAYERS = [
     (
         "foundation",
-        {"mcsim._version", "mcsim.errors", "mcsim.status", "mcsim.tableaus", "mcsim.kinematics", "mcsim.io", "mcsim.plotting"},
+        {
+            "mcsim._version",
+            "mcsim.errors",
+            "mcsim.status",
+            "mcsim.tableaus",
+            "mcsim.kinematics",
+            "mcsim.io",
+            "mcsim.plotting",
+            "mcsim.budget",
+        },
     ),
     ("case", {"mcsim.builtin_cases", "mcsim.psd", "mcsim.config", "mcsim.track", "mcsim.grid", "mcsim.applicability"}),
     (

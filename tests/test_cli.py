@@ -74,5 +74,5 @@ def test_console_script_bad_file(tmp_path):
     before = set(os.listdir(tmp_path))
     proc = subprocess.run([sys.executable, "-m", "mcsim", "modes", str(bad)], capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr.strip() == ("mcsim: error: case key 'aircraft.sprung_mass' = -3: accepted a finite number > 0 (kg)")
+    assert proc.stderr.strip() == ("mcsim: error: case key 'aircraft.sprung_mass' = -3: accepted a finite number in [1, 1e+07] (kg)")
     assert proc.stdout == "" and set(os.listdir(tmp_path)) == before

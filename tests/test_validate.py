@@ -53,7 +53,7 @@ def test_moving_case_uses_pem_only_and_refusals(tmp_path):
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "f").write_text("x")
-    with pytest.raises(MCSimError, match="not empty"):
+    with pytest.raises(MCSimError, match="holds files mcsim did not write"):
         validate(load_case("taxi-60", {"duration": 0.5}), n=10, out_dir=str(busy), channels=["z1.disp"])
 
 

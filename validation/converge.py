@@ -23,8 +23,8 @@ from mcsim.analytic import analytic_statistics
 from mcsim.applicability import applicability
 from mcsim.config import Case
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.errors import MCSimError
-from mcsim.io import atomic_directory
+from mcsim.errors import MCSimError, check_int
+from mcsim.io import atomic_directory, outputs
 
 __all__ = ["n_study", "dt_study", "np_study", "converge"]
 
@@ -37,6 +37,9 @@ def _reference(case: Case, channels):
 
 def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, seed=1000, channels=N_CHANNELS, workers=None) -> dict:
     """RMS relative variance error against N; returns counts, errors and the fitted slope."""
+    check_int("replications", replications, 1, hi=1000)
+    if len(counts) < 2:
+        raise MCSimError(f"counts = {counts!r}: accepted at least two ensemble sizes (the slope needs two points)")
     ref = _reference(case, channels)
     live = ref.var > 1e-9 * ref.var.max(axis=1, keepdims=True)
     errs = []
@@ -156,12 +159,14 @@ def converge(
     workers=None,
 ) -> dict:
     """All three studies into ``out_dir``: ``converge.json`` and three figures."""
-    N = n_study(case, counts=counts, replications=replications, workers=workers)
-    D = dt_study(case)
-    P = np_study(case, modes=modes, workers=workers)
-    out = {"case": case.name, "n_study": N, "dt_study": D, "np_study": P}
-    with atomic_directory(out_dir) as tmp:
-        with open(os.path.join(tmp, "converge.json"), "w") as fh:
-            json.dump(out, fh, indent=2)
-        _plots(tmp, N, D, P)
-    return out
+    with outputs() as declared:
+        declared.folder(out_dir, "output folder")  # checked before any work
+        N = n_study(case, counts=counts, replications=replications, workers=workers)
+        D = dt_study(case)
+        P = np_study(case, modes=modes, workers=workers)
+        out = {"case": case.name, "n_study": N, "dt_study": D, "np_study": P}
+        with atomic_directory(out_dir) as tmp:
+            with open(os.path.join(tmp, "converge.json"), "w") as fh:
+                json.dump(out, fh, indent=2)
+            _plots(tmp, N, D, P)
+        return out

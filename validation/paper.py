@@ -20,7 +20,7 @@ import numpy as np
 
 from mcsim import load_case
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.io import atomic_directory
+from mcsim.io import atomic_directory, outputs
 
 __all__ = ["GROUPS", "COORDS", "run_cases", "check_statements", "paper"]
 
@@ -190,26 +190,28 @@ def check_statements(mc) -> list[dict]:
 
 def paper(out_dir: str, *, n: int = 500, seed: int = 0, analytic: str = "all", workers=None) -> dict:
     """Figures 2-7, ``statements.json`` and ``paper.md`` into ``out_dir``."""
-    mc, an = run_cases(n=n, seed=seed, analytic=analytic, workers=workers)
-    checks = check_statements(mc)
-    with atomic_directory(out_dir) as tmp:
-        for group, (_, _, _, figs) in GROUPS.items():
-            _figure(os.path.join(tmp, f"figure{figs[0]}_{group}_mean.png"), group, "mean", mc, an)
-            _figure(os.path.join(tmp, f"figure{figs[1]}_{group}_variance.png"), group, "var", mc, an)
-        with open(os.path.join(tmp, "statements.json"), "w") as fh:
-            json.dump({"n": n, "seed": seed, "statements": checks}, fh, indent=2)
-        lines = [
-            "# The paper's section 3, checked",
-            "",
-            f"Monte Carlo, N = {n} per case (seed {seed}), the nine built-in cases as defined in SPEC "
-            "(moving coupling, three runway modes, linear contact). Figures 2-7 beside this file.",
-            "",
-            "| section | statement | criterion | holds | evidence |",
-            "|---|---|---|---|---|",
-        ]
-        for c in checks:
-            ev = "; ".join(f"{k}: {v}" for k, v in c["evidence"].items())
-            lines.append(f"| {c['section']} | {c['statement']} | {c['criterion']} | {'yes' if c['holds'] else '**no**'} | {ev} |")
-        with open(os.path.join(tmp, "paper.md"), "w") as fh:
-            fh.write("\n".join(lines) + "\n")
-    return {"statements": checks}
+    with outputs() as declared:
+        declared.folder(out_dir, "output folder")  # checked before any work
+        mc, an = run_cases(n=n, seed=seed, analytic=analytic, workers=workers)
+        checks = check_statements(mc)
+        with atomic_directory(out_dir) as tmp:
+            for group, (_, _, _, figs) in GROUPS.items():
+                _figure(os.path.join(tmp, f"figure{figs[0]}_{group}_mean.png"), group, "mean", mc, an)
+                _figure(os.path.join(tmp, f"figure{figs[1]}_{group}_variance.png"), group, "var", mc, an)
+            with open(os.path.join(tmp, "statements.json"), "w") as fh:
+                json.dump({"n": n, "seed": seed, "statements": checks}, fh, indent=2)
+            lines = [
+                "# The paper's section 3, checked",
+                "",
+                f"Monte Carlo, N = {n} per case (seed {seed}), the nine built-in cases as defined in SPEC "
+                "(moving coupling, three runway modes, linear contact). Figures 2-7 beside this file.",
+                "",
+                "| section | statement | criterion | holds | evidence |",
+                "|---|---|---|---|---|",
+            ]
+            for c in checks:
+                ev = "; ".join(f"{k}: {v}" for k, v in c["evidence"].items())
+                lines.append(f"| {c['section']} | {c['statement']} | {c['criterion']} | {'yes' if c['holds'] else '**no**'} | {ev} |")
+            with open(os.path.join(tmp, "paper.md"), "w") as fh:
+                fh.write("\n".join(lines) + "\n")
+        return {"statements": checks}

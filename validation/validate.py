@@ -31,7 +31,7 @@ from mcsim.applicability import METHODS, applicability, applicable_methods
 from mcsim.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError
-from mcsim.io import atomic_directory
+from mcsim.io import atomic_directory, outputs
 
 __all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
 
@@ -129,60 +129,62 @@ def _figure(path, ch, mc, analytics, bias=None):
 
 def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels=None, workers=None, progress=False) -> dict:
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``."""
-    import time
+    with outputs() as declared:
+        declared.folder(out_dir, "output folder")  # checked before any work
+        import time
 
-    t0 = time.perf_counter()
-    methods = applicable_methods(case)
-    from mcsim import build_model
-    from mcsim.channels import channel_names, select_channels
+        t0 = time.perf_counter()
+        methods = applicable_methods(case)
+        from mcsim import build_model
+        from mcsim.channels import channel_names, select_channels
 
-    model = build_model(case)
-    if channels:
-        chosen = select_channels(model, channels)
-    else:  # the default set, less what the case lacks (a rigid wing, a rigid runway)
-        names = channel_names(model)
-        chosen = [c for c in DEFAULT_CHANNELS if c in names]
-    plan = make_plan(case, n=n, seed=seed, channels=chosen)
-    mc = run_ensemble(plan, workers=workers, progress=progress)
-    analytics = {}
-    notes = [f"{m}: {applicability(case, m)}" for m in METHODS if m not in methods]
-    for m in methods:
-        try:
-            analytics[m] = analytic_statistics(case, m, channels=chosen)
-        except MCSimError as exc:
-            notes.append(f"{m}: {exc}")
-    bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n)
-    if bias is None:
-        notes.append(
-            f"integrator: the engine's {plan.method} bias is not measured (it needs a fixed-step method); the comparisons carry it"
-        )
-    n_compared = 2 * len(chosen) * mc.t.size
-    results = []
-    for m, an in analytics.items():
-        results += compare(mc, an, m, n_compared, bias)
-    summary = {
-        "case": case.name,
-        "n": n,
-        "seed": seed,
-        "engine_method": plan.method,
-        "methods": list(analytics),
-        "family_alpha": FAMILY_ALPHA,
-        "results": results,
-        "integrator": integrator,
-        "notes": notes,
-        "wall_time": None,
-    }
-    with atomic_directory(out_dir) as tmp:
-        for ch in chosen:
-            _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias)
-        summary["wall_time"] = time.perf_counter() - t0
-        with open(os.path.join(tmp, "summary.json"), "w") as fh:
-            json.dump(summary, fh, indent=2)
-        with open(os.path.join(tmp, "report.md"), "w") as fh:
-            fh.write(_report(case, summary, chosen))
-        with open(os.path.join(tmp, "case.toml"), "w") as fh:
-            fh.write(case_to_toml(case))
-    return summary
+        model = build_model(case)
+        if channels:
+            chosen = select_channels(model, channels)
+        else:  # the default set, less what the case lacks (a rigid wing, a rigid runway)
+            names = channel_names(model)
+            chosen = [c for c in DEFAULT_CHANNELS if c in names]
+        plan = make_plan(case, n=n, seed=seed, channels=chosen)
+        mc = run_ensemble(plan, workers=workers, progress=progress)
+        analytics = {}
+        notes = [f"{m}: {applicability(case, m)}" for m in METHODS if m not in methods]
+        for m in methods:
+            try:
+                analytics[m] = analytic_statistics(case, m, channels=chosen)
+            except MCSimError as exc:
+                notes.append(f"{m}: {exc}")
+        bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n)
+        if bias is None:
+            notes.append(
+                f"integrator: the engine's {plan.method} bias is not measured (it needs a fixed-step method); the comparisons carry it"
+            )
+        n_compared = 2 * len(chosen) * mc.t.size
+        results = []
+        for m, an in analytics.items():
+            results += compare(mc, an, m, n_compared, bias)
+        summary = {
+            "case": case.name,
+            "n": n,
+            "seed": seed,
+            "engine_method": plan.method,
+            "methods": list(analytics),
+            "family_alpha": FAMILY_ALPHA,
+            "results": results,
+            "integrator": integrator,
+            "notes": notes,
+            "wall_time": None,
+        }
+        with atomic_directory(out_dir) as tmp:
+            for ch in chosen:
+                _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias)
+            summary["wall_time"] = time.perf_counter() - t0
+            with open(os.path.join(tmp, "summary.json"), "w") as fh:
+                json.dump(summary, fh, indent=2)
+            with open(os.path.join(tmp, "report.md"), "w") as fh:
+                fh.write(_report(case, summary, chosen))
+            with open(os.path.join(tmp, "case.toml"), "w") as fh:
+                fh.write(case_to_toml(case))
+        return summary
 
 
 def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 2000):

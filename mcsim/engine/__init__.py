@@ -12,7 +12,7 @@
 
 from .checkpoint import CheckpointBackend, HDF5Checkpoint, MemoryCheckpoint
 from .driver import run_ensemble
-from .plan import CONTACTS, METHODS, RunPlan, make_plan
+from .plan import CONTACTS, METHODS, RunBudget, RunPlan, make_plan, run_budget
 from .preparation import (
     DENSE_EIGEN_LIMIT,
     MCSimWarning,
@@ -29,6 +29,8 @@ from .worker import BlockResult, integrate, run_block
 __all__ = [
     "RunPlan",
     "make_plan",
+    "RunBudget",
+    "run_budget",
     "prepare",
     "run_block",
     "run_ensemble",

@@ -19,6 +19,15 @@ from ..stats import EnsembleMoments
 __all__ = ["CheckpointBackend", "HDF5Checkpoint", "MemoryCheckpoint", "SCHEMA"]
 
 SCHEMA = "mcsim.checkpoint/1"
+# counters of the work done so far, carried across a resume so that the result's totals are the
+# whole run's (integration steps, and seconds spent in the fold loop)
+PROGRESS = {"steps_total": 0, "wall_time": 0.0}
+
+
+def _progress(progress: dict | None) -> dict:
+    out = dict(PROGRESS)
+    out.update({k: type(PROGRESS[k])(v) for k, v in (progress or {}).items() if k in PROGRESS})
+    return out
 
 
 class CheckpointBackend:
@@ -27,16 +36,61 @@ class CheckpointBackend:
     def exists(self) -> bool:
         raise NotImplementedError
 
-    def write(self, plan, acc: EnsembleMoments) -> None:
-        """Replace the stored state with ``acc``'s, all or nothing."""
+    def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
+        """Replace the stored state with ``acc``'s (and the run's ``progress`` counters,
+        :data:`PROGRESS`), all or nothing."""
         raise NotImplementedError
 
-    def read(self, plan, acc: EnsembleMoments) -> None:
-        """Load the stored state into ``acc``; refuse one of another plan or a damaged one."""
+    def read(self, plan, acc: EnsembleMoments) -> dict:
+        """Load the stored state into ``acc`` and return the progress counters stored with it;
+        refuse one of another plan or a damaged one."""
         raise NotImplementedError
 
     def describe(self) -> str:
         return type(self).__name__
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict):
+            out.update(_flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def plan_difference(stored_json: str, plan) -> str:
+    """What differs between a stored plan and ``plan``, in one phrase naming the keys."""
+    import json
+    import tomllib
+
+    old, new = json.loads(stored_json), json.loads(plan.to_json())
+    changes = []
+    for key in sorted(set(old) | set(new)):
+        if old.get(key) == new.get(key):
+            continue
+        if key == "case_toml" and key in old and key in new:
+            a, b = _flatten(tomllib.loads(old[key])), _flatten(tomllib.loads(new[key]))
+            for ck in sorted(set(a) | set(b)):
+                if a.get(ck) != b.get(ck):
+                    if ck.endswith("psd.sha256"):
+                        file = b.get(ck[: -len("sha256")] + "file", a.get(ck[: -len("sha256")] + "file"))
+                        changes.append(
+                            f"the PSD table file {file!r} changed (sha256 {str(a.get(ck))[:12]}... then, {str(b.get(ck))[:12]}... now)"
+                        )
+                    else:
+                        changes.append(f"case key '{ck}' was {_short(a.get(ck))}, now {_short(b.get(ck))}")
+        else:
+            changes.append(f"{key} was {_short(old.get(key))}, now {_short(new.get(key))}")
+    shown = "; ".join(changes[:3]) + ("; ..." if len(changes) > 3 else "")
+    return shown or "the plans differ"
 
 
 def _payload_digest(arrays: dict, plan_json: str) -> str:
@@ -57,8 +111,11 @@ def _split(acc: EnsembleMoments):
     return arrays, scalars
 
 
-def _digest(arrays, scalars, plan) -> str:
-    return _payload_digest({**arrays, **{k: np.int64(v) for k, v in scalars.items()}}, plan.to_json())
+def _digest(arrays, scalars, plan, progress: dict) -> str:
+    return _payload_digest(
+        {**arrays, **{k: np.int64(v) for k, v in scalars.items()}, **{f"progress.{k}": np.float64(v) for k, v in progress.items()}},
+        plan.to_json(),
+    )
 
 
 class HDF5Checkpoint(CheckpointBackend):
@@ -73,14 +130,15 @@ class HDF5Checkpoint(CheckpointBackend):
     def exists(self) -> bool:
         return os.path.exists(self.path)
 
-    def write(self, plan, acc: EnsembleMoments) -> None:
+    def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
         import h5py
 
-        from ..io import atomic_path
+        from ..io import atomic_path, seal
 
         arrays, scalars = _split(acc)
-        digest = _digest(arrays, scalars, plan)
-        with atomic_path(self.path) as tmp:
+        progress = _progress(progress)
+        digest = _digest(arrays, scalars, plan, progress)
+        with atomic_path(self.path, now=True) as tmp:
             with h5py.File(tmp, "w") as f:
                 f.attrs["schema"] = SCHEMA
                 f.attrs["plan"] = plan.to_json()
@@ -88,11 +146,14 @@ class HDF5Checkpoint(CheckpointBackend):
                     f.create_dataset(k, data=v, fletcher32=True, chunks=True if v.size else None)
                 for k, v in scalars.items():
                     f.attrs[k] = v
+                for k, v in progress.items():
+                    f.attrs[f"progress.{k}"] = v
                 f.attrs["sha256"] = digest
+                seal(f)
                 f.attrs["committed_chunks"] = scalars["chunks_done"]  # commit marker, written last
                 f.flush()
 
-    def read(self, plan, acc: EnsembleMoments) -> None:
+    def read(self, plan, acc: EnsembleMoments) -> dict:
         import h5py
 
         path = self.path
@@ -102,18 +163,20 @@ class HDF5Checkpoint(CheckpointBackend):
                     raise MCSimError(f"checkpoint '{path}' is incomplete or not an mcsim checkpoint")
                 if f.attrs["plan"] != plan.to_json():
                     raise MCSimError(
-                        f"checkpoint '{path}' belongs to a different run (case, n, seed, block, "
-                        "method, contact, channels or grid differ); accepted: the same command"
+                        f"checkpoint '{path}' belongs to a different run: {plan_difference(f.attrs['plan'], plan)}; "
+                        "accepted: the same command and inputs (or delete the checkpoint to start afresh)"
                     )
                 arrays = {k: f[k][...] for k in EnsembleMoments.ARRAYS}
                 scalars = {k: int(f.attrs[k]) for k in EnsembleMoments.SCALARS}
+                progress = _progress({k: f.attrs[f"progress.{k}"] for k in PROGRESS if f"progress.{k}" in f.attrs})
                 digest = f.attrs["sha256"]
                 committed = int(f.attrs["committed_chunks"])
         except OSError as exc:
             raise MCSimError(f"checkpoint '{path}' cannot be read ({' '.join(str(exc).split())}); delete it to start afresh") from None
-        if committed != scalars["chunks_done"] or _digest(arrays, scalars, plan) != digest:
+        if committed != scalars["chunks_done"] or _digest(arrays, scalars, plan, progress) != digest:
             raise MCSimError(f"checkpoint '{path}' fails its checksum; delete it to start afresh")
         acc.load_state({**arrays, **scalars})
+        return progress
 
 
 class MemoryCheckpoint(CheckpointBackend):
@@ -128,16 +191,24 @@ class MemoryCheckpoint(CheckpointBackend):
     def exists(self) -> bool:
         return self._stored is not None
 
-    def write(self, plan, acc: EnsembleMoments) -> None:
+    def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
         arrays, scalars = _split(acc)
-        self._stored = (plan.to_json(), {k: v.copy() for k, v in arrays.items()}, dict(scalars), _digest(arrays, scalars, plan))
+        progress = _progress(progress)
+        self._stored = (
+            plan.to_json(),
+            {k: v.copy() for k, v in arrays.items()},
+            dict(scalars),
+            progress,
+            _digest(arrays, scalars, plan, progress),
+        )
 
-    def read(self, plan, acc: EnsembleMoments) -> None:
+    def read(self, plan, acc: EnsembleMoments) -> dict:
         if self._stored is None:
             raise MCSimError("resume: the memory checkpoint is empty")
-        plan_json, arrays, scalars, digest = self._stored
+        plan_json, arrays, scalars, progress, digest = self._stored
         if plan_json != plan.to_json():
-            raise MCSimError("the memory checkpoint belongs to a different run; accepted: the same plan")
-        if _digest(arrays, scalars, plan) != digest:
+            raise MCSimError(f"the memory checkpoint belongs to a different run: {plan_difference(plan_json, plan)}")
+        if _digest(arrays, scalars, plan, progress) != digest:
             raise MCSimError("the memory checkpoint fails its checksum")
         acc.load_state({**{k: v.copy() for k, v in arrays.items()}, **scalars})
+        return dict(progress)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 import time
 
-from ..errors import MCSimError
+from ..errors import MCSimError, RunInterrupted
 from ..stats import CHUNK, EnsembleMoments
 from .checkpoint import CheckpointBackend, HDF5Checkpoint
 from .executors import executor
@@ -85,10 +85,11 @@ def run_ensemble(
         n_total=plan.n,
         n_trajectories=plan.trajectories,
     )
+    earlier = {"steps_total": 0, "wall_time": 0.0}  # work of the runs this one resumes
     if resume:
         if backend is None or not backend.exists():
             raise MCSimError(f"resume: no {backend.describe() if backend else 'checkpoint'} to continue from")
-        backend.read(plan, acc)
+        earlier = backend.read(plan, acc)
     chunks_per_block = plan.block // CHUNK
     if acc.chunks_done % chunks_per_block and acc.chunks_done != -(-plan.n // CHUNK):
         raise MCSimError(f"{backend.describe() if backend else 'checkpoint'} is not at a block boundary; delete it to start afresh")
@@ -102,6 +103,9 @@ def run_ensemble(
     done_blocks = 0
     next_block = first
     steps_total = 0
+
+    def progress_so_far() -> dict:
+        return {"steps_total": earlier["steps_total"] + steps_total, "wall_time": earlier["wall_time"] + time.perf_counter() - t0}
 
     def fold(res: BlockResult):
         nonlocal steps_total
@@ -135,22 +139,29 @@ def run_ensemble(
                 futures[b] = runner.submit(b)
             stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks and next_block < plan.n_blocks
             if backend is not None and (stop or time.perf_counter() - last_ckpt > checkpoint_every):
-                backend.write(plan, acc)
+                backend.write(plan, acc, progress_so_far())
                 last_ckpt = time.perf_counter()
             if stop:
                 interrupted = True
                 for f in futures.values():
                     f.cancel()
                 break
-    except KeyboardInterrupt:
-        if backend is not None and consistent:
-            backend.write(plan, acc)
-        raise
+    except KeyboardInterrupt as exc:
+        saved = backend is not None and consistent
+        if saved:
+            backend.write(plan, acc, progress_so_far())
+        done = min(plan.n, acc.chunks_done * CHUNK) if saved else 0
+        raise RunInterrupted(
+            done=done,
+            total=plan.n,
+            checkpoint=backend.describe() if saved else None,
+            signal_name=getattr(exc, "signal_name", "SIGINT"),
+        ) from None
     finally:
         bar.close()
         if runner is not None:
             runner.close()
-    wall = time.perf_counter() - t0
     if interrupted:
         return None
-    return EnsembleResult.from_moments(plan, prep, acc, wall_time=wall, steps=steps_total)
+    total = progress_so_far()
+    return EnsembleResult.from_moments(plan, prep, acc, wall_time=total["wall_time"], steps=int(total["steps_total"]))

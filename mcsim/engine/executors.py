@@ -10,14 +10,34 @@ from concurrent.futures import ThreadPoolExecutor
 from ..errors import MCSimError, check_int
 from .worker import run_block
 
-__all__ = ["ThreadBlocks", "DaskBlocks", "executor"]
+__all__ = ["ThreadBlocks", "DaskBlocks", "executor", "MAX_WORKERS", "check_dask_address"]
+
+MAX_WORKERS = 1024  # threads in one process
+DASK_CONNECT_TIMEOUT = 10.0  # s
+
+
+def check_dask_address(address) -> str:
+    """``local:K`` (K >= 1) or a scheduler address (``tcp://host:port``, ``host:port``); else one line."""
+    accepted = "local:K with K >= 1, or a scheduler address such as tcp://host:8786"
+    if not isinstance(address, str) or not address.strip():
+        raise MCSimError(f"dask = {address!r}: accepted {accepted}")
+    if address.startswith("local:"):
+        k = address.split(":", 1)[1]
+        if not k.isdigit() or not 1 <= int(k) <= MAX_WORKERS:
+            raise MCSimError(f"dask = {address!r}: accepted local:K with 1 <= K <= {MAX_WORKERS}, or a scheduler address")
+        return address
+    rest = address.split("://", 1)[1] if "://" in address else address
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536 or any(c.isspace() for c in address):
+        raise MCSimError(f"dask = {address!r}: accepted {accepted}")
+    return address
 
 
 class ThreadBlocks:
     """Blocks on ``workers`` threads (the kernels release the GIL)."""
 
     def __init__(self, plan, inputs, workers: int | None = None):
-        workers = (os.cpu_count() or 1) if workers is None else check_int("workers", workers, 1)
+        workers = (os.cpu_count() or 1) if workers is None else check_int("workers", workers, 1, hi=MAX_WORKERS)
         self.plan, self.inputs = plan, inputs
         self.pool = ThreadPoolExecutor(max_workers=workers)
         self.window = 2 * workers
@@ -39,17 +59,20 @@ class DaskBlocks:
         except ImportError:
             raise MCSimError("--dask needs the 'distributed' package: pip install 'mcsim[dask]'") from None
         self.cluster = None
+        address = check_dask_address(address)
         if address.startswith("local:"):
-            try:
-                k = int(address.split(":", 1)[1])
-            except ValueError:
-                k = 0
-            if k < 1:
-                raise MCSimError(f"dask = {address!r}: accepted local:K with K >= 1, or a scheduler address")
+            k = int(address.split(":", 1)[1])
             self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None)
             self.client = Client(self.cluster)
         else:
-            self.client = Client(address)
+            try:
+                self.client = Client(address, timeout=DASK_CONNECT_TIMEOUT)
+            except (OSError, TimeoutError, ValueError, TypeError) as exc:
+                reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+                raise MCSimError(
+                    f"dask = {address!r}: no scheduler answered within {DASK_CONNECT_TIMEOUT:g} s ({reason}); "
+                    "accepted the address of a running scheduler, or local:K"
+                ) from None
         self.plan = plan
         self.shared = self.client.scatter(inputs, broadcast=True)
         self.window = max(4, 2 * len(self.client.scheduler_info().get("workers", {})))

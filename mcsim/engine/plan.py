@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..budget import check_memory
 from ..channels import default_channels, parse_pairs, select_channels
 from ..config import Case, case_to_toml
 from ..errors import MCSimError, check_int
@@ -18,9 +19,11 @@ from ..stats import CHUNK
 from ..tableaus import ADAPTIVE_METHODS, FIXED_METHODS
 from .preparation import model_of, prepare
 
-__all__ = ["RunPlan", "make_plan", "CONTACTS", "METHODS"]
+__all__ = ["RunPlan", "make_plan", "CONTACTS", "METHODS", "RunBudget", "run_budget"]
 
 CONTACTS = ("linear", "unilateral")
+MAX_REALISATIONS = 10**10  # beyond any ensemble study; the status array alone would be 10 GB
+MAX_BLOCK = 2**16
 METHODS = tuple(FIXED_METHODS) + tuple(ADAPTIVE_METHODS)
 
 
@@ -55,6 +58,45 @@ class RunPlan:
         return np.arange(b * self.block, min(self.n, (b + 1) * self.block))
 
 
+@dataclass(frozen=True)
+class RunBudget:
+    """What a run will take, estimated before it allocates (:func:`run_budget`)."""
+
+    memory: float  # bytes held at the peak: the fold, the blocks in flight, the result
+    output: float  # bytes of the result file
+    steps_per_realisation: int
+    steps: float  # all realisations
+
+
+def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
+    """Memory, output size and step count of ``plan`` on ``workers`` threads (default all cores).
+
+    Upper estimates from the array shapes the driver, the workers and the result allocate (the
+    fold, ``2 x workers`` blocks in flight with their traces and chunk moments, the result and
+    its copy), not measurements.
+    """
+    import os
+
+    prep = prepare(plan, warn=False)
+    inp = prep.inputs
+    n_out, n_ch = inp.t.size, len(plan.channels)
+    n_c = len(inp.coarse)
+    n_pairs, n_pairs2 = len(plan.cov_pairs), len(plan.cov2_pairs)
+    series = 8.0 * n_out
+    fold = series * (2 * n_ch + n_pairs + 1) + 8.0 * n_pairs2 * n_c * n_c + plan.n + 8.0 * plan.trajectories * n_ch * n_out
+    chunk = series * (2 * n_ch + n_pairs + 1) + 8.0 * n_pairs2 * n_c * n_c
+    traces = 8.0 * 4 * inp.sampler.n * plan.block + 16.0 * inp.sampler.n_fft
+    in_flight = 2 * (workers or os.cpu_count() or 1)
+    block = series * n_ch * plan.block + n_out * plan.block + traces + chunk * (plan.block // CHUNK)
+    block += 8.0 * min(plan.block, plan.trajectories) * n_ch * n_out
+    result = series * n_ch * 6 + 8.0 * n_pairs * n_out + 8.0 * n_pairs2 * n_c * n_c + 8.0 * plan.trajectories * n_ch * n_out
+    output = result + plan.n + series + 64.0 * n_ch + 8192.0
+    steps = inp.grid.n_steps
+    return RunBudget(
+        memory=fold + in_flight * block + 2 * result, output=output, steps_per_realisation=steps, steps=float(steps) * plan.n
+    )
+
+
 def make_plan(
     case: Case,
     *,
@@ -79,9 +121,9 @@ def make_plan(
     to a whole number of ``CHUNK`` realisations. The stability guard and the warnings of
     :func:`mcsim.engine.preparation` run here, before any work.
     """
-    n = check_int("n", n, 2, " (variances need two realisations)")
+    n = check_int("n", n, 2, " (variances need two realisations)", hi=MAX_REALISATIONS)
     seed = check_seed(seed)
-    block = check_int("block", block, 1)
+    block = check_int("block", block, 1, hi=MAX_BLOCK)
     block = -(-block // CHUNK) * CHUNK
     if method not in METHODS:
         raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS)}")
@@ -95,8 +137,8 @@ def make_plan(
         grid.coarse(cov2_dt)
     output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
     for name, v in (("rtol", rtol), ("atol", atol)):
-        if not (math.isfinite(v) and v > 0):
-            raise MCSimError(f"{name} = {v!r}: accepted a number > 0")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 1e-15 <= v <= 1.0):
+            raise MCSimError(f"{name} = {v!r}: accepted a number in [1e-15, 1]")
     plan = RunPlan(
         case_toml=case_to_toml(case),
         n=n,
@@ -115,4 +157,6 @@ def make_plan(
         max_steps=check_int("max_steps", max_steps, 1),
     )
     prepare(plan)
+    budget = run_budget(plan)
+    check_memory(f"a run of n = {plan.n} with {plan.trajectories} trajectories, {len(plan.channels)} channels", budget.memory)
     return plan

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..channels import output_map
 from ..config import loads_case
-from ..errors import MCSimError
+from ..errors import MCSimError, MCSimWarning
 from ..grid import OutputGrid, output_grid
 from ..kernels import KernelModel, OutputProgram, RunwayMaps
 from ..model import AircraftRunwayModel, build_model, frozen_variant
@@ -26,7 +26,7 @@ from ..rk_maps import runway_maps
 from ..tableaus import FIXED_METHODS, max_stable_step
 
 __all__ = [
-    "MCSimWarning",
+    "MCSimWarning",  # defined in mcsim.errors, re-exported for earlier imports
     "WorkerInputs",
     "Prepared",
     "prepare",
@@ -39,10 +39,6 @@ __all__ = [
 
 _INPUT_RESOLUTION = 0.63  # warn beyond omega_in dt: fewer than 10 steps per shortest input period
 DENSE_EIGEN_LIMIT = 400  # coordinates; beyond, a dense eigen-decomposition takes seconds to minutes
-
-
-class MCSimWarning(UserWarning):
-    """A run that will proceed but whose numbers the user should doubt."""
 
 
 @functools.lru_cache(maxsize=8)
@@ -176,7 +172,10 @@ def _prepared(plan) -> Prepared:
             )
     # the contact stretch the traces must cover
     x_lo, x_hi = case.contact_range()
-    sampler = case_sampler(case, x_start=x_lo, x_end=x_hi)
+    if x_hi > x_lo:
+        sampler = case_sampler(case, x_start=x_lo, x_end=x_hi)
+    else:  # an aircraft standing still: the profile is one random height under the gear
+        sampler = case_sampler(case, x_start=x_lo, x_end=x_lo + 1.0)
     if sampler.n < 2:
         sampler = case_sampler(case, x_start=x_lo, x_end=x_lo + sampler.dx)
     T = case.duration
