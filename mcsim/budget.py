@@ -8,12 +8,22 @@ the machine's available memory and the free space of the output's disk, or a doc
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 
 from .errors import MCSimError
 
-__all__ = ["CEILINGS", "available_memory", "free_disk", "check_memory", "check_disk", "check_steps", "format_bytes"]
+__all__ = [
+    "CEILINGS",
+    "available_memory",
+    "free_disk",
+    "file_size_limit",
+    "check_memory",
+    "check_disk",
+    "check_steps",
+    "format_bytes",
+]
 
 # documented ceilings: beyond them a run cannot finish on any single machine in a working day
 CEILINGS = {
@@ -68,13 +78,31 @@ def check_memory(what: str, nbytes: float) -> None:
         )
 
 
+def file_size_limit() -> float:
+    """The process's file-size limit in bytes (``ulimit -f``), or infinity."""
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    except (ImportError, OSError, ValueError):  # pragma: no cover - not POSIX
+        return math.inf
+    return math.inf if soft == resource.RLIM_INFINITY else float(soft)
+
+
 def check_disk(what: str, path: str, nbytes: float) -> None:
-    """Refuse when an output of about ``nbytes`` does not fit on the disk of ``path``."""
+    """Refuse when an output of about ``nbytes`` does not fit on the disk of ``path`` or under
+    the process's file-size limit."""
     free = free_disk(path)
     if nbytes > free:
         raise MCSimError(
             f"{what} '{path}' would take about {format_bytes(nbytes)}; its disk has {format_bytes(free)} free; "
             "accepted a smaller request"
+        )
+    limit = file_size_limit()
+    if nbytes > limit:
+        raise MCSimError(
+            f"{what} '{path}' would take about {format_bytes(nbytes)}; the file-size limit (ulimit -f) is "
+            f"{format_bytes(limit)}; accepted a smaller request or a higher limit"
         )
 
 

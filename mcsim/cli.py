@@ -209,7 +209,7 @@ def run_cmd(
     from .budget import check_disk
     from .engine import make_plan, run_budget, run_ensemble
     from .engine.executors import check_dask_address
-    from .errors import RunFailure, check_float
+    from .errors import OutputError, RunFailure, check_float
     from .io import Outputs
 
     checkpoint_every = check_float("checkpoint-every", checkpoint_every, lo=0.0, hi=1e6, unit="s")
@@ -257,7 +257,10 @@ def run_cmd(
             if os.path.exists(ckpt):
                 os.remove(ckpt)  # the run is finished, not unfinished: nothing to resume
             raise RunFailure(f"{problem}; no result was written")
-        result.to_hdf5(output)
+        try:
+            result.to_hdf5(output)
+        except OutputError as exc:
+            raise OutputError(f"{exc}{_checkpoint_hint(ckpt, plan.n, argv=None)}") from None
         if plot:
             shown = [
                 c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
@@ -489,9 +492,13 @@ class _warnings_as_lines:
         return False
 
 
+_SIGNALLED: list = []  # the signal that stopped the command, for its exit status
+
+
 def _on_sigterm(signum, frame):
     from .errors import Terminated
 
+    _SIGNALLED.append("SIGTERM")
     raise Terminated()
 
 
@@ -506,6 +513,24 @@ def _install_signal_handlers() -> None:
     # past a file-size limit, a write fails with EFBIG (one line) instead of killing the process
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+
+def _checkpoint_hint(ckpt: str, n: int, argv=None) -> str:
+    """What survives a failed write of a run's result: its last checkpoint, if any."""
+    import os
+
+    if not os.path.exists(ckpt):
+        return ""
+    import h5py
+
+    from .stats import CHUNK
+
+    try:
+        with h5py.File(ckpt, "r") as f:
+            done = min(n, CHUNK * int(f.attrs["committed_chunks"]))
+    except (OSError, KeyError, ValueError):
+        return ""
+    return f"; the checkpoint '{ckpt}' keeps {done} of {n} realisations: make room and continue with: {_resume_hint(argv)}"
 
 
 def _resume_hint(argv) -> str:
@@ -547,8 +572,9 @@ def main(argv=None):
         click.echo(f"mcsim: {exc}{hint}", err=True)
         sys.exit(143 if exc.signal_name == "SIGTERM" else 130)
     except (click.exceptions.Abort, KeyboardInterrupt) as exc:
-        click.echo(f"mcsim: interrupted ({'SIGTERM' if isinstance(exc, Terminated) else 'SIGINT'}); nothing was written", err=True)
-        sys.exit(143 if isinstance(exc, Terminated) else 130)
+        term = isinstance(exc, Terminated) or bool(_SIGNALLED)
+        click.echo(f"mcsim: interrupted ({'SIGTERM' if term else 'SIGINT'}); nothing was written", err=True)
+        sys.exit(143 if term else 130)
     except MemoryError:
         click.echo("mcsim: error: out of memory; nothing was written (a smaller n, block or fewer channels needs less)", err=True)
         sys.exit(1)

@@ -42,8 +42,11 @@ class RunFailure(MCSimError):
     exit_code = 1
 
 
-class RunInterrupted(KeyboardInterrupt):
-    """A run stopped by SIGINT or SIGTERM after saving its checkpoint (when it has one)."""
+class RunInterrupted(Exception):
+    """A run stopped by SIGINT or SIGTERM after saving its checkpoint (when it has one).
+
+    Not a ``KeyboardInterrupt``: it carries what was saved up to the CLI, which a framework's
+    interrupt handling (click turns ``KeyboardInterrupt`` into ``Abort``) would drop."""
 
     def __init__(self, *, done: int, total: int, checkpoint: str | None, signal_name: str = "SIGINT"):
         super().__init__(done, total, checkpoint, signal_name)

@@ -53,6 +53,7 @@ __all__ = [
     "seal",
     "verify_file",
     "check_sealed",
+    "hdf5_output",
 ]
 
 MANIFEST = ".mcsim-output"  # the list of files an mcsim output folder holds
@@ -265,6 +266,42 @@ def atomic_directory(path):
     finally:
         if not done:
             _remove(tmp)
+
+
+IMAGE_LIMIT = 2**30  # bytes: HDF5 files up to this size are built in memory, then written
+
+
+@contextlib.contextmanager
+def hdf5_output(path, *, estimated_bytes: float = 0.0, what: str = "output file", now: bool = False):
+    """An ``h5py.File`` open for writing that becomes ``path`` atomically (:func:`atomic_path`).
+
+    A file estimated at up to :data:`IMAGE_LIMIT` bytes is built in memory and then written with
+    plain ``write`` calls, so that a full disk or a file-size limit mid-write is one clean
+    :class:`~mcsim.errors.OutputError` (HDF5 itself, failing inside a write, leaves its objects
+    in a state that crashes the process when they are freed). The estimate is also checked
+    against the free disk and the file-size limit before anything is written.
+    """
+    import h5py
+
+    from .budget import check_disk
+
+    check_disk(what, os.fspath(path), estimated_bytes)
+    with atomic_path(path, now=now) as tmp:
+        if estimated_bytes <= IMAGE_LIMIT:
+            f = h5py.File(tmp, "w", driver="core", backing_store=False)
+            try:
+                yield f
+                f.flush()
+                image = f.id.get_file_image()
+            finally:
+                f.close()
+            with open(tmp, "wb") as fh:
+                view = memoryview(image)
+                while view:
+                    view = view[fh.write(view) :]
+        else:
+            with h5py.File(tmp, "w") as f:
+                yield f
 
 
 def _replace_folder(tmp: str, path: str) -> None:
@@ -496,7 +533,9 @@ def _problems(f) -> list:
         try:
             digests[name] = _dataset_digest(f[name])
         except OSError as exc:  # fletcher32 or a damaged structure
-            problems.append(f"dataset '{name}' cannot be read ({' '.join(str(exc).split())[:120]})")
+            text = " ".join(str(exc).split())
+            why = "fails its fletcher32 checksum" if "filter returned failure" in text else f"cannot be read ({text[:120]})"
+            problems.append(f"dataset '{name}' {why}")
             continue
         recorded = f[name].attrs.get(_DATASET_ATTR)
         if recorded is None:

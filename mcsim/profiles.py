@@ -23,7 +23,7 @@ import numpy as np
 from .budget import check_disk, check_memory
 from .config import Case, case_to_toml
 from .errors import MCSimError
-from .io import atomic_directory, atomic_path, check_sealed, outputs, provenance, seal
+from .io import atomic_directory, check_sealed, hdf5_output, outputs, provenance, seal
 from .psd import Envelope, psd_model
 from .roughness import ProfileSampler, check_seed
 from .track import MeanProfile
@@ -77,7 +77,6 @@ def write_profiles(
     names and moved into place together at the end, so a failure at any step leaves every
     existing file as it was (:class:`mcsim.io.Outputs`).
     """
-    import h5py
 
     if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 1 <= count <= MAX_TRACES:
         raise MCSimError(f"count = {count!r}: accepted an integer in [1, {MAX_TRACES}]")
@@ -119,32 +118,28 @@ def write_profiles(
             "case_toml": case_to_toml(case),
             **provenance(),
         }
-        with atomic_path(path) as tmp:
-            with h5py.File(tmp, "w") as f:
-                f.create_dataset("x", data=sampler.x, fletcher32=True)
-                f.create_dataset("h_mean", data=mean, fletcher32=True)
-                chunks = (min(count, 16), sampler.n)
-                dh = f.create_dataset("h", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
-                ds = (
-                    f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
-                    if slope
-                    else None
-                )
-                for name, value in attrs.items():
-                    f.attrs[name] = value
-                for start in range(0, count, _CHUNK):
-                    idx = np.arange(start, min(count, start + _CHUNK))
-                    h, hs = sampler.sample(idx, seed)
-                    dh[idx[0] : idx[-1] + 1] = h
-                    if ds is not None:
-                        ds[idx[0] : idx[-1] + 1] = hs
-                f.flush()
-                seal(f)
-            # the CSV and the figure read the new file before anything is moved into place
-            if csv_dir:
-                _write_csv(csv_dir, tmp)
-            if plot:
-                plot_profiles(tmp, plot)
+        with hdf5_output(path, estimated_bytes=count * per_trace + 16.0 * sampler.n + 65536.0) as f:
+            f.create_dataset("x", data=sampler.x, fletcher32=True)
+            f.create_dataset("h_mean", data=mean, fletcher32=True)
+            chunks = (min(count, 16), sampler.n)
+            dh = f.create_dataset("h", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
+            ds = f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True) if slope else None
+            for name, value in attrs.items():
+                f.attrs[name] = value
+            for start in range(0, count, _CHUNK):
+                idx = np.arange(start, min(count, start + _CHUNK))
+                h, hs = sampler.sample(idx, seed)
+                dh[idx[0] : idx[-1] + 1] = h
+                if ds is not None:
+                    ds[idx[0] : idx[-1] + 1] = hs
+            f.flush()
+            seal(f)
+        # the CSV and the figure read the new file before anything is moved into place
+        written = out.staged(path)
+        if csv_dir:
+            _write_csv(csv_dir, written)
+        if plot:
+            plot_profiles(written, plot)
     return sampler
 
 

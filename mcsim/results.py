@@ -95,14 +95,19 @@ class Statistics:
         """Write the result atomically (temporary name, fsync, rename), every array dataset with
         a fletcher32 checksum and every dataset and the whole content with a SHA-256
         (:func:`mcsim.io.seal`)."""
-        import h5py
+        from .io import hdf5_output, seal
 
-        from .io import atomic_path, seal
-
-        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        with hdf5_output(path, estimated_bytes=self._nbytes()) as f:
             self._write_layout(f)
             self._write_more(f)
             seal(f)
+
+    def _nbytes(self) -> float:
+        """About the size of the file :meth:`to_hdf5` writes (for the disk check)."""
+        arrays = [self.t, self.mean, self.var, *self.cov.values(), *self.cov2.values()]
+        arrays += [getattr(self, name) for name in self._EXTRA]
+        arrays += [a for a in (getattr(self, "trajectories", None),) if a is not None]
+        return float(sum(np.asarray(a).nbytes for a in arrays)) + 64.0 * len(self.channels) + 65536.0
 
     @classmethod
     def from_hdf5(cls, path: str, *, verify: bool = True):

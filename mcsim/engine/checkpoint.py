@@ -131,27 +131,26 @@ class HDF5Checkpoint(CheckpointBackend):
         return os.path.exists(self.path)
 
     def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
-        import h5py
 
-        from ..io import atomic_path, seal
+        from ..io import hdf5_output, seal
 
         arrays, scalars = _split(acc)
         progress = _progress(progress)
         digest = _digest(arrays, scalars, plan, progress)
-        with atomic_path(self.path, now=True) as tmp:
-            with h5py.File(tmp, "w") as f:
-                f.attrs["schema"] = SCHEMA
-                f.attrs["plan"] = plan.to_json()
-                for k, v in arrays.items():
-                    f.create_dataset(k, data=v, fletcher32=True, chunks=True if v.size else None)
-                for k, v in scalars.items():
-                    f.attrs[k] = v
-                for k, v in progress.items():
-                    f.attrs[f"progress.{k}"] = v
-                f.attrs["sha256"] = digest
-                seal(f)
-                f.attrs["committed_chunks"] = scalars["chunks_done"]  # commit marker, written last
-                f.flush()
+        size = float(sum(v.nbytes for v in arrays.values())) + 65536.0
+        with hdf5_output(self.path, estimated_bytes=size, what="checkpoint", now=True) as f:
+            f.attrs["schema"] = SCHEMA
+            f.attrs["plan"] = plan.to_json()
+            for k, v in arrays.items():
+                f.create_dataset(k, data=v, fletcher32=True, chunks=True if v.size else None)
+            for k, v in scalars.items():
+                f.attrs[k] = v
+            for k, v in progress.items():
+                f.attrs[f"progress.{k}"] = v
+            f.attrs["sha256"] = digest
+            seal(f)
+            f.attrs["committed_chunks"] = scalars["chunks_done"]  # commit marker, written last
+            f.flush()
 
     def read(self, plan, acc: EnsembleMoments) -> dict:
         import h5py
