@@ -253,8 +253,9 @@ def atomic_directory(path):
     try:
         try:
             yield tmp
+            written = sorted(os.listdir(tmp))
             with open(os.path.join(tmp, MANIFEST), "w") as fh:
-                json.dump({"files": sorted(os.listdir(tmp))}, fh)
+                json.dump({"files": written}, fh)
             os.chmod(tmp, _new_mode(path, directory=True))
             if deferred:
                 outputs.stage(tmp, path)
