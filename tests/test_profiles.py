@@ -245,7 +245,7 @@ def test_profiles_file_layout(tmp_path):
     files = sorted(os.listdir(tmp_path / "csv"))
     assert files == [".mcsim-output"] + [f"trace_{k:05d}.csv" for k in range(5)]  # the manifest lists what mcsim wrote
     assert json.load(open(tmp_path / "csv" / ".mcsim-output"))["files"] == files[1:]
-    data = np.loadtxt(tmp_path / "csv" / files[2], delimiter=",", skiprows=1)
+    data = np.loadtxt(tmp_path / "csv" / "trace_00002.csv", delimiter=",", skiprows=1)
     assert np.allclose(data[:, 1], h[2], rtol=1e-9, atol=1e-15)
     assert_figure(tmp_path / "p.png")
 
