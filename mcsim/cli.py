@@ -137,6 +137,14 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, plot):
     )
 
 
+def _check_workers(workers):
+    """``--workers``: None (all cores) or an integer in [1, MAX_WORKERS], refused before any work."""
+    from .engine.executors import MAX_WORKERS
+    from .errors import check_int
+
+    return None if workers is None else check_int("workers", workers, 1, hi=MAX_WORKERS)
+
+
 def _split(values):
     out = []
     for v in values:
@@ -213,6 +221,7 @@ def run_cmd(
     from .io import Outputs
 
     checkpoint_every = check_float("checkpoint-every", checkpoint_every, lo=0.0, hi=1e6, unit="s")
+    _check_workers(workers)
     if dask is not None:
         check_dask_address(dask)
     with Outputs() as out:
@@ -333,8 +342,13 @@ def validate_cmd(case, n, seed, output, channels, workers):
 
     from mcsim.validation.validate import integrator_summary, validate
 
+    from .errors import check_int
     from .io import Outputs
+    from .roughness import check_seed
 
+    check_int("n", n, 2, hi=10**7)
+    check_seed(seed)
+    _check_workers(workers)
     with Outputs() as declared:
         if output is not None:
             declared.folder(output, "output folder")  # before the case is read
@@ -373,6 +387,7 @@ def converge_cmd(case, output, max_n, replications, workers):
 
     check_int("max-n", max_n, 250, hi=10**7)
     check_int("replications", replications, 1, hi=1000)
+    _check_workers(workers)
     with Outputs() as declared:
         if output is not None:
             declared.folder(output, "output folder")
@@ -415,7 +430,11 @@ def paper_cmd(output, n, seed, analytic, workers):
 
     if analytic not in ("taxi", "all", "none"):
         raise MCSimError(f"analytic = {analytic!r}: accepted taxi, all or none")
+    from .roughness import check_seed
+
     check_int("n", n, 2, hi=10**7)
+    check_seed(seed)
+    _check_workers(workers)
     with Outputs() as declared:
         declared.folder(output, "output folder")
         with _warnings_as_lines():
@@ -444,7 +463,8 @@ def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem):
     from .errors import check_float, check_int
 
     check_int("n", n, 16, hi=10**7)
-    check_float("baseline-duration", baseline_duration, lo=0.0, lo_open=True, hi=3600.0, unit="s")
+    check_float("baseline-duration", baseline_duration, lo=0.01, hi=3600.0, unit="s")
+    _check_workers(workers)
     res = run_bench(n=n, baseline_duration=baseline_duration, workers=workers, scaling=not no_scaling, memory=memory, pem=pem)
     click.echo(main_json(res) if as_json else format_table(res))
 
@@ -495,11 +515,19 @@ class _warnings_as_lines:
 _SIGNALLED: list = []  # the signal that stopped the command, for its exit status
 
 
-def _on_sigterm(signum, frame):
+def _on_signal(signum, frame):
+    """SIGINT and SIGTERM: during a run, a stop request the driver honours at the next block
+    (checkpoint, one line); otherwise, or on a second signal, stop at once."""
+    import signal
+
+    from . import interrupts
     from .errors import Terminated
 
-    _SIGNALLED.append("SIGTERM")
-    raise Terminated()
+    name = "SIGTERM" if signum == signal.SIGTERM else "SIGINT"
+    _SIGNALLED.append(name)
+    if interrupts.active() and interrupts.request(name):
+        return
+    raise Terminated() if name == "SIGTERM" else KeyboardInterrupt()
 
 
 def _install_signal_handlers() -> None:
@@ -509,7 +537,8 @@ def _install_signal_handlers() -> None:
     if threading.current_thread() is not threading.main_thread():
         return
     # SIGTERM (a batch scheduler, kill) stops a run as Ctrl-C does: checkpoint, one line, exit 143
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
     # past a file-size limit, a write fails with EFBIG (one line) instead of killing the process
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -572,7 +601,7 @@ def main(argv=None):
         click.echo(f"mcsim: {exc}{hint}", err=True)
         sys.exit(143 if exc.signal_name == "SIGTERM" else 130)
     except (click.exceptions.Abort, KeyboardInterrupt) as exc:
-        term = isinstance(exc, Terminated) or bool(_SIGNALLED)
+        term = isinstance(exc, Terminated) or _SIGNALLED[-1:] == ["SIGTERM"]
         click.echo(f"mcsim: interrupted ({'SIGTERM' if term else 'SIGINT'}); nothing was written", err=True)
         sys.exit(143 if term else 130)
     except MemoryError:

@@ -771,6 +771,60 @@ def case_to_dict(case: Case) -> dict:
     }
 
 
+_SECTIONS = (
+    ("aircraft", AircraftSpec),
+    ("motion", MotionSpec),
+    ("initial", InitialSpec),
+    ("wing", WingSpec),
+    ("wing.stores[i]", StoreSpec),
+    ("runway", RunwaySpec),
+    ("profile.psd (gaussian)", GaussianPSD),
+    ("profile.psd (iso8608)", ISO8608PSD),
+    ("profile.psd (table)", TablePSD),
+    ("profile.modulation", ModulationSpec),
+    ("profile.mean", MeanProfileSpec),
+    ("aero", AeroSpec),
+)
+
+
+def case_keys() -> list:
+    """Every case key with its unit, accepted values and meaning: ``(key, unit, accepted, doc)``
+    rows, the one table ``docs/reliability.md`` shows (a test keeps the two equal)."""
+    rows = [
+        ("duration", "s", f"a finite number in (0, {MAX_DURATION:g}]", "simulated time"),
+        (
+            "dt",
+            "s",
+            f"a finite number in (0, duration], at most {CEILINGS['steps_per_realisation']:.0e} steps per realisation",
+            "integration step (and the pem time step)",
+        ),
+    ]
+    for prefix, cls in _SECTIONS:
+        section = prefix.split(" ")[0]
+        for f in fields(cls):
+            check = f.metadata["check"]
+            if check == "stores":
+                continue
+            if check.startswith("choice:"):
+                accepted = "one of " + ", ".join(f'"{c}"' for c in check.split(":", 1)[1].split("|"))
+            elif check in ("poly", "polyx"):
+                lo, hi = f.metadata["bounds"]
+                accepted = f"{_RANGE_TEXT[check]}, each in [{lo:g}, {hi:g}]"
+            else:
+                accepted = _accepted(check, f.metadata["bounds"])
+            key = f"{section}.{f.name}" + (f" {prefix.split(' ', 1)[1]}" if " " in prefix else "")
+            rows.append((key, f.metadata["unit"], accepted, f.metadata["doc"]))
+    return rows
+
+
+def case_keys_markdown() -> str:
+    """:func:`case_keys` as a Markdown table."""
+    lines = ["| key | unit | accepted | meaning |", "|---|---|---|---|"]
+    for key, unit, accepted, doc in case_keys():
+        lines.append(f"| `{key}` | {unit} | {accepted} | {doc} |")
+    return "\n".join(lines) + "\n"
+
+
 def case_to_toml(case: Case) -> str:
     """The fully resolved case as TOML text; loading it back gives the same case."""
     import tomli_w

@@ -282,7 +282,8 @@ class TabulatedRoughness(RoughnessPSD):
             )
         if convention == "one-sided-cycles":
             x, y = 2.0 * math.pi * x, y / (4.0 * math.pi)
-        table = cls(x, y, source=path)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # judged just below
+            table = cls(x, y, source=path)
         if not (math.isfinite(table.variance) and np.all(np.isfinite(table._cum)) and np.all(np.isfinite(table.slope))):
             raise CaseError(
                 f"case key '{key}' = {path!r}: the PSD's integral (the roughness variance) is not finite in double "

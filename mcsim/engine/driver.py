@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 import time
 
+from .. import interrupts
 from ..errors import MCSimError, RunInterrupted
 from ..stats import CHUNK, EnsembleMoments
 from .checkpoint import CheckpointBackend, HDF5Checkpoint
@@ -122,41 +123,41 @@ def run_ensemble(
     runner = None
     interrupted = False
     consistent = True
-    try:
-        runner = executor(plan, worker_inputs(plan), workers=workers, dask=dask)
-        # a bounded window of blocks in flight; results fold strictly in block order
-        futures = {b: runner.submit(b) for b in blocks[: runner.window]}
-        upcoming = iter(blocks[runner.window :])
-        while next_block < plan.n_blocks:
-            res = futures.pop(next_block).result()
-            consistent = False  # a fold interrupted half-way must not be checkpointed
-            fold(res)
-            consistent = True
-            next_block += 1
-            done_blocks += 1
-            b = next(upcoming, None)
-            if b is not None:
-                futures[b] = runner.submit(b)
-            stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks and next_block < plan.n_blocks
-            if backend is not None and (stop or time.perf_counter() - last_ckpt > checkpoint_every):
-                backend.write(plan, acc, progress_so_far())
-                last_ckpt = time.perf_counter()
-            if stop:
-                interrupted = True
-                for f in futures.values():
-                    f.cancel()
-                break
-    except KeyboardInterrupt as exc:
+
+    def stop_now(signal_name: str):
         saved = backend is not None and consistent
         if saved:
             backend.write(plan, acc, progress_so_far())
         done = min(plan.n, acc.chunks_done * CHUNK) if saved else 0
-        raise RunInterrupted(
-            done=done,
-            total=plan.n,
-            checkpoint=backend.describe() if saved else None,
-            signal_name=getattr(exc, "signal_name", "SIGINT"),
-        ) from None
+        return RunInterrupted(done=done, total=plan.n, checkpoint=backend.describe() if saved else None, signal_name=signal_name)
+
+    try:
+        with interrupts.cooperative():
+            runner = executor(plan, worker_inputs(plan), workers=workers, dask=dask)
+            # a bounded window of blocks in flight; results fold strictly in block order
+            futures = {b: runner.submit(b) for b in blocks[: runner.window]}
+            upcoming = iter(blocks[runner.window :])
+            while next_block < plan.n_blocks:
+                res = futures.pop(next_block).result()
+                consistent = False  # a fold interrupted half-way must not be checkpointed
+                fold(res)
+                consistent = True
+                next_block += 1
+                done_blocks += 1
+                if interrupts.requested() and next_block < plan.n_blocks:
+                    raise stop_now(interrupts.requested())
+                b = next(upcoming, None)
+                if b is not None:
+                    futures[b] = runner.submit(b)
+                stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks and next_block < plan.n_blocks
+                if backend is not None and (stop or time.perf_counter() - last_ckpt > checkpoint_every):
+                    backend.write(plan, acc, progress_so_far())
+                    last_ckpt = time.perf_counter()
+                if stop:
+                    interrupted = True
+                    break
+    except KeyboardInterrupt as exc:  # a library caller's Ctrl-C, or a second signal
+        raise stop_now(getattr(exc, "signal_name", "SIGINT")) from None
     finally:
         bar.close()
         if runner is not None:
