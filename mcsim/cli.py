@@ -260,6 +260,7 @@ def run_cmd(
             resume=resume,
             checkpoint_every=checkpoint_every,
             progress=False if quiet else None,
+            notify=lambda text: click.echo(f"mcsim: note: {text}", err=True),
         )
         problem = result.untrustworthy()
         if problem:

@@ -40,6 +40,8 @@ from .psd import ISO8608_CLASSES, psd_model
 STANDARD_GRAVITY = 9.80665  # m/s^2
 MAX_DURATION = 1e5  # s: a day of taxiing; a longer run is a unit mistake
 MAX_MEAN_HEIGHT = 100.0  # m: the mean profile of a runway (a slope of 0.5 over 200 m)
+MIN_MEAN_WAVELENGTH = 1.0  # m: shorter unevenness belongs to the random roughness, not the mean
+SECTION_RATIO = (1e-4, 1e4)  # a wing section's mass or stiffness over the root's
 
 # --------------------------------------------------------------------------------------------
 # field declarations: every parameter carries its accepted range and unit, so that validation
@@ -350,7 +352,7 @@ class MeanProfileSpec:
 
     slope: float = _param(0.0, check="finite", unit="m/m", bounds=(-0.5, 0.5))
     amplitude: float = _param(0.0, check="finite", unit="m", bounds=(-10.0, 10.0))
-    wavelength: float = _param(0.0, check="nonneg", unit="m", doc="required > 0 when amplitude != 0", bounds=(0, 1e6))
+    wavelength: float = _param(0.0, check="nonneg", unit="m", doc="required >= 1 m when amplitude != 0", bounds=(0, 1e6))
     polynomial: tuple = _list_param(
         tuple, check="polyx", doc="coefficients of x^1, x^2, ... (m^(1-i)); added to the above", bounds=(-1e6, 1e6)
     )
@@ -442,15 +444,23 @@ def _build_wing(raw: dict, key: str) -> WingSpec:
     wing = dataclasses.replace(wing, stores=stores)
     for name in ("mass_poly", "stiffness_poly"):
         coeffs = getattr(wing, name)
-        # positive on the closed span: sample densely and at both ends
+        # positive on the closed span, and within a wing's range of section properties relative
+        # to the root: sample densely and at both ends
         n = 2001
         for j in range(n):
             xi = j / (n - 1)
-            if _polyval(coeffs, xi) <= 0.0:
+            value = _polyval(coeffs, xi)
+            if value <= 0.0:
                 raise CaseError(
                     f"case key '{key}.{name}' = {list(coeffs)!r}: accepted polynomial coefficients "
                     f"in s/L_w whose value is > 0 on the whole span 0 <= s/L_w <= 1 "
-                    f"(it is {_polyval(coeffs, xi):.6g} at s/L_w = {xi:.4g})"
+                    f"(it is {value:.6g} at s/L_w = {xi:.4g})"
+                )
+            if not SECTION_RATIO[0] <= value <= SECTION_RATIO[1]:
+                raise CaseError(
+                    f"case key '{key}.{name}' = {list(coeffs)!r}: accepted polynomials whose value (the section's "
+                    f"property over the root's) lies in [{SECTION_RATIO[0]:g}, {SECTION_RATIO[1]:g}] on the whole span "
+                    f"(it is {value:.6g} at s/L_w = {xi:.4g})"
                 )
     if wing.fe_elements < 8:
         raise _fail(f"{key}.fe_elements", wing.fe_elements, "an integer >= 8")
@@ -480,8 +490,13 @@ def _check_case(case: Case) -> None:
             "s",
         )
     mean = case.profile.mean
-    if mean.amplitude != 0.0 and not mean.wavelength > 0.0:
-        raise _fail("profile.mean.wavelength", mean.wavelength, "a finite number > 0 when profile.mean.amplitude != 0", "m")
+    if mean.amplitude != 0.0 and not mean.wavelength >= MIN_MEAN_WAVELENGTH:
+        raise _fail(
+            "profile.mean.wavelength",
+            mean.wavelength,
+            f"a finite number >= {MIN_MEAN_WAVELENGTH:g} when profile.mean.amplitude != 0",
+            "m",
+        )
     _check_profile(case.profile)
     _check_mean_profile(case)
     m = case.motion

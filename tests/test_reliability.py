@@ -545,7 +545,7 @@ def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
-    lines = err.strip().splitlines()
+    lines = [x for x in err.strip().splitlines() if not x.startswith("mcsim: note: about")]  # the run's time estimate
     assert len(lines) == 1 and "Traceback" not in err and "realisations are saved in the checkpoint 'r.h5.ckpt'" in lines[0]
     assert lines[0].endswith("--resume") and "continue with: mcsim run long.toml" in lines[0]
     assert not (tmp_path / "r.h5").exists() and verify_file(str(tmp_path / "r.h5.ckpt")) == []
@@ -753,6 +753,10 @@ def test_reliability_doc_holds_the_case_key_table_and_names_its_tests():
     assert doc[start:end] == case_keys_markdown(), (
         "regenerate with: python -c 'from mcsim.config import case_keys_markdown as t; print(t())'"
     )
-    this = open(__file__).read()
-    for name in set(__import__("re").findall(r"`tests/test_reliability.py::(\w+)`", doc)):
-        assert f"def {name}(" in this, name
+    import re
+
+    named = set(re.findall(r"`(?:tests/(\w+)\.py::)?(test_\w+)`", doc))
+    assert len(named) >= 20
+    for module, name in named:
+        source = open(os.path.join(ROOT, "tests", f"{module or 'test_reliability'}.py")).read()
+        assert f"def {name}(" in source, (module, name)

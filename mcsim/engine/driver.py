@@ -38,6 +38,14 @@ class _Progress:
             self.bar.close()
 
 
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 def run_ensemble(
     plan,
     *,
@@ -48,6 +56,7 @@ def run_ensemble(
     checkpoint_every: float = 30.0,
     progress: bool | None = None,
     stop_after_blocks: int | None = None,
+    notify=None,
 ):
     """Run the ensemble of ``plan`` and return its :class:`~mcsim.results.EnsembleResult`.
 
@@ -67,6 +76,9 @@ def run_ensemble(
         Progress bar on standard error; default only when it is a terminal.
     stop_after_blocks : int, optional
         Stop (with a checkpoint) after this many blocks and return None: used to test resumption.
+    notify : callable, optional
+        ``notify(text)`` once, after the first block, when the run is estimated to take more than
+        a minute and no progress bar shows it (the CLI prints it as ``mcsim: note:``).
     """
     from ..results import EnsembleResult
 
@@ -124,12 +136,13 @@ def run_ensemble(
     interrupted = False
     consistent = True
 
-    def stop_now(signal_name: str):
-        saved = backend is not None and consistent
-        if saved:
+    def stop_now(signal_name: str | None):
+        where = None
+        if backend is not None and consistent:
             backend.write(plan, acc, progress_so_far())
-        done = min(plan.n, acc.chunks_done * CHUNK) if saved else 0
-        return RunInterrupted(done=done, total=plan.n, checkpoint=backend.describe() if saved else None, signal_name=signal_name)
+            where = backend.describe()
+        done = min(plan.n, acc.chunks_done * CHUNK) if where else 0
+        return RunInterrupted(done=done, total=plan.n, checkpoint=where, signal_name=signal_name or "SIGINT")
 
     try:
         with interrupts.cooperative():
@@ -144,6 +157,11 @@ def run_ensemble(
                 consistent = True
                 next_block += 1
                 done_blocks += 1
+                if done_blocks == 1 and notify is not None and not progress:
+                    elapsed = time.perf_counter() - t0
+                    left = elapsed * (plan.n_blocks - next_block) / max(1, runner.window // 2)  # window = 2 x workers
+                    if left > 60.0:
+                        notify(f"about {_duration(left)} to go ({plan.n_blocks - next_block} blocks; the first took {elapsed:.3g} s)")
                 if interrupts.requested() and next_block < plan.n_blocks:
                     raise stop_now(interrupts.requested())
                 b = next(upcoming, None)
