@@ -97,6 +97,9 @@ def _resolve(path) -> str:
     path = os.fspath(path)
     if not isinstance(path, str) or path.strip() == "":
         raise MCSimError(f"output path {path!r}: accepted a non-empty file name")
+    if "\0" in path:
+        raise MCSimError(f"output path {path!r}: accepted a path without NUL characters")
+    path = path.rstrip(os.sep) or path  # 'traces/' is the folder 'traces'
     # a symbolic link is followed: its target is what gets replaced
     return os.path.realpath(path) if os.path.islink(path) else path
 

@@ -555,15 +555,20 @@ def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
         [sys.executable, "-m", "mcsim", *map(str, args), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=600
     )
     assert proc.returncode == 0, proc.stderr
-    from mcsim.engine import make_plan, run_ensemble
     from mcsim.results import EnsembleResult
 
     resumed = EnsembleResult.from_hdf5(str(tmp_path / "r.h5"))
-    whole = run_ensemble(make_plan(load_case(str(tmp_path / "long.toml")), n=N_LONG, seed=0, block=64), progress=False)
+    # the reference is the same command uninterrupted, in a process of the same environment (the
+    # model's last bits follow the BLAS thread count, which an earlier Dask test may have set)
+    args[args.index("r.h5")] = "whole.h5"
+    proc = subprocess.run([sys.executable, "-m", "mcsim", *map(str, args)], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    whole = EnsembleResult.from_hdf5(str(tmp_path / "whole.h5"))
     assert np.array_equal(resumed.mean, whole.mean) and np.array_equal(resumed.var, whole.var)
+    assert np.array_equal(resumed.status, whole.status)
     # the counters are the whole run's, not the resumed part's
     assert resumed.attrs["steps_total"] == whole.attrs["steps_total"] == N_LONG * 3200
-    assert not [f for f in os.listdir(tmp_path) if f.endswith((".part", ".lock", ".ckpt"))]
+    assert sorted(os.listdir(tmp_path)) == ["long.toml", "r.h5", "whole.h5"]
 
 
 def test_two_runs_on_one_output(tmp_path):

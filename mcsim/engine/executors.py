@@ -60,6 +60,7 @@ class DaskBlocks:
             raise MCSimError("--dask needs the 'distributed' package: pip install 'mcsim[dask]'") from None
         self.cluster = None
         address = check_dask_address(address)
+        self._environ = dict(os.environ)  # a LocalCluster sets OPENBLAS_NUM_THREADS=1 and more in this process
         if address.startswith("local:"):
             k = int(address.split(":", 1)[1])
             self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None)
@@ -84,6 +85,11 @@ class DaskBlocks:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+        # give the caller's process its environment back (processes it starts later would
+        # otherwise inherit one BLAS thread, and their LAPACK results other last bits)
+        for key in set(os.environ) - set(self._environ):
+            del os.environ[key]
+        os.environ.update(self._environ)
 
 
 def executor(plan, inputs, *, workers: int | None = None, dask: str | None = None):
