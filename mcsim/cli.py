@@ -269,13 +269,13 @@ def run_cmd(
             raise RunFailure(f"{problem}; no result was written")
         try:
             result.to_hdf5(output)
-        except OutputError as exc:
+            if plot:
+                shown = [
+                    c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
+                ] or result.channels[:4]
+                result.plot(shown, plot)
+        except OutputError as exc:  # nothing computed is lost: the last checkpoint says how far it got
             raise OutputError(f"{exc}{_checkpoint_hint(ckpt, plan.n, argv=None)}") from None
-        if plot:
-            shown = [
-                c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
-            ] or result.channels[:4]
-            result.plot(shown, plot)
         out.after_commit(lambda: os.path.exists(ckpt) and os.remove(ckpt))
     for status, count in result.failures().items():
         click.echo(f"mcsim: warning: {count} of {plan.n} realisations failed: {status.message}", err=True)

@@ -246,6 +246,30 @@ def test_resume_refuses_an_edited_psd_table(capsys, tmp_path):
     assert "n was 64, now 128" in err
 
 
+def test_resume_refuses_other_libraries_or_blas_threads(tmp_path, monkeypatch):
+    """The last bits follow the library versions and the BLAS thread count: a resume under
+    others would fold two slightly different models into one result."""
+    from threadpoolctl import threadpool_limits
+
+    import mcsim.engine.checkpoint as checkpoint
+    from mcsim.engine import make_plan, run_ensemble
+
+    plan = make_plan(load_case("taxi-60", {"duration": 0.2}), n=64, seed=0, block=16)
+    ckpt = str(tmp_path / "r.ckpt")
+    run_ensemble(plan, checkpoint=ckpt, stop_after_blocks=1, progress=False)
+    real = checkpoint.numerical_environment
+    monkeypatch.setattr(checkpoint, "numerical_environment", lambda: {**real(), "numpy": "0.0.1"})
+    with pytest.raises(MCSimError, match=r"numpy was '[0-9.]+', now '0.0.1'"):
+        run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
+    monkeypatch.setattr(checkpoint, "numerical_environment", real)
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: one BLAS thread whatever the limit")
+    with threadpool_limits(limits=1, user_api="blas"):
+        run_ensemble(plan, checkpoint=ckpt, stop_after_blocks=1, progress=False)
+    with pytest.raises(MCSimError, match=r"blas_threads was '[^']*:1.*OPENBLAS_NUM_THREADS"):
+        run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
+
+
 def test_a_case_pins_its_table_and_refuses_a_changed_file(tmp_path):
     case_file = _table_case(tmp_path, ROWS)
     case = load_case(case_file)

@@ -9,6 +9,7 @@ verifies the file in full.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 
 import numpy as np
@@ -68,7 +69,6 @@ def _short(v) -> str:
 
 def plan_difference(stored_json: str, plan) -> str:
     """What differs between a stored plan and ``plan``, in one phrase naming the keys."""
-    import json
     import tomllib
 
     old, new = json.loads(stored_json), json.loads(plan.to_json())
@@ -91,6 +91,40 @@ def plan_difference(stored_json: str, plan) -> str:
             changes.append(f"{key} was {_short(old.get(key))}, now {_short(new.get(key))}")
     shown = "; ".join(changes[:3]) + ("; ..." if len(changes) > 3 else "")
     return shown or "the plans differ"
+
+
+def numerical_environment() -> dict:
+    """What besides the plan changes a run's last bits: the library versions and the BLAS
+    thread count (the model's eigen-decompositions follow it). A resume must match it."""
+    import platform
+
+    import numba
+    import scipy
+    from threadpoolctl import threadpool_info
+
+    from .._version import __version__
+
+    np.linalg.eigh(np.eye(2))  # load the BLAS, so that its thread count is known
+    blas = sorted({f"{i['internal_api']}:{i['num_threads']}" for i in threadpool_info() if i.get("user_api") == "blas"})
+    return {
+        "mcsim": __version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "python": platform.python_version(),
+        "blas_threads": ",".join(blas),
+    }
+
+
+def environment_difference(stored_json: str) -> str | None:
+    """What differs between a stored :func:`numerical_environment` and this process's, or None."""
+
+    old, new = json.loads(stored_json), numerical_environment()
+    changes = [f"{k} was {old.get(k)!r}, now {new.get(k)!r}" for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    if not changes:
+        return None
+    hint = " (set OPENBLAS_NUM_THREADS / OMP_NUM_THREADS as for the interrupted run)" if any("blas" in c for c in changes) else ""
+    return "; ".join(changes) + hint
 
 
 def _payload_digest(arrays: dict, plan_json: str) -> str:
@@ -141,6 +175,7 @@ class HDF5Checkpoint(CheckpointBackend):
         with hdf5_output(self.path, estimated_bytes=size, what="checkpoint", now=True) as f:
             f.attrs["schema"] = SCHEMA
             f.attrs["plan"] = plan.to_json()
+            f.attrs["environment"] = json.dumps(numerical_environment(), sort_keys=True)
             for k, v in arrays.items():
                 f.create_dataset(k, data=v, fletcher32=True, chunks=True if v.size else None)
             for k, v in scalars.items():
@@ -165,6 +200,13 @@ class HDF5Checkpoint(CheckpointBackend):
                         f"checkpoint '{path}' belongs to a different run: {plan_difference(f.attrs['plan'], plan)}; "
                         "accepted: the same command and inputs (or delete the checkpoint to start afresh)"
                     )
+                if "environment" in f.attrs:
+                    changed = environment_difference(f.attrs["environment"])
+                    if changed:
+                        raise MCSimError(
+                            f"checkpoint '{path}' was written where the numbers' last bits differ: {changed}; "
+                            "accepted: resume with the same libraries and BLAS threads (or delete it to start afresh)"
+                        )
                 arrays = {k: f[k][...] for k in EnsembleMoments.ARRAYS}
                 scalars = {k: int(f.attrs[k]) for k in EnsembleMoments.SCALARS}
                 progress = _progress({k: f.attrs[f"progress.{k}"] for k in PROGRESS if f"progress.{k}" in f.attrs})
