@@ -600,7 +600,9 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
         if key not in ("psd", "mean", "modulation"):
             raise CaseError(f"unknown case key 'profile.{key}': accepted sections are profile.psd, profile.mean, profile.modulation")
     psd_raw = profile.get("psd", {})
-    kind = psd_raw.get("kind", "gaussian") if isinstance(psd_raw, dict) else None
+    if not isinstance(psd_raw, dict):
+        raise CaseError(f"case section 'profile.psd' must be a table, got {psd_raw!r}")
+    kind = psd_raw.get("kind", "gaussian")
     if kind not in PSD_KINDS:
         raise _fail("profile.psd.kind", kind, "one of " + ", ".join(f'"{k}"' for k in PSD_KINDS))
     case = Case(
