@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mcsim.applicability import applicability
+from mcsim.blas import with_pinned_blas
 from mcsim.channels import default_channels
 from mcsim.config import Case, case_to_toml
 from mcsim.errors import MCSimError
@@ -18,6 +19,7 @@ from .result import AnalyticResult
 __all__ = ["AnalyticResult", "analytic_statistics"]
 
 
+@with_pinned_blas
 def analytic_statistics(
     case: Case, method: str = "exact", *, channels=None, output_dt=None, cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1
 ) -> AnalyticResult:

@@ -40,6 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from mcsim.blas import with_pinned_blas
 from mcsim.channels import default_channels, output_map, parse_pairs
 from mcsim.config import Case
 from mcsim.engine import integrate, make_plan, worker_inputs
@@ -270,6 +271,7 @@ class _MapsNodes:
         return var, cross.reshape(len(self.pairs), S.shape[0]), two
 
 
+@with_pinned_blas
 def pem_statistics(
     case: Case,
     *,

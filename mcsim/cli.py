@@ -586,6 +586,9 @@ def main(argv=None):
     # the application, not the library, picks the backend: files only, never a window
     os.environ.setdefault("MPLBACKEND", "Agg")
     _install_signal_handlers()
+    from .blas import pin_process
+
+    pin_process()  # the same numbers whatever the cores and OMP/OPENBLAS_NUM_THREADS
     try:
         cli.main(args=argv, prog_name="mcsim", standalone_mode=False)
     except MCSimError as exc:

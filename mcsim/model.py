@@ -32,6 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .blas import with_pinned_blas
 from .config import Case
 from .runway import RunwayModes, runway_modes
 from .track import MeanProfile
@@ -446,6 +447,7 @@ def frozen_variant(model: AircraftRunwayModel) -> AircraftRunwayModel:
     return frozen
 
 
+@with_pinned_blas
 def build_model(case: Case) -> AircraftRunwayModel:
     """Assemble the model of ``case`` (wing and runway modal analyses included)."""
     return AircraftRunwayModel(case)

@@ -249,8 +249,6 @@ def test_resume_refuses_an_edited_psd_table(capsys, tmp_path):
 def test_resume_refuses_other_libraries_or_blas_threads(tmp_path, monkeypatch):
     """The last bits follow the library versions and the BLAS thread count: a resume under
     others would fold two slightly different models into one result."""
-    from threadpoolctl import threadpool_limits
-
     import mcsim.engine.checkpoint as checkpoint
     from mcsim.engine import make_plan, run_ensemble
 
@@ -262,12 +260,36 @@ def test_resume_refuses_other_libraries_or_blas_threads(tmp_path, monkeypatch):
     with pytest.raises(MCSimError, match=r"numpy was '[0-9.]+', now '0.0.1'"):
         run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
     monkeypatch.setattr(checkpoint, "numerical_environment", real)
-    if (os.cpu_count() or 1) < 2:
-        pytest.skip("one core: one BLAS thread whatever the limit")
-    with threadpool_limits(limits=1, user_api="blas"):
-        run_ensemble(plan, checkpoint=ckpt, stop_after_blocks=1, progress=False)
+    # a BLAS that could not run the pinned thread count (simulated by pinning another count)
+    monkeypatch.setattr("mcsim.blas.BLAS_THREADS", 1)
+    run_ensemble(plan, checkpoint=ckpt, stop_after_blocks=1, progress=False)
+    monkeypatch.undo()
     with pytest.raises(MCSimError, match=r"blas_threads was '[^']*:1.*OPENBLAS_NUM_THREADS"):
         run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
+
+
+@pytest.mark.parametrize("command", ["run", "analytic"])
+def test_numbers_do_not_depend_on_the_blas_thread_setting(tmp_path, command):
+    """The model's linear algebra runs on a pinned BLAS thread count (mcsim.blas): the same
+    datasets, bit for bit, under OPENBLAS_NUM_THREADS=1 or OMP_NUM_THREADS=1 as by default."""
+    (tmp_path / "c.toml").write_text('base = "taxi-60"\nduration = 1.0\n')
+    args = ["run", "c.toml", "--n", "32", "-q"] if command == "run" else ["analytic", "c.toml", "--method", "pem"]
+    base = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    digests = []
+    for extra in ({}, {"OPENBLAS_NUM_THREADS": "1"}, {"OMP_NUM_THREADS": "1"}):
+        out = f"o{len(digests)}.h5"
+        proc = subprocess.run(
+            [sys.executable, "-m", "mcsim", *args, "-o", out],
+            cwd=tmp_path,
+            env={**base, **extra},
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr
+        with h5py.File(tmp_path / out, "r") as f:
+            digests.append({k: f[k].attrs["sha256"] for k in ("mean", "var")})
+    assert digests[0] == digests[1] == digests[2]
 
 
 def test_a_case_pins_its_table_and_refuses_a_changed_file(tmp_path):

@@ -95,24 +95,23 @@ def plan_difference(stored_json: str, plan) -> str:
 
 def numerical_environment() -> dict:
     """What besides the plan changes a run's last bits: the library versions and the BLAS
-    thread count (the model's eigen-decompositions follow it). A resume must match it."""
+    thread count the model's linear algebra runs on (pinned, :mod:`mcsim.blas`; it differs only
+    where a BLAS cannot run that many). A resume must match it."""
     import platform
 
     import numba
     import scipy
-    from threadpoolctl import threadpool_info
 
     from .._version import __version__
+    from ..blas import blas_threads
 
-    np.linalg.eigh(np.eye(2))  # load the BLAS, so that its thread count is known
-    blas = sorted({f"{i['internal_api']}:{i['num_threads']}" for i in threadpool_info() if i.get("user_api") == "blas"})
     return {
         "mcsim": __version__,
         "numpy": np.__version__,
         "scipy": scipy.__version__,
         "numba": numba.__version__,
         "python": platform.python_version(),
-        "blas_threads": ",".join(blas),
+        "blas_threads": blas_threads(),  # as the pinned computations see it (mcsim.blas)
     }
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ..blas import with_pinned_blas
 from ..channels import output_map
 from ..config import loads_case
 from ..errors import MCSimError, MCSimWarning
@@ -42,12 +43,14 @@ DENSE_EIGEN_LIMIT = 400  # coordinates; beyond, a dense eigen-decomposition take
 
 
 @functools.lru_cache(maxsize=8)
+@with_pinned_blas
 def model_of(case_toml: str) -> AircraftRunwayModel:
     """The model of a resolved case's TOML text (cached per process)."""
     return build_model(loads_case(case_toml))
 
 
 @functools.lru_cache(maxsize=8)
+@with_pinned_blas
 def stability_eigenvalues(case_toml: str) -> np.ndarray:
     """Eigenvalues that decide the fixed-step stability limit (frozen system at x_ref).
 
@@ -156,6 +159,7 @@ class Prepared:
 
 
 @functools.lru_cache(maxsize=8)
+@with_pinned_blas
 def _prepared(plan) -> Prepared:
     model = model_of(plan.case_toml)
     case = model.case
