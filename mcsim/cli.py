@@ -114,9 +114,16 @@ def modes_cmd(case, as_json):
 @click.option("--length", type=float, default=None, help="trace length from x = 0 (m); default the runway")
 @click.option("--dx", type=float, default=None, help="grid spacing (m); default a quarter of the aliasing limit")
 @click.option("--slope", is_flag=True, help="also store the slopes dh/dx")
-@click.option("--csv", "csv_dir", default=None, help="also write one CSV per trace into this new folder")
+@click.option("--csv", "csv_dir", default=None, help="also write the traces as CSV into this folder (header: units, seed, case)")
+@click.option(
+    "--csv-layout",
+    type=click.Choice(["per-trace", "wide"]),
+    default="per-trace",
+    show_default=True,
+    help="one file per trace (x,h,h_mean), or one profiles.csv (x,h_mean,h_00000,...)",
+)
 @click.option("--plot", default=None, help="also write a PNG: traces and Welch PSD against the target")
-def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, plot):
+def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, csv_layout, plot):
     """Sample random runway profiles of CASE's roughness PSD (and modulation)."""
     from .io import Outputs
     from .profiles import write_profiles
@@ -128,7 +135,16 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, plot):
         if plot is not None:
             out.file(plot, "plot file")
         sampler = write_profiles(
-            load_case(case), output, count=count, seed=seed, length=length, dx=dx, slope=slope, csv_dir=csv_dir, plot=plot
+            load_case(case),
+            output,
+            count=count,
+            seed=seed,
+            length=length,
+            dx=dx,
+            slope=slope,
+            csv_dir=csv_dir,
+            plot=plot,
+            csv_layout=csv_layout,
         )
     click.echo(
         f"wrote {count} traces x {sampler.n} points (dx = {sampler.dx:.5g} m) to {output}"

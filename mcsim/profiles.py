@@ -7,8 +7,11 @@
 * attributes: the PSD (kind, parameters, formula, variance, 99.9 % band), the modulation, grid,
   seed and stream rule, the resolved case as TOML, versions, and ``schema``.
 
-CSV (``--csv DIR``): one file per trace, ``trace_00000.csv`` ..., columns ``x,h`` (the random
-part, as in the HDF5 file). The figure (``--plot``): a few traces over a stretch, and the
+CSV (``--csv DIR``): one file per trace, ``trace_00000.csv`` ..., columns ``x,h,h_mean``, or with
+``--csv-layout wide`` one ``profiles.csv`` with columns ``x,h_mean,h_00000,...``; each opens with
+``# key: value`` lines giving the format, case, seed and stream, what the columns hold (``h`` is
+the random part only), units, dx, PSD, variance, modulation and version (:func:`read_csv_header`).
+The figure (``--plot``): a few traces over a stretch, and the
 ensemble's Welch PSD against the target, log-log, with its 95 % confidence band.
 """
 
@@ -28,7 +31,7 @@ from .psd import Envelope, psd_model
 from .roughness import ProfileSampler, check_seed
 from .track import MeanProfile
 
-__all__ = ["case_sampler", "write_profiles", "welch_psd", "plot_profiles", "SCHEMA"]
+__all__ = ["case_sampler", "write_profiles", "welch_psd", "plot_profiles", "read_csv_header", "csv_header", "SCHEMA", "CSV_LAYOUTS"]
 
 SCHEMA = "mcsim.profiles/1"
 _CHUNK = 256  # traces per write: memory stays bounded whatever the count
@@ -70,6 +73,7 @@ def write_profiles(
     slope: bool = False,
     csv_dir: str | None = None,
     plot: str | None = None,
+    csv_layout: str = "per-trace",
 ) -> ProfileSampler:
     """Sample ``count`` traces of ``case``'s roughness and write them (see module docstring).
 
@@ -85,6 +89,8 @@ def write_profiles(
         isinstance(length, bool) or not isinstance(length, (int, float)) or not (math.isfinite(length) and length > 0)
     ):
         raise MCSimError(f"length = {length!r} m: accepted a number > 0")
+    if csv_layout not in CSV_LAYOUTS:
+        raise MCSimError(f"csv layout = {csv_layout!r}: accepted one of {', '.join(CSV_LAYOUTS)}")
     with outputs() as out:
         out.file(path, "output file")
         if csv_dir:
@@ -137,26 +143,79 @@ def write_profiles(
         # the CSV and the figure read the new file before anything is moved into place
         written = out.staged(path)
         if csv_dir:
-            _write_csv(csv_dir, written)
+            _write_csv(csv_dir, written, csv_layout)
         if plot:
             plot_profiles(written, plot)
     return sampler
 
 
-def _write_csv(csv_dir: str, h5_path: str) -> None:
+CSV_FORMAT = "mcsim.profiles.csv/1"
+CSV_LAYOUTS = ("per-trace", "wide")
+
+
+def csv_header(attrs, *, count: int, trace: int | None = None) -> list:
+    """The ``# key: value`` lines that open every profile CSV (units and provenance)."""
+    what = f"trace {trace} of {count}" if trace is not None else f"{count} traces, one column each"
+    return [
+        f"format: {CSV_FORMAT} ({what})",
+        f"case: {attrs['case']}",
+        f"seed: {int(attrs['seed'])}",
+        f"stream: {attrs['stream']}",
+        "content: h is the random part h_R(x) = e(x) h_0(x) only; h_mean is the case's mean profile h_m(x); "
+        "the runway height is h_mean + h",
+        "units: x m; h m; h_mean m",
+        f"dx: {float(attrs['dx']):.17g} m",
+        f"psd: {attrs['psd']} ({attrs['psd_convention']})",
+        f"variance: {float(attrs['variance']):.17g} m^2",
+        f"modulation: {attrs['modulation']}",
+        f"mcsim_version: {attrs['mcsim_version']}",
+    ]
+
+
+def read_csv_header(path: str) -> dict:
+    """The ``# key: value`` header of a profile CSV as a dictionary (the inverse of :func:`csv_header`)."""
+    out = {}
+    with open(path) as fh:
+        for line in fh:
+            if not line.startswith("# "):
+                break
+            key, _, value = line[2:].rstrip("\n").partition(": ")
+            out[key] = value
+    return out
+
+
+def _write_csv(csv_dir: str, h5_path: str, layout: str = "per-trace") -> None:
+    """The traces of a profile file as CSV: one file per trace (``trace_00000.csv``: columns
+    ``x,h,h_mean``) or one ``profiles.csv`` (columns ``x,h_mean,h_00000,...``), each opened by
+    the header of :func:`csv_header`; 10 significant digits."""
     import h5py
 
+    if layout not in CSV_LAYOUTS:
+        raise MCSimError(f"csv layout = {layout!r}: accepted one of {', '.join(CSV_LAYOUTS)}")
     with atomic_directory(csv_dir) as tmp, h5py.File(h5_path, "r") as f:
-        x = f["x"][...]
-        for k in range(f["h"].shape[0]):
-            np.savetxt(
-                os.path.join(tmp, f"trace_{k:05d}.csv"),
-                np.column_stack([x, f["h"][k]]),
-                delimiter=",",
-                header="x,h",
-                comments="",
-                fmt="%.10g",
-            )
+        x, mean, attrs = f["x"][...], f["h_mean"][...], dict(f.attrs)
+        count = f["h"].shape[0]
+        if layout == "wide":
+            columns = "x,h_mean," + ",".join(f"h_{k:05d}" for k in range(count))
+            with open(os.path.join(tmp, "profiles.csv"), "w") as fh:
+                _csv_head(fh, csv_header(attrs, count=count), columns)
+                step = max(1, 2**22 // max(1, count))  # rows per write: bounded memory
+                for a in range(0, x.size, step):
+                    np.savetxt(
+                        fh,
+                        np.column_stack([x[a : a + step], mean[a : a + step], f["h"][:, a : a + step].T]),
+                        delimiter=",",
+                        fmt="%.10g",
+                    )
+            return
+        for k in range(count):
+            with open(os.path.join(tmp, f"trace_{k:05d}.csv"), "w") as fh:
+                _csv_head(fh, csv_header(attrs, count=count, trace=k), "x,h,h_mean")
+                np.savetxt(fh, np.column_stack([x, f["h"][k], mean]), delimiter=",", fmt="%.10g")
+
+
+def _csv_head(fh, lines: list, columns: str) -> None:
+    fh.write("".join(f"# {line}\n" for line in lines) + columns + "\n")
 
 
 def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: float = 50.0) -> None:

@@ -245,7 +245,7 @@ def test_profiles_file_layout(tmp_path):
     files = sorted(os.listdir(tmp_path / "csv"))
     assert files == [".mcsim-output"] + [f"trace_{k:05d}.csv" for k in range(5)]  # the manifest lists what mcsim wrote
     assert json.load(open(tmp_path / "csv" / ".mcsim-output"))["files"] == files[1:]
-    data = np.loadtxt(tmp_path / "csv" / "trace_00002.csv", delimiter=",", skiprows=1)
+    data = np.loadtxt(tmp_path / "csv" / "trace_00002.csv", delimiter=",", comments="#", skiprows=12)
     assert np.allclose(data[:, 1], h[2], rtol=1e-9, atol=1e-15)
     assert_figure(tmp_path / "p.png")
 
@@ -294,3 +294,42 @@ def test_profiles_cli_refusals_leave_no_file(tmp_path, capsys, args, fragment):
     err = capsys.readouterr().err
     assert ex.value.code == 2 and fragment in err and err.count("\n") == 1
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("layout", ["per-trace", "wide"])
+def test_csv_header_gives_units_and_provenance_and_reads_back(tmp_path, layout):
+    """The documented CSV format (docs/profiles.md), read back with the csv module alone: the
+    header's units, seed and case, and the columns equal to the HDF5 file to 10 digits."""
+    import csv
+
+    from mcsim.profiles import read_csv_header
+
+    case = load_case("taxi-60")
+    out = tmp_path / "p.h5"
+    write_profiles(case, str(out), count=3, seed=17, length=60.0, csv_dir=str(tmp_path / "csv"), csv_layout=layout)
+    with h5py.File(out, "r") as f:
+        x, h, mean = f["x"][...], f["h"][...], f["h_mean"][...]
+    name = "trace_00001.csv" if layout == "per-trace" else "profiles.csv"
+    path = tmp_path / "csv" / name
+    with open(path, newline="") as fh:
+        lines = fh.read().splitlines()
+    header = {}
+    for line in lines:
+        if not line.startswith("# "):
+            break
+        key, _, value = line[2:].partition(": ")
+        header[key] = value
+    assert header == read_csv_header(str(path))
+    assert header["seed"] == "17" and header["case"] == "taxi-60" and header["format"].startswith("mcsim.profiles.csv/1")
+    assert header["units"] == "x m; h m; h_mean m" and "random part" in header["content"]
+    assert float(header["dx"].split()[0]) == pytest.approx(x[1] - x[0], rel=1e-15)
+    rows = list(csv.reader(line for line in lines if not line.startswith("#")))
+    columns, values = rows[0], np.array(rows[1:], dtype=float)
+    if layout == "per-trace":
+        assert columns == ["x", "h", "h_mean"]
+        expect = np.column_stack([x, h[1], mean])
+    else:
+        assert columns == ["x", "h_mean", "h_00000", "h_00001", "h_00002"]
+        expect = np.column_stack([x, mean, h.T])
+    assert values.shape == expect.shape
+    assert np.allclose(values, expect, rtol=1e-9, atol=1e-15)
