@@ -56,6 +56,12 @@ def welch_psd(h: np.ndarray, dx: float, nperseg: int | None = None):
     n = h.shape[-1]
     nperseg = nperseg or min(n, 1024)
     f, G = welch(h, fs=1.0 / dx, nperseg=nperseg, axis=-1, detrend=False)
+    # scipy's one-sided estimate doubles every bin but DC (and Nyquist for an even segment),
+    # which have no mirror image; the two-sided Phi(W) = G(n) / (4 pi) needs all of them doubled
+    G = np.array(G, copy=True)
+    G[..., 0] *= 2.0
+    if nperseg % 2 == 0:
+        G[..., -1] *= 2.0
     Phi = G / (4.0 * math.pi)
     mean = Phi.mean(axis=0)
     se = Phi.std(axis=0, ddof=1) / math.sqrt(h.shape[0]) if h.shape[0] > 1 else np.full_like(mean, np.nan)

@@ -333,3 +333,21 @@ def test_csv_header_gives_units_and_provenance_and_reads_back(tmp_path, layout):
         expect = np.column_stack([x, mean, h.T])
     assert values.shape == expect.shape
     assert np.allclose(values, expect, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("nperseg", [256, 255])
+def test_welch_psd_is_two_sided_on_every_bin_including_dc_and_nyquist(nperseg):
+    """White noise of variance s2 on a grid dx has the flat two-sided PSD s2 dx / (2 pi) on
+    |W| <= pi/dx: every bin of the estimate, DC and Nyquist included, within 5 standard errors
+    (was: the DC bin came out at half, scipy's one-sided DC not being doubled)."""
+    from mcsim.profiles import welch_psd
+
+    rng = np.random.default_rng(2024)
+    dx, s2 = 0.25, 3.0
+    h = rng.normal(0.0, math.sqrt(s2), size=(400, 4096))
+    W, mean, se = welch_psd(h, dx, nperseg=nperseg)
+    target = s2 * dx / (2 * math.pi)
+    assert W[0] == 0.0 and (nperseg % 2 or W[-1] == pytest.approx(math.pi / dx))
+    z = (mean - target) / se
+    assert np.all(np.abs(z) < 5), (z[0], z[-1], np.abs(z).max())
+    assert abs(mean[0] / target - 1) < 0.1 and abs(mean[-1] / target - 1) < 0.1
