@@ -28,6 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "channel_unit",
+    "channel_long_name",
+    "product_unit",
     "OutputMap",
     "OutputRows",
     "channel_names",
@@ -41,6 +44,55 @@ __all__ = [
 ]
 
 SUFFIXES = ("disp", "vel", "acc")
+_SUFFIX_UNITS = {"disp": "m", "vel": "m/s", "acc": "m/s^2"}
+_PHYSICAL = {
+    "tyre.force": ("N", "dynamic tyre force"),
+    "strut.force": ("N", "strut force"),
+    "wingL.tip.disp": ("m", "left wing tip deflection relative to the root"),
+    "wingR.tip.disp": ("m", "right wing tip deflection relative to the root"),
+    "wingL.root_moment": ("N m", "left wing root bending moment"),
+    "wingR.root_moment": ("N m", "right wing root bending moment"),
+    "runway.contact.disp": ("m", "runway deflection at the contact point"),
+}
+_COORDINATE_NAMES = {
+    "z1": "fuselage heave",
+    "z2": "landing-gear heave",
+    "wingL": "left wing mode",
+    "wingR": "right wing mode",
+    "runway": "runway mode",
+}
+_SUFFIX_NAMES = {"disp": "displacement", "vel": "velocity", "acc": "acceleration"}
+
+
+def channel_unit(name: str) -> str:
+    """The SI unit of channel ``name`` (``m``, ``m/s``, ``m/s^2``, ``N``, ``N m``), as written in
+    the ``units`` attributes of every result file."""
+    if name in _PHYSICAL:
+        return _PHYSICAL[name][0]
+    suffix = name.rsplit(".", 1)[-1]
+    if suffix in _SUFFIX_UNITS:
+        return _SUFFIX_UNITS[suffix]
+    raise ValueError(f"channel {name!r} has no known unit")
+
+
+def channel_long_name(name: str) -> str:
+    """A readable description of channel ``name`` (the files' ``long_name``)."""
+    if name in _PHYSICAL:
+        return _PHYSICAL[name][1]
+    parts = name.split(".")
+    what = _COORDINATE_NAMES.get(parts[0], parts[0])
+    if len(parts) == 3:
+        what = f"{what} {parts[1]}"
+    return f"{what} {_SUFFIX_NAMES.get(parts[-1], parts[-1])}"
+
+
+def product_unit(a: str, b: str) -> str:
+    """The unit of a product of two channels' values (covariances): ``m^2``, ``m N``, ..."""
+    if a == b:
+        return f"({a})^2" if " " in a or "/" in a else f"{a}^2"
+    wrap = lambda u: f"({u})" if " " in u or "/" in u else u  # noqa: E731
+    return f"{wrap(a)} {wrap(b)}"
+
 
 # what the kernels record per channel (:meth:`OutputMap.program`)
 CH_DISP, CH_VEL, CH_ACC, CH_TYRE, CH_STRUT, CH_WEIGHTED, CH_CONTACT = range(7)

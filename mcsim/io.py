@@ -54,6 +54,9 @@ __all__ = [
     "verify_file",
     "check_sealed",
     "hdf5_output",
+    "label",
+    "dimension",
+    "attach",
 ]
 
 MANIFEST = ".mcsim-output"  # the list of files an mcsim output folder holds
@@ -460,6 +463,39 @@ def outputs():
         return
     with Outputs() as out:
         yield out
+
+
+# --------------------------------------------------------------------------------------------
+# labels: units and dimensions, so that a file opens as labelled arrays
+# (``xarray.open_dataset(path, engine="h5netcdf")``) and stays plain HDF5 for h5py
+
+
+def label(ds, units, long_name: str | None = None):
+    """Set a dataset's ``units`` (a string, or one per row for per-channel arrays) and
+    ``long_name``; returns the dataset."""
+    import h5py
+    import numpy as np
+
+    if isinstance(units, str):
+        ds.attrs["units"] = units
+    else:
+        ds.attrs["units"] = np.array(list(units), dtype=h5py.string_dtype())
+    if long_name:
+        ds.attrs["long_name"] = long_name
+    return ds
+
+
+def dimension(ds, name: str, units, long_name: str):
+    """Make ``ds`` the dimension scale (coordinate) ``name``, labelled."""
+    ds.make_scale(name)
+    return label(ds, units, long_name)
+
+
+def attach(ds, *scales):
+    """Attach one dimension scale per axis of ``ds`` (netCDF-4 dimensions)."""
+    for axis, scale in enumerate(scales):
+        ds.dims[axis].attach_scale(scale)
+    return ds
 
 
 # --------------------------------------------------------------------------------------------

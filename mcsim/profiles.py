@@ -26,7 +26,7 @@ import numpy as np
 from .budget import check_disk, check_memory
 from .config import Case, case_to_toml
 from .errors import MCSimError
-from .io import atomic_directory, check_sealed, hdf5_output, outputs, provenance, seal
+from .io import atomic_directory, attach, check_sealed, dimension, hdf5_output, label, outputs, provenance, seal
 from .psd import Envelope, psd_model
 from .roughness import ProfileSampler, check_seed
 from .track import MeanProfile
@@ -131,11 +131,15 @@ def write_profiles(
             **provenance(),
         }
         with hdf5_output(path, estimated_bytes=count * per_trace + 16.0 * sampler.n + 65536.0) as f:
-            f.create_dataset("x", data=sampler.x, fletcher32=True)
-            f.create_dataset("h_mean", data=mean, fletcher32=True)
+            xs = dimension(f.create_dataset("x", data=sampler.x, fletcher32=True), "x", "m", "position along the runway")
+            trace = dimension(f.create_dataset("trace", data=np.arange(count)), "trace", "1", "trace index k")
+            label(attach(f.create_dataset("h_mean", data=mean, fletcher32=True), xs), "m", "mean profile h_m(x)")
             chunks = (min(count, 16), sampler.n)
             dh = f.create_dataset("h", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True)
+            label(attach(dh, trace, xs), "m", "random part of the profile h_R(x) = e(x) h_0(x)")
             ds = f.create_dataset("h_slope", shape=(count, sampler.n), dtype="f8", chunks=chunks, fletcher32=True) if slope else None
+            if ds is not None:
+                label(attach(ds, trace, xs), "1", "slope of the random part dh_R/dx (m/m)")
             for name, value in attrs.items():
                 f.attrs[name] = value
             for start in range(0, count, _CHUNK):

@@ -63,26 +63,59 @@ class Statistics:
     # ------------------------------------------------------------------------------------
     # HDF5
 
+    # units of the extra datasets: "mean" / "var" take the channels' units (squared), else as given
+    _EXTRA_UNITS: dict = {}
+
     def _write_layout(self, f) -> None:
+        """The shared layout, labelled: ``t`` and ``channels`` are dimension scales (with
+        ``channel_units`` a coordinate along ``channels``), every dataset has ``units``."""
         import h5py
 
-        f.create_dataset("t", data=self.t, fletcher32=True)
-        f.create_dataset("channels", data=np.array(self.channels, dtype=h5py.string_dtype()))
-        f.create_dataset("mean", data=self.mean, fletcher32=True)
-        f.create_dataset("var", data=self.var, fletcher32=True)
+        from .channels import channel_long_name, channel_unit, product_unit
+        from .io import attach, dimension, label
+
+        units = [channel_unit(c) for c in self.channels]
+        squared = [product_unit(u, u) for u in units]
+        t = dimension(f.create_dataset("t", data=self.t, fletcher32=True), "t", "s", "time")
+        ch = dimension(
+            f.create_dataset("channels", data=np.array(self.channels, dtype=h5py.string_dtype())), "channels", "1", "output channel"
+        )
+        ch.attrs["description"] = np.array([channel_long_name(c) for c in self.channels], dtype=h5py.string_dtype())
+        cu = f.create_dataset("channel_units", data=np.array(units, dtype=h5py.string_dtype()))
+        attach(label(cu, "1", "unit of each channel"), ch)
+        per_channel = {"mean": (units, "mean"), "var": (squared, "variance")}
+        for name, (u, what) in per_channel.items():
+            ds = attach(f.create_dataset(name, data=getattr(self, name), fletcher32=True), ch, t)
+            label(ds, u, what).attrs["coordinates"] = "channel_units"
         if self.cov:
             g = f.create_group("cov")
             for k, v in self.cov.items():
-                g.create_dataset(k, data=v, fletcher32=True)
+                a, b = k.split("|")
+                label(
+                    attach(g.create_dataset(k, data=v, fletcher32=True), t),
+                    product_unit(channel_unit(a), channel_unit(b)),
+                    f"covariance of {a} and {b}",
+                )
         if self.cov2:
             g = f.create_group("cov2")
-            g.create_dataset("t", data=self.cov2_t, fletcher32=True)
+            t1 = dimension(g.create_dataset("t", data=self.cov2_t, fletcher32=True), "t", "s", "first time t1")
+            t2 = dimension(g.create_dataset("t2", data=self.cov2_t, fletcher32=True), "t2", "s", "second time t2")
             for k, v in self.cov2.items():
-                g.create_dataset(k, data=v, fletcher32=True)
+                a, b = k.split("|")
+                ds = attach(g.create_dataset(k, data=v, fletcher32=True), t1, t2)
+                label(ds, product_unit(channel_unit(a), channel_unit(b)), f"two-time covariance K(t1, t2) of {a} and {b}")
         for k, v in self.attrs.items():
             f.attrs[k] = v
         for name in self._EXTRA:
-            f.create_dataset(name, data=getattr(self, name), fletcher32=True)
+            ds = f.create_dataset(name, data=getattr(self, name), fletcher32=True)
+            kind, what = self._EXTRA_UNITS[name]
+            if kind in per_channel:
+                label(attach(ds, ch, t), per_channel[kind][0], what).attrs["coordinates"] = "channel_units"
+            elif ds.ndim == 1 and ds.shape[0] == self.t.size:
+                label(attach(ds, t), kind, what)
+            else:
+                label(ds, kind, what)
+        self._scales = {"t": t, "channels": ch}
 
     def _write_more(self, f) -> None:
         """Datasets beyond the shared layout (subclasses)."""
@@ -135,7 +168,7 @@ class Statistics:
                 "var": f["var"][...],
                 "channels": [c.decode() if isinstance(c, bytes) else str(c) for c in f["channels"][...]],
                 "cov": {k: f["cov"][k][...] for k in f["cov"]} if "cov" in f else {},
-                "cov2": {k: f["cov2"][k][...] for k in f["cov2"] if k != "t"} if "cov2" in f else {},
+                "cov2": {k: f["cov2"][k][...] for k in f["cov2"] if k not in ("t", "t2")} if "cov2" in f else {},
                 "cov2_t": f["cov2"]["t"][...] if "cov2" in f else None,
                 "attrs": dict(f.attrs),
             }
@@ -151,6 +184,14 @@ class EnsembleResult(Statistics):
 
     SCHEMA = "mcsim.ensemble/1"
     _EXTRA = ("mean_lo", "mean_hi", "var_lo", "var_hi", "liftoff_fraction", "status")
+    _EXTRA_UNITS = {
+        "mean_lo": ("mean", "lower end of the 95 % interval of the mean (Student t)"),
+        "mean_hi": ("mean", "upper end of the 95 % interval of the mean (Student t)"),
+        "var_lo": ("var", "lower end of the 95 % interval of the variance (chi-square)"),
+        "var_hi": ("var", "upper end of the 95 % interval of the variance (chi-square)"),
+        "liftoff_fraction": ("1", "fraction of the successful realisations lifted off at t"),
+        "status": ("1", "status of each realisation: 0 ok, 1 non-finite, 2 max steps"),
+    }
 
     t: np.ndarray
     channels: list
@@ -245,9 +286,26 @@ class EnsembleResult(Statistics):
         return {Status(int(c)): int(k) for c, k in zip(codes, counts)}
 
     def _write_more(self, f) -> None:
-        f.create_dataset("n_realizations", data=self.n_realizations)
+        from .channels import channel_unit
+        from .io import attach, dimension, label
+
+        label(f.create_dataset("n_realizations", data=self.n_realizations), "1", "successful realisations")
+        realisation = dimension(
+            f.create_dataset("realisation", data=np.arange(self.status.size)), "realisation", "1", "realisation index k"
+        )
+        attach(f["status"], realisation)
         if self.trajectories is not None:
-            f.create_dataset("trajectories", data=self.trajectories, fletcher32=True, chunks=(1,) + self.trajectories.shape[1:])
+            ds = f.create_dataset("trajectories", data=self.trajectories, fletcher32=True, chunks=(1,) + self.trajectories.shape[1:])
+            trajectory = dimension(
+                f.create_dataset("trajectory", data=np.arange(self.trajectories.shape[0])),
+                "trajectory",
+                "1",
+                "realisation index of each trajectory",
+            )
+            attach(ds, trajectory, self._scales["channels"], self._scales["t"])
+            label(ds, [channel_unit(c) for c in self.channels], "time history of the first realisations").attrs["coordinates"] = (
+                "channel_units"
+            )
         f.attrs["lifted_fraction"] = self.lifted_fraction
 
     @classmethod

@@ -43,14 +43,20 @@ _NUMERIC_ATTRS = (
 )
 
 
+# datasets that label the numbers rather than hold them (dimension coordinates and units, added
+# after the digests were recorded): indices 0..n-1, a copy of cov2/t, the channels' units
+_LABELS = {"channel_units", "realisation", "trajectory", "trace", "cov2/t2"}
+
+
 def file_digest(path: str) -> str:
-    """SHA-256 over every dataset of an HDF5 file and its number-bearing attributes."""
+    """SHA-256 over every dataset of an HDF5 file (but the labels, :data:`_LABELS`) and its
+    number-bearing attributes."""
     import h5py
 
     h = hashlib.sha256()
 
     def visit(name, obj):
-        if isinstance(obj, h5py.Dataset):
+        if isinstance(obj, h5py.Dataset) and name not in _LABELS:
             v = obj[()]
             if isinstance(v, np.ndarray) and v.dtype.kind == "O":
                 v = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in v.ravel()])

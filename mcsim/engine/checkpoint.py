@@ -126,6 +126,24 @@ def environment_difference(stored_json: str) -> str | None:
     return "; ".join(changes) + hint
 
 
+def _state_labels(plan) -> dict:
+    """Units and descriptions of the fold's state arrays (:class:`~mcsim.stats.EnsembleMoments`):
+    per channel along the channel axis, per pair along the pair axis."""
+    from ..channels import channel_unit, product_unit
+
+    units = [channel_unit(c) for c in plan.channels]
+    pair = lambda pairs: [product_unit(channel_unit(a), channel_unit(b)) for a, b in pairs]  # noqa: E731
+    return {
+        "mean": (units, "running mean, (n_out, n_ch): units per channel"),
+        "m2": ([product_unit(u, u) for u in units], "running sum of squared deviations, (n_out, n_ch)"),
+        "co": (pair(plan.cov_pairs) or "1", "running co-moments of the covariance pairs, (n_pairs, n_out)"),
+        "co2": (pair(plan.cov2_pairs) or "1", "running co-moments of the two-time pairs"),
+        "liftoff": ("1", "lifted-off realisations per output time"),
+        "status": ("1", "status per realisation (-1 not yet run)"),
+        "trajectories": (units, "kept trajectories, (M, n_ch, n_out): units per channel"),
+    }
+
+
 def _payload_digest(arrays: dict, plan_json: str) -> str:
     h = hashlib.sha256(plan_json.encode())
     for k in sorted(arrays):
@@ -165,18 +183,19 @@ class HDF5Checkpoint(CheckpointBackend):
 
     def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
 
-        from ..io import hdf5_output, seal
+        from ..io import hdf5_output, label, seal
 
         arrays, scalars = _split(acc)
         progress = _progress(progress)
         digest = _digest(arrays, scalars, plan, progress)
         size = float(sum(v.nbytes for v in arrays.values())) + 65536.0
+        labels = _state_labels(plan)
         with hdf5_output(self.path, estimated_bytes=size, what="checkpoint", now=True) as f:
             f.attrs["schema"] = SCHEMA
             f.attrs["plan"] = plan.to_json()
             f.attrs["environment"] = json.dumps(numerical_environment(), sort_keys=True)
             for k, v in arrays.items():
-                f.create_dataset(k, data=v, fletcher32=True, chunks=True if v.size else None)
+                label(f.create_dataset(k, data=v, fletcher32=True, chunks=True if v.size else None), *labels[k])
             for k, v in scalars.items():
                 f.attrs[k] = v
             for k, v in progress.items():
