@@ -228,11 +228,39 @@ def _csv_head(fh, lines: list, columns: str) -> None:
     fh.write("".join(f"# {line}\n" for line in lines) + columns + "\n")
 
 
-def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: float = 50.0) -> None:
-    """Figure of a profile file: traces over a stretch, ensemble Welch PSD against the target."""
+def lowest_wavenumber(psd) -> float:
+    """The lower edge of a PSD's support (rad/m): ISO 8608's ``2 pi n_min``, a table's first
+    wavenumber, 0 for a PSD that reaches W = 0 (the Gaussian)."""
+    if getattr(psd, "kind", None) == "iso8608":
+        return 2.0 * math.pi * psd.n_min
+    if getattr(psd, "kind", None) == "table":
+        return float(psd.W[0])
+    return 0.0
+
+
+def welch_segment(n: int, dx: float, psd) -> int:
+    """Points per Welch segment: 1024, or more so that the PSD's lowest wavenumber lies at least
+    four bins above zero (the steep low end of an ISO 8608 road would otherwise leak into the
+    first bins), never more than the trace."""
+    W_lo = lowest_wavenumber(psd)
+    need = 1024 if W_lo <= 0 else max(1024, int(2 ** math.ceil(math.log2(8.0 * math.pi / (W_lo * dx)))))
+    return min(n, need)
+
+
+def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: float = 50.0) -> dict:
+    """Figure of a profile file, and what it shows (a dict: its panels, the Welch segment and the
+    lowest wavenumber it resolves).
+
+    Panels: a few traces (the first ``stretch`` m, or the whole length with the +-2 sigma
+    envelope when the roughness is modulated); for a modulated case, the ensemble's variance
+    along x with its 95 % band against ``e(x)^2 sigma^2``; the ensemble Welch PSD with its 95 %
+    band against the target; the ratio estimate / target with its band. Titles give the case,
+    N and seed; axes give units.
+    """
     import h5py
 
     from .plotting import pyplot, save_png
+    from .stats import variance_interval
 
     plt = pyplot()
 
@@ -241,36 +269,91 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     with h5py.File(h5_path, "r") as f:
         check_sealed(f, h5_path, "profile file")
         x = f["x"][...]
-        n_use = min(f["h"].shape[0], 256)
+        count = f["h"].shape[0]
+        n_use = min(count, 256)
         h = f["h"][:n_use]
         dx = float(f.attrs["dx"])
         case_toml = f.attrs["case_toml"]
+        seed = int(f.attrs["seed"])
+        captured = float(f.attrs["captured_variance"])
     case = loads_case(case_toml)
     psd = psd_model(case.profile.psd)
     e, _ = Envelope(case.profile.modulation)(x)
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 7.5))
-    sel = x <= x[0] + stretch
+    modulated = case.profile.modulation.shape != "none"
+    panels = ["traces"] + (["variance along x"] if modulated else []) + ["PSD", "ratio"]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.9 * len(panels)))
+    ax = dict(zip(panels, axes))
+    used = f"N = {n_use}" + (f" of {count}" if n_use < count else "")
+    fig.suptitle(f"{case.name}: random roughness h_R, {psd.kind} PSD; {used} traces, seed {seed}", fontsize=10)
+    # traces
+    sel = np.ones_like(x, dtype=bool) if modulated else x <= x[0] + stretch
+    if modulated:
+        sd = 1e3 * np.sqrt(captured) * e
+        ax["traces"].fill_between(x, -1.96 * sd, 1.96 * sd, color="0.85", lw=0, label="+-1.96 sigma e(x)")
     for k in range(min(n_traces, h.shape[0])):
-        ax1.plot(x[sel], 1e3 * h[k, sel], lw=0.9, label=f"trace {k}")
-    ax1.set_xlabel("x (m)")
-    ax1.set_ylabel("h_R (mm)")
-    ax1.set_title(f"{case.name}: random roughness, {psd.kind} PSD")
-    ax1.legend(loc="upper right", fontsize=8)
-    W, mean, se = welch_psd(h, dx)
+        ax["traces"].plot(x[sel], 1e3 * h[k, sel], lw=0.7, label=f"trace {k}")
+    ax["traces"].set_xlabel("x (m)")
+    ax["traces"].set_ylabel("h_R (mm)")
+    ax["traces"].legend(loc="upper right", fontsize=7)
+    # variance along x (modulated roughness)
+    if modulated:
+        var = h.var(axis=0, ddof=1)
+        lo, hi = variance_interval(var, n_use)
+        a = ax["variance along x"]
+        a.fill_between(x, 1e6 * lo, 1e6 * hi, color="C0", alpha=0.3, lw=0, label="95% band")
+        a.plot(x, 1e6 * var, "C0-", lw=0.6, label=f"ensemble variance, N = {n_use}")
+        a.plot(x, 1e6 * captured * e**2, "k-", lw=1.2, label="target e(x)^2 sigma^2")
+        a.set_xlabel("x (m)")
+        a.set_ylabel("Var h_R (mm^2)")
+        a.legend(loc="upper right", fontsize=7)
+    # PSD and ratio
+    nperseg = welch_segment(x.size, dx, psd)
+    W, mean, se = welch_psd(h, dx, nperseg=nperseg)
+    resolved_from = 4.0 * 2.0 * math.pi / (nperseg * dx)  # four bins above zero
+    target = psd(W) * (np.mean(e**2) if modulated else 1.0)
     ok = W > 0
-    target = psd(W) * np.mean(e**2)
-    ax2.loglog(W[ok], target[ok], "k-", lw=1.5, label="target Phi(W) x mean e^2")
-    ax2.loglog(W[ok], mean[ok], "C0-", lw=0.9, label=f"Welch, {h.shape[0]} traces")
-    if h.shape[0] > 1:
-        lo = np.maximum(mean - 1.96 * se, mean * 1e-3)
-        ax2.fill_between(W[ok], lo[ok], (mean + 1.96 * se)[ok], color="C0", alpha=0.25, label="95% band")
+    live = ok & (target > 1e-4 * target[ok].max())
     band = psd.band()
-    ax2.axvline(band, color="0.5", ls=":", lw=1, label="99.9% variance band")
+    a = ax["PSD"]
+    a.loglog(W[ok], target[ok], "k-", lw=1.5, label="target Phi(W)" + (" x mean e(x)^2" if modulated else ""))
+    a.loglog(W[ok], mean[ok], "C0-", lw=0.9, label=f"Welch, N = {n_use}, segment {nperseg * dx:.4g} m")
+    if n_use > 1:
+        a.fill_between(
+            W[ok], np.maximum(mean - 1.96 * se, mean * 1e-3)[ok], (mean + 1.96 * se)[ok], color="C0", alpha=0.3, label="95% band"
+        )
+    a.axvline(band, color="0.5", ls=":", lw=1, label="99.9% variance band")
+    W_lo = lowest_wavenumber(psd)
+    if W_lo > 0:
+        a.axvline(W_lo, color="C3", ls="--", lw=0.8, label=f"lowest wavenumber of the PSD, {W_lo:.3g} rad/m")
     peak = target[ok].max()
-    ax2.set_ylim(peak * 1e-6, peak * 10)
-    ax2.set_xlim(W[ok][0], min(W[-1], 4 * band))
-    ax2.set_xlabel("W (rad/m)")
-    ax2.set_ylabel("Phi (m^3/rad), two-sided")
-    ax2.legend(fontsize=8)
+    a.set_ylim(peak * 1e-6, peak * 10)
+    x_lo = min(W[ok][0], 0.5 * W_lo) if W_lo > 0 else W[ok][0]
+    a.set_xlim(x_lo, min(W[-1], 4 * band))
+    a.set_xlabel("W (rad/m)")
+    a.set_ylabel("Phi (m^3/rad), two-sided")
+    a.legend(fontsize=7)
+    a = ax["ratio"]
+    ratio = np.where(live, mean / np.where(live, target, 1.0), np.nan)
+    if n_use > 1:
+        rse = np.where(live, se / np.where(live, target, 1.0), np.nan)
+        a.fill_between(W[live], (ratio - 1.96 * rse)[live], (ratio + 1.96 * rse)[live], color="C0", alpha=0.3, lw=0, label="95% band")
+    a.semilogx(W[live], ratio[live], "C0.-", lw=0.7, ms=2, label="Welch / target")
+    a.axhline(1.0, color="k", lw=1)
+    if W_lo > 0 and resolved_from > W_lo:  # a PSD with a low edge the segment cannot resolve
+        a.axvspan(
+            W[live][0], resolved_from, color="C3", alpha=0.1, label=f"below {resolved_from:.3g} rad/m: not resolved by the segment"
+        )
+    a.set_xlim(ax["PSD"].get_xlim())
+    a.set_ylim(0.5, 1.5)
+    a.set_xlabel("W (rad/m)")
+    a.set_ylabel("estimate / target (1)")
+    a.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     save_png(fig, png_path, dpi=110)
+    return {
+        "panels": panels,
+        "welch_segment_m": nperseg * dx,
+        "resolved_from": resolved_from,
+        "lowest_wavenumber": W_lo,
+        "traces": n_use,
+    }

@@ -351,3 +351,37 @@ def test_welch_psd_is_two_sided_on_every_bin_including_dc_and_nyquist(nperseg):
     z = (mean - target) / se
     assert np.all(np.abs(z) < 5), (z[0], z[-1], np.abs(z).max())
     assert abs(mean[0] / target - 1) < 0.1 and abs(mean[-1] / target - 1) < 0.1
+
+
+@pytest.mark.parametrize(
+    "over, modulated",
+    [
+        ({}, False),
+        ({"profile": {"psd": {"kind": "iso8608", "road_class": "C"}}}, False),
+        ({"profile": {"modulation": {"shape": "patch", "factor": 2.0, "start": 400.0, "end": 600.0}}}, True),
+    ],
+)
+def test_profile_figure_has_its_ratio_and_variance_panels_and_resolves_the_iso_low_end(tmp_path, over, modulated):
+    from mcsim.profiles import lowest_wavenumber, plot_profiles, welch_psd, welch_segment
+
+    case = load_case("taxi-60", over)
+    out = tmp_path / "p.h5"
+    write_profiles(case, str(out), count=40, seed=3)
+    info = plot_profiles(str(out), str(tmp_path / "p.png"))
+    assert_figure(tmp_path / "p.png", min_height=700)
+    assert info["panels"] == ["traces"] + (["variance along x"] if modulated else []) + ["PSD", "ratio"]
+    assert info["resolved_from"] <= max(info["lowest_wavenumber"], 0.25)
+    if over.get("profile", {}).get("psd"):
+        # ISO 8608: the segment puts the band's low edge at least four bins above zero, and the
+        # first bins inside the band are no longer biased low (each within 5 standard errors)
+        from mcsim.psd import psd_model
+
+        psd = psd_model(case.profile.psd)
+        W_lo = lowest_wavenumber(psd)
+        assert info["resolved_from"] <= W_lo and info["welch_segment_m"] >= 4 * 2 * np.pi / W_lo
+        with h5py.File(out, "r") as f:
+            h, dx = f["h"][...], float(f.attrs["dx"])
+        W, mean, se = welch_psd(h, dx, nperseg=welch_segment(h.shape[1], dx, psd))
+        first = np.flatnonzero(W >= 1.5 * W_lo)[:5]
+        z = (mean[first] - psd(W[first])) / se[first]
+        assert np.all(np.abs(z) < 5), z
