@@ -317,13 +317,20 @@ class EnsembleResult(Statistics):
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:
         """Mean and variance time histories of ``channels`` with their 95 % bands; ``reference``
         maps a channel to ``(t, mean, var)`` of an analytical method, drawn as lines."""
+        from .channels import channel_unit, product_unit
         from .plotting import pyplot, save_png
 
         plt = pyplot()
 
-        fig, axes = plt.subplots(len(channels), 2, figsize=(10, 2.4 * len(channels)), squeeze=False)
+        fig, axes = plt.subplots(len(channels), 2, figsize=(10, 2.4 * len(channels) + 0.4), squeeze=False)
+        fig.suptitle(
+            f"{self.attrs.get('case', '')}: Monte Carlo, N = {self.n_realizations}, seed {self.attrs.get('seed', '')}, "
+            f"{self.attrs.get('method', '')} dt = {float(self.attrs.get('dt', 0.0)):.4g} s",
+            fontsize=10,
+        )
         for row, name in enumerate(channels):
             i = self.channel(name)
+            unit = channel_unit(name)
             for col, (val, lo, hi, label) in enumerate(
                 ((self.mean, self.mean_lo, self.mean_hi, "mean"), (self.var, self.var_lo, self.var_hi, "variance"))
             ):
@@ -334,6 +341,7 @@ class EnsembleResult(Statistics):
                     rt, rm, rv = reference[name]
                     ax.plot(rt, rm if col == 0 else rv, "k--", lw=1.0, label="analytic")
                 ax.set_title(f"{name} {label}", fontsize=9)
+                ax.set_ylabel(f"{label} ({unit if col == 0 else product_unit(unit, unit)})", fontsize=8)
                 ax.tick_params(labelsize=8)
             if row == 0:
                 axes[0, 0].legend(fontsize=7)

@@ -94,9 +94,14 @@ def _figure(path, ch, mc, analytics, bias=None):
 
     plt = pyplot()
 
+    from mcsim.channels import channel_long_name, channel_unit, product_unit
+
     i = mc.channel(ch)
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     N = mc.n_realizations
+    unit = channel_unit(ch)
+    units = {"mean": unit, "variance": product_unit(unit, unit)}
+    fig.suptitle(f"{mc.attrs.get('case', '')}: {ch} ({channel_long_name(ch)}); N = {N}, seed {mc.attrs.get('seed', '')}", fontsize=10)
     for ax, (val, lo, hi, name) in zip(
         axes[:2], ((mc.mean, mc.mean_lo, mc.mean_hi, "mean"), (mc.var, mc.var_lo, mc.var_hi, "variance"))
     ):
@@ -108,7 +113,7 @@ def _figure(path, ch, mc, analytics, bias=None):
             if method == "published" and np.nanmax(np.abs(ref)) > 1e3 * np.nanmax(np.abs(val[i])):
                 continue  # off the scale; its numbers are in the report
             ax.plot(an.t, ref, ["k--", "C3:", "C2-."][k % 3], lw=1.0, label=method)
-        ax.set_title(f"{ch} {name}", fontsize=9)
+        ax.set_ylabel(f"{name} ({units[name]})")
         ax.legend(fontsize=7)
     for k, (method, an) in enumerate(analytics.items()):
         j = an.channel(ch)
@@ -120,7 +125,7 @@ def _figure(path, ch, mc, analytics, bias=None):
         if np.any(np.isfinite(z)) and np.nanmax(np.abs(z)) < 1e3:
             axes[2].plot(mc.t, z, ["k-", "C3-", "C2-"][k % 3], lw=0.6, label=f"z of the variance, {method}")
     axes[2].axhline(0, color="0.6", lw=0.5)
-    axes[2].set_ylabel("z")
+    axes[2].set_ylabel("z of the variance (1)")
     axes[2].set_xlabel("t (s)")
     axes[2].legend(fontsize=7)
     fig.tight_layout()
