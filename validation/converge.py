@@ -58,6 +58,7 @@ def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, s
         "intercept": float(icpt),
         "reference": ref.attrs["method"],
         "replications": replications,
+        "seed": seed,
     }
 
 
@@ -111,17 +112,18 @@ def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, dura
     return {"rows": rows, "duration": duration, "n": n}
 
 
-def _plots(tmp, N, D, P):
+def _plots(tmp, N, D, P, case_name: str = ""):
     from mcsim.plotting import pyplot, save_png
 
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.set_title(f"{case_name}: {N.get('replications', '')} ensembles per N, seeds from {N.get('seed', '')}", fontsize=9)
     c, e = np.array(N["counts"]), np.array(N["rms_relative_error"])
     ax.loglog(c, e, "o-", label=f"MC, fitted slope {N['slope']:.3f}")
     ax.loglog(c, e[0] * (c / c[0]) ** -0.5, "k--", label="N^-1/2")
     ax.set_xlabel("N")
-    ax.set_ylabel(f"RMS relative variance error vs {N['reference']}")
+    ax.set_ylabel(f"RMS relative variance error vs {N['reference']} (1)")
     ax.legend()
     fig.tight_layout()
     save_png(fig, os.path.join(tmp, "error_vs_n.png"), dpi=100)
@@ -129,8 +131,9 @@ def _plots(tmp, N, D, P):
     s, e = np.array(D["steps"]), np.array(D["max_relative_error"])
     ax.loglog(s, e, "o-", label=f"{D['method']}, fitted slope {D['slope']:.2f}")
     ax.loglog(s, e[-1] * (s / s[-1]) ** 4, "k--", label="dt^4")
+    ax.set_title(f"{case_name}: deterministic response (no roughness), {D['method']}", fontsize=9)
     ax.set_xlabel("dt (s)")
-    ax.set_ylabel("max relative error of the deterministic response")
+    ax.set_ylabel("max relative error of the deterministic response (1)")
     ax.legend()
     fig.tight_layout()
     save_png(fig, os.path.join(tmp, "error_vs_dt.png"), dpi=100)
@@ -142,8 +145,9 @@ def _plots(tmp, N, D, P):
         ("z2_var_rel", "z2.disp variance"),
     ):
         ax.loglog(m, [max(abs(r[key]), 1e-16) for r in P["rows"][:-1]], "o-", label=label)
+    ax.set_title(f"{case_name}: N = {P.get('n', '')} per n_p, duration {P.get('duration', '')} s", fontsize=9)
     ax.set_xlabel("runway modes n_p")
-    ax.set_ylabel(f"|relative difference| to n_p = {P['rows'][-1]['n_p']}")
+    ax.set_ylabel(f"|relative difference| to n_p = {P['rows'][-1]['n_p']} (1)")
     ax.legend()
     fig.tight_layout()
     save_png(fig, os.path.join(tmp, "error_vs_np.png"), dpi=100)
@@ -168,5 +172,5 @@ def converge(
         with atomic_directory(out_dir) as tmp:
             with open(os.path.join(tmp, "converge.json"), "w") as fh:
                 json.dump(out, fh, indent=2)
-            _plots(tmp, N, D, P)
+            _plots(tmp, N, D, P, case.name)
         return out

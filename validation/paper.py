@@ -48,6 +48,7 @@ def run_cases(n=500, seed=0, analytic="all", workers=None):
 
 
 def _figure(path, group, stat, mc, an):
+    from mcsim.channels import channel_unit, product_unit
     from mcsim.plotting import pyplot, save_png
 
     plt = pyplot()
@@ -69,7 +70,8 @@ def _figure(path, group, stat, mc, an):
                     j = an[name].channel(ch)
                     ref = an[name].mean[j] if stat == "mean" else an[name].var[j]
                     ax.plot(an[name].t, ref, "k", lw=0.5, ls=styles[k])
-            ax.set_title(f"{ch} {stat}", fontsize=8)
+            unit = channel_unit(ch)
+            ax.set_title(f"{ch} {stat} ({unit if stat == 'mean' else product_unit(unit, unit)})", fontsize=8)
             ax.tick_params(labelsize=6)
     axes[0, 0].legend(title=label, fontsize=6, title_fontsize=6)
     for ax in axes[-1]:
@@ -77,7 +79,7 @@ def _figure(path, group, stat, mc, an):
     n = mc[names[0]].n_realizations
     fig.suptitle(
         f"Figure {figs[0] if stat == 'mean' else figs[1]}: {stat} response, {group} "
-        f"(Monte Carlo N = {n}, 95 % bands{'; black: pseudo-excitation' if an else ''})",
+        f"(Monte Carlo N = {n}, seed {mc[names[0]].attrs.get('seed', '')}, 95 % bands{'; black: pseudo-excitation' if an else ''})",
         fontsize=9,
     )
     fig.tight_layout()
