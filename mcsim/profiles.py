@@ -211,17 +211,19 @@ def _write_csv(csv_dir: str, h5_path: str, layout: str = "per-trace") -> None:
                 _csv_head(fh, csv_header(attrs, count=count), columns)
                 step = max(1, 2**22 // max(1, count))  # rows per write: bounded memory
                 for a in range(0, x.size, step):
-                    np.savetxt(
-                        fh,
-                        np.column_stack([x[a : a + step], mean[a : a + step], f["h"][:, a : a + step].T]),
-                        delimiter=",",
-                        fmt="%.10g",
-                    )
+                    _csv_rows(fh, np.column_stack([x[a : a + step], mean[a : a + step], f["h"][:, a : a + step].T]))
             return
         for k in range(count):
             with open(os.path.join(tmp, f"trace_{k:05d}.csv"), "w") as fh:
                 _csv_head(fh, csv_header(attrs, count=count, trace=k), "x,h,h_mean")
-                np.savetxt(fh, np.column_stack([x, f["h"][k], mean]), delimiter=",", fmt="%.10g")
+                _csv_rows(fh, np.column_stack([x, f["h"][k], mean]))
+
+
+def _csv_rows(fh, block: np.ndarray) -> None:
+    """Rows of ``block`` as ``%.10g`` CSV, byte for byte what ``np.savetxt`` writes, about three
+    times faster (one C-level format of the whole block instead of one per row)."""
+    row = ",".join(["%.10g"] * block.shape[1]) + "\n"
+    fh.write((row * block.shape[0]) % tuple(block.ravel().tolist()))
 
 
 def _csv_head(fh, lines: list, columns: str) -> None:
