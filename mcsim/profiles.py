@@ -261,8 +261,8 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     """
     import h5py
 
+    from .intervals import variance_interval
     from .plotting import pyplot, save_png
-    from .stats import variance_interval
 
     plt = pyplot()
 
