@@ -13,32 +13,38 @@ import contextlib
 
 __all__ = ["cooperative", "active", "request", "requested"]
 
-_state = {"depth": 0, "requested": None}
+
+class _State:
+    depth: int = 0  # nested cooperative blocks
+    requested: str | None = None  # the signal whose stop is pending
+
+
+_state = _State()
 
 
 @contextlib.contextmanager
 def cooperative():
     """While active, :func:`request` records a stop instead of the handler raising."""
-    _state["depth"] += 1
+    _state.depth += 1
     try:
         yield
     finally:
-        _state["depth"] -= 1
-        if _state["depth"] == 0:
-            _state["requested"] = None
+        _state.depth -= 1
+        if _state.depth == 0:
+            _state.requested = None
 
 
 def active() -> bool:
-    return _state["depth"] > 0
+    return _state.depth > 0
 
 
 def request(signal_name: str) -> bool:
     """Record a stop; False if one was already recorded (the caller should stop at once)."""
-    first = _state["requested"] is None
-    _state["requested"] = _state["requested"] or signal_name
+    first = _state.requested is None
+    _state.requested = _state.requested or signal_name
     return first
 
 
 def requested() -> str | None:
     """The signal whose stop is pending, or None."""
-    return _state["requested"]
+    return _state.requested
