@@ -47,6 +47,8 @@ def pin_process() -> None:
     import numpy as np
     from threadpoolctl import threadpool_limits
 
+    if _process_pin:
+        return
     np.linalg.eigh(np.eye(2))  # load the BLAS first, so that the limit reaches it
     _process_pin.append(threadpool_limits(limits=BLAS_THREADS, user_api="blas"))
 
