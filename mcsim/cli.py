@@ -161,6 +161,24 @@ def _check_workers(workers):
     return None if workers is None else check_int("workers", workers, 1, hi=MAX_WORKERS)
 
 
+def _named_references(references, labels) -> list:
+    """``(label, file)`` of each ``--reference [LABEL=]FILE``; ``--label`` names a single one."""
+    import os
+
+    if labels and (len(labels) > 1 or len(references) != 1):
+        raise MCSimError(
+            f"--label given {len(labels)} times for {len(references)} --reference files; "
+            "accepted one --label with one --reference, or --reference LABEL=FILE for each"
+        )
+    named = []
+    for ref in references:
+        label, sep, path = ref.partition("=")
+        if not sep or not label or os.path.exists(ref):  # a file name that holds '=' is a file name
+            label, path = os.path.splitext(os.path.basename(ref))[0], ref
+        named.append((labels[0] if labels else label, path))
+    return named
+
+
 def _split(values):
     out = []
     for v in values:
@@ -353,7 +371,15 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
 @click.option("-o", "--output", default=None, help="output folder (default: validation-CASE/)")
 @click.option("--channels", multiple=True, help="channels, comma-separated (default: the validation set)")
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
-def validate_cmd(case, n, seed, output, channels, workers):
+@click.option(
+    "--reference",
+    "references",
+    multiple=True,
+    help="[LABEL=]FILE: an external closed form to validate too, HDF5 (simulator layout) or CSV "
+    "(t, <channel>.mean, <channel>.var); the label defaults to the file name",
+)
+@click.option("--label", "labels", multiple=True, help="the label of a single --reference (several: --reference LABEL=FILE)")
+def validate_cmd(case, n, seed, output, channels, workers, references, labels):
     """Is the closed form true? Monte Carlo against every analytical method that applies."""
     import os
 
@@ -366,6 +392,7 @@ def validate_cmd(case, n, seed, output, channels, workers):
     check_int("n", n, 2, hi=10**7)
     check_seed(seed)
     _check_workers(workers)
+    named = _named_references(references, labels)
     with Outputs() as declared:
         if output is not None:
             declared.folder(output, "output folder")  # before the case is read
@@ -373,7 +400,7 @@ def validate_cmd(case, n, seed, output, channels, workers):
         out = output or f"validation-{c.name}"
         declared.folder(out, "output folder")
         with _warnings_as_lines():
-            summary = validate(c, n=n, seed=seed, out_dir=out, channels=_split(channels) or None, workers=workers)
+            summary = validate(c, n=n, seed=seed, out_dir=out, channels=_split(channels) or None, workers=workers, references=named)
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         click.echo(

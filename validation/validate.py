@@ -56,15 +56,27 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
     threshold = norm.isf(FAMILY_ALPHA / (2 * n_compared))
     out = []
     for i, ch in enumerate(mc.channels):
+        if ch not in an.channels:
+            continue  # a reference may give some channels only
         j = an.channel(ch)
         var = an.var[j]
-        live = var > 1e-12 * max(var.max(), 1e-300)
+        if not np.any(np.isfinite(var)):  # a reference that gives the mean only: SE from the ensemble
+            var_se = mc.var[i]
+        else:
+            var_se = var
+        live = np.abs(var_se) > 1e-12 * max(np.nanmax(np.abs(var_se)), 1e-300)
         b_mean, b_var = (bias[0][i], bias[1][i]) if bias is not None else (0.0, 0.0)
-        se_mean, se_var = _standard_errors(var, N)
+        se_mean, se_var = _standard_errors(var_se, N)
+        # an external reference off the run's grid carries its interpolation error
+        err_mean, err_var = getattr(an, "mean_err", None), getattr(an, "var_err", None)
+        if err_mean is not None and err_mean.size:
+            se_mean, se_var = np.hypot(se_mean, err_mean[j]), np.hypot(se_var, err_var[j])
         for stat, mc_val, an_val, b, lo, hi, se in (
             ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], se_mean),
             ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], se_var),
         ):
+            if not np.any(np.isfinite(an_val)):
+                continue  # this reference does not give this statistic
             sel = live & np.isfinite(an_val)
             if not np.any(sel):
                 continue
@@ -108,14 +120,20 @@ def _figure(path, ch, mc, analytics, bias=None):
         ax.fill_between(mc.t, lo[i], hi[i], color="C0", alpha=0.3, lw=0, label="MC 95%")
         ax.plot(mc.t, val[i], "C0-", lw=0.7, label=f"MC, N = {N}")
         for k, (method, an) in enumerate(analytics.items()):
+            if ch not in an.channels:
+                continue
             j = an.channel(ch)
             ref = an.mean[j] if name == "mean" else an.var[j]
+            if not np.any(np.isfinite(ref)):
+                continue
             if method == "published" and np.nanmax(np.abs(ref)) > 1e3 * np.nanmax(np.abs(val[i])):
                 continue  # off the scale; its numbers are in the report
             ax.plot(an.t, ref, ["k--", "C3:", "C2-."][k % 3], lw=1.0, label=method)
         ax.set_ylabel(f"{name} ({units[name]})")
         ax.legend(fontsize=7)
     for k, (method, an) in enumerate(analytics.items()):
+        if ch not in an.channels or not np.any(np.isfinite(an.var[an.channel(ch)])):
+            continue
         j = an.channel(ch)
         var = an.var[j]
         live = var > 1e-12 * max(var.max(), 1e-300)
@@ -132,8 +150,15 @@ def _figure(path, ch, mc, analytics, bias=None):
     save_png(fig, path, dpi=90)
 
 
-def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels=None, workers=None, progress=False) -> dict:
-    """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``."""
+def validate(
+    case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels=None, workers=None, progress=False, references=()
+) -> dict:
+    """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``.
+
+    ``references``: ``(label, source)`` pairs, each an external closed form (an HDF5 or CSV file,
+    or a callable; :mod:`mcsim.validation.references`) compared like the built-in methods; their
+    channels join the compared ones.
+    """
     with outputs() as declared:
         declared.folder(out_dir, "output folder")  # checked before any work
         import time
@@ -144,11 +169,14 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
         from mcsim.channels import channel_names, select_channels
 
         model = build_model(case)
+        names = channel_names(model)
         if channels:
             chosen = select_channels(model, channels)
         else:  # the default set, less what the case lacks (a rigid wing, a rigid runway)
-            names = channel_names(model)
             chosen = [c for c in DEFAULT_CHANNELS if c in names]
+        external = _load_references(case, references, names)  # refused, if at all, before the run
+        for ref in external.values():
+            chosen += [c for c in ref.channels if c not in chosen]
         plan = make_plan(case, n=n, seed=seed, channels=chosen)
         mc = run_ensemble(plan, workers=workers, progress=progress)
         analytics = {}
@@ -158,6 +186,7 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
                 analytics[m] = analytic_statistics(case, m, channels=chosen)
             except MCSimError as exc:
                 notes.append(f"{m}: {exc}")
+        analytics.update(external)
         bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n)
         if bias is None:
             notes.append(
@@ -173,6 +202,7 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
             "seed": seed,
             "engine_method": plan.method,
             "methods": list(analytics),
+            "references": {label: ref.attrs["reference_source"] for label, ref in external.items()},
             "family_alpha": FAMILY_ALPHA,
             "results": results,
             "integrator": integrator,
@@ -190,6 +220,27 @@ def validate(case: Case, *, n: int = 2000, seed: int = 0, out_dir: str, channels
             with open(os.path.join(tmp, "case.toml"), "w") as fh:
                 fh.write(case_to_toml(case))
         return summary
+
+
+def _load_references(case: Case, references, names) -> dict:
+    """``{label: AnalyticResult}`` of the external references on the run's output grid."""
+    from mcsim.grid import output_grid
+
+    from .references import reference_statistics
+
+    out: dict = {}
+    if not references:
+        return out
+    t = output_grid(case).t
+    for label, source in references:
+        if not isinstance(label, str) or not label.strip():
+            raise MCSimError(f"reference label {label!r}: accepted a non-empty name")
+        if label in METHODS or label in out:
+            raise MCSimError(
+                f"reference label '{label}' is already taken (by a built-in method or another reference); accepted distinct labels"
+            )
+        out[label] = reference_statistics(source, t, label=label, channel_names=names)
+    return out
 
 
 def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 2000):
@@ -251,9 +302,11 @@ def _report(case, summary, chosen) -> str:
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         ok = sum(r["agrees"] for r in rs)
+        covs = [r["coverage"] for r in rs if r["statistic"] == "var"]
+        source = summary.get("references", {}).get(m)
         lines.append(
-            f"- **{m}**: {ok} of {len(rs)} (channel, statistic) comparisons agree; "
-            f"median variance coverage {np.median([r['coverage'] for r in rs if r['statistic'] == 'var']):.3f}."
+            f"- **{m}**{f' (reference {source})' if source else ''}: {ok} of {len(rs)} (channel, statistic) comparisons agree"
+            + (f"; median variance coverage {np.median(covs):.3f}." if covs else ".")
         )
     lines += ["", "| channel | method | statistic | coverage | max abs z | rms z | agrees |", "|---|---|---|---|---|---|---|"]
     for r in summary["results"]:

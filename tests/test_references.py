@@ -1,0 +1,145 @@
+"""External closed forms in ``mcsim validate``: HDF5, CSV and callable references, interpolated
+onto the run's grid, compared like the built-in methods; every unusable reference refused in one
+line before the run."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from mcsim import load_case
+from mcsim.analytic import analytic_statistics
+from mcsim.cli import main
+from mcsim.errors import MCSimError
+from mcsim.validation.references import reference_statistics
+from mcsim.validation.validate import validate
+
+CASE = {"duration": 2.0}
+CHANNELS = ["z1.disp", "tyre.force", "wingL.1.disp"]
+
+
+@pytest.fixture(scope="module")
+def pem():
+    return analytic_statistics(load_case("taxi-60", CASE), "pem", channels=CHANNELS)
+
+
+def _write_csv(path, pem, *, every=5, var_factor=1.0, channels=CHANNELS, stats=("mean", "var")):
+    t = pem.t
+    idx = np.arange(0, t.size, every)
+    if idx[-1] != t.size - 1:
+        idx = np.append(idx, t.size - 1)
+    with open(path, "w") as fh:
+        fh.write("# my closed form; units: m, N; derived by hand\n")
+        fh.write("t," + ",".join(f"{c}.{s}" for c in channels for s in stats) + "\n")
+        for k in idx:
+            vals = []
+            for c in channels:
+                i = pem.channel(c)
+                vals += [repr(float(pem.mean[i, k]))] * ("mean" in stats) + [repr(float(var_factor * pem.var[i, k]))] * (
+                    "var" in stats
+                )
+            fh.write(f"{float(t[k])!r}," + ",".join(vals) + "\n")
+    return str(path)
+
+
+def test_a_correct_reference_agrees_in_every_form(tmp_path, pem):
+    """The pseudo-excitation statistics as a user's CSV on a five times coarser grid, as an HDF5
+    file on the run's grid and as a callable: every comparison agrees."""
+    case = load_case("taxi-60", CASE)
+    csv_path = _write_csv(tmp_path / "mine.csv", pem)
+    h5_path = str(tmp_path / "mine.h5")
+    pem.to_hdf5(h5_path)
+
+    def formula(t):
+        return {c: (np.interp(t, pem.t, pem.mean[pem.channel(c)]), np.interp(t, pem.t, pem.var[pem.channel(c)])) for c in CHANNELS}
+
+    refs = [("csv", csv_path), ("hdf5", h5_path), ("callable", formula)]
+    summary = validate(case, n=1000, seed=2, out_dir=str(tmp_path / "v"), channels=CHANNELS, references=refs)
+    for label in ("csv", "hdf5", "callable"):
+        rows = [r for r in summary["results"] if r["method"] == label]
+        assert len(rows) == 2 * len(CHANNELS), label
+        assert all(r["agrees"] for r in rows), [(r["channel"], r["statistic"], r["max_abs_z"]) for r in rows if not r["agrees"]]
+    report = open(tmp_path / "v" / "report.md").read()
+    assert "**csv** (reference " in report and "mine.csv" in report
+    assert json.load(open(tmp_path / "v" / "summary.json"))["references"]["hdf5"] == h5_path
+
+
+def test_interpolation_error_is_estimated_off_the_grid(pem):
+    case = load_case("taxi-60", CASE)
+    from mcsim.grid import output_grid
+
+    t = output_grid(case).t
+    coarse = pem.t[::10]
+
+    def formula(times):
+        return {"z1.disp": (None, np.interp(times, pem.t, pem.var[pem.channel("z1.disp")]))}
+
+    on_grid = reference_statistics(formula, t, label="f", channel_names=CHANNELS)
+    assert np.all(on_grid.var_err == 0) and np.all(np.isnan(on_grid.mean))
+    # a reference given on a coarse grid: cubic through its points, |cubic - linear| as the error
+    from mcsim.validation import references
+
+    exact = pem.var[pem.channel("z1.disp")]
+    cubic, err = references._interpolate(coarse, exact[::10], t, same_grid=False)
+    assert np.max(err) > 0 and np.max(np.abs(cubic - exact)) <= np.max(err)  # the estimate bounds the actual error
+
+
+@pytest.mark.parametrize(
+    "content, fragment",
+    [
+        ("", "has no header"),
+        ("x,z1.disp.var\n0,1\n2,1\n", "must start with 't'"),
+        ("t,z1.disp.std\n0,1\n2,1\n", "'z1.disp.std' is not '<channel>.mean' or '<channel>.var'"),
+        ("t,z1.disp.var,z1.disp.var\n0,1,1\n2,1,1\n", "appears twice"),
+        ("t,z1.disp.var\n0,1\n1,abc\n2,1\n", "line 3, column 'z1.disp.var': 'abc' is not a number"),
+        ("t,z1.disp.var\n0,1\n1,nan\n2,1\n", "line 3, column 'z1.disp.var': nan is not a finite number"),
+        ("t,z1.disp.var\n0,1\n1,2,3\n", "line 3: 3 values, the header has 2 columns"),
+        ("t,z1.disp.var\n0,1\n", "at least two times"),
+        ("t,z1.disp.var\n0,1\n0,1\n", "not strictly increasing"),
+        ("t,z1.disp.var\n0,1\n1.5,1\n", "covers t in [0, 1.5] s; the run needs [0, 2] s"),
+        ("t,nose.disp.var\n0,1\n2,1\n", "names channel 'nose.disp', which this case does not have"),
+    ],
+)
+def test_malformed_csv_references_are_refused_in_one_line_before_the_run(tmp_path, capsys, content, fragment, monkeypatch):
+    path = tmp_path / "ref.csv"
+    path.write_text(content)
+    (tmp_path / "c.toml").write_text('base = "taxi-60"\nduration = 2.0\n')
+    monkeypatch.setattr("mcsim.validation.validate.run_ensemble", lambda *a, **k: pytest.fail("the run started"))
+    with pytest.raises(SystemExit) as ex:
+        main(["validate", str(tmp_path / "c.toml"), "--n", "16", "-o", str(tmp_path / "v"), "--reference", f"mine={path}"])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and err.count("\n") == 1 and err.startswith("mcsim: error: reference 'mine': "), err
+    assert fragment in err, err
+    assert not os.path.exists(tmp_path / "v")
+
+
+def test_other_unusable_references(tmp_path, pem):
+    case = load_case("taxi-60", CASE)
+    out = str(tmp_path / "v")
+    with pytest.raises(MCSimError, match="reference 'x': the file '.*nope.csv' does not exist"):
+        validate(case, n=16, out_dir=out, references=[("x", str(tmp_path / "nope.csv"))])
+    with pytest.raises(MCSimError, match="already taken"):
+        validate(case, n=16, out_dir=out, references=[("pem", _write_csv(tmp_path / "a.csv", pem))])
+    with pytest.raises(MCSimError, match="the callable raised ZeroDivisionError"):
+        validate(case, n=16, out_dir=out, references=[("f", lambda t: 1 / 0)])
+    with pytest.raises(MCSimError, match="its var is not finite"):
+        validate(case, n=16, out_dir=out, references=[("f", lambda t: {"z1.disp": (None, np.full(t.size, np.nan))})])
+    bad = str(tmp_path / "bad.h5")
+    pem.to_hdf5(bad)
+    import h5py
+
+    with h5py.File(bad, "r+") as f:
+        f["var"][0, 3] = np.inf  # edited by hand: the digest no longer matches
+    with pytest.raises(MCSimError, match="reference 'h' .*damaged"):
+        validate(case, n=16, out_dir=out, references=[("h", bad)])
+    assert not os.path.exists(out)
+
+
+def test_cli_labels(tmp_path, capsys, pem):
+    csv_path = _write_csv(tmp_path / "mine.csv", pem)
+    with pytest.raises(SystemExit) as ex:
+        main(["validate", "taxi-60", "--reference", csv_path, "--reference", csv_path, "--label", "a", "-o", str(tmp_path / "v")])
+    assert ex.value.code == 2 and "--reference LABEL=FILE" in capsys.readouterr().err
