@@ -139,7 +139,7 @@ class Statistics:
         """About the size of the file :meth:`to_hdf5` writes (for the disk check)."""
         arrays = [self.t, self.mean, self.var, *self.cov.values(), *self.cov2.values()]
         arrays += [getattr(self, name) for name in self._EXTRA]
-        arrays += [a for a in (getattr(self, "trajectories", None),) if a is not None]
+        arrays += [a for a in (getattr(self, k, None) for k in ("trajectories", "batch_mean", "batch_var")) if a is not None]
         return float(sum(np.asarray(a).nbytes for a in arrays)) + 64.0 * len(self.channels) + 65536.0
 
     @classmethod
@@ -209,6 +209,9 @@ class EnsembleResult(Statistics):
     cov2_t: np.ndarray | None = None
     cov2: dict = field(default_factory=dict)  # "a|b" -> (n_c, n_c)
     trajectories: np.ndarray | None = None  # (M, n_ch, n_t)
+    batch_count: np.ndarray | None = None  # (K,) successful realisations per batch
+    batch_mean: np.ndarray | None = None  # (K, n_ch, n_t) mean of each independent batch
+    batch_var: np.ndarray | None = None  # (K, n_ch, n_t) variance of each batch
     attrs: dict = field(default_factory=dict)
 
     @classmethod
@@ -257,6 +260,9 @@ class EnsembleResult(Statistics):
             cov2_t=t[prep.inputs.coarse].copy() if len(prep.inputs.coarse) else None,
             cov2=cov2,
             trajectories=acc.trajectories.copy() if plan.trajectories else None,
+            batch_count=acc.batch_count.copy() if plan.batches else None,
+            batch_mean=np.transpose(acc.batch_mean, (0, 2, 1)).copy() if plan.batches else None,
+            batch_var=np.transpose(acc.batch_var, (0, 2, 1)).copy() if plan.batches else None,
             attrs=attrs,
         )
 
@@ -286,7 +292,7 @@ class EnsembleResult(Statistics):
         return {Status(int(c)): int(k) for c, k in zip(codes, counts)}
 
     def _write_more(self, f) -> None:
-        from .channels import channel_unit
+        from .channels import channel_unit, product_unit
         from .io import attach, dimension, label
 
         label(f.create_dataset("n_realizations", data=self.n_realizations), "1", "successful realisations")
@@ -306,12 +312,24 @@ class EnsembleResult(Statistics):
             label(ds, [channel_unit(c) for c in self.channels], "time history of the first realisations").attrs["coordinates"] = (
                 "channel_units"
             )
+        if self.batch_mean is not None:
+            batch = dimension(f.create_dataset("batch", data=np.arange(self.batch_mean.shape[0])), "batch", "1", "batch index b")
+            label(attach(f.create_dataset("batch_count", data=self.batch_count), batch), "1", "successful realisations per batch")
+            units = [channel_unit(c) for c in self.channels]
+            for name, u, what in (
+                ("batch_mean", units, "mean of each batch (realisations k with (k // 16) mod K = b)"),
+                ("batch_var", [product_unit(x, x) for x in units], "variance of each batch"),
+            ):
+                ds = f.create_dataset(name, data=getattr(self, name), fletcher32=True)
+                label(attach(ds, batch, self._scales["channels"], self._scales["t"]), u, what).attrs["coordinates"] = "channel_units"
         f.attrs["lifted_fraction"] = self.lifted_fraction
 
     @classmethod
     def _read_more(cls, f, kw: dict) -> None:
         kw["n_realizations"] = int(f["n_realizations"][()])
         kw["trajectories"] = f["trajectories"][...] if "trajectories" in f else None
+        for name in ("batch_count", "batch_mean", "batch_var"):
+            kw[name] = f[name][...] if name in f else None
         kw["lifted_fraction"] = float(kw["attrs"].pop("lifted_fraction", 0.0))
 
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:

@@ -86,6 +86,7 @@ class EnsembleMoments:
     coarse: np.ndarray
     n_total: int
     n_trajectories: int = 0
+    n_batches: int = 0  # independent sub-ensembles: chunk c folds into batch c mod n_batches
     count: int = 0
     chunks_done: int = 0
     mean: np.ndarray = field(default=None)
@@ -96,6 +97,9 @@ class EnsembleMoments:
     lifted: int = 0
     status: np.ndarray = field(default=None)
     trajectories: np.ndarray = field(default=None)
+    batch_count: np.ndarray = field(default=None)  # (K,)
+    batch_mean: np.ndarray = field(default=None)  # (K, n_out, n_ch)
+    batch_m2: np.ndarray = field(default=None)  # (K, n_out, n_ch)
 
     def __post_init__(self):
         if self.mean is None:
@@ -106,9 +110,24 @@ class EnsembleMoments:
             self.liftoff = np.zeros(self.n_out, dtype=np.int64)
             self.status = np.full(self.n_total, -1, dtype=np.int8)  # -1: not yet run
             self.trajectories = np.full((self.n_trajectories, self.n_ch, self.n_out), np.nan)
+            self.batch_count = np.zeros(self.n_batches, dtype=np.int64)
+            self.batch_mean = np.zeros((self.n_batches, self.n_out, self.n_ch))
+            self.batch_m2 = np.zeros((self.n_batches, self.n_out, self.n_ch))
+
+    def _fold_batch(self, ch: ChunkMoments) -> None:
+        """The same rule into the chunk's batch (chunk c -> batch c mod K), in index order."""
+        k = self.chunks_done % self.n_batches
+        na, nb = int(self.batch_count[k]), ch.count
+        n = na + nb
+        delta = ch.mean - self.batch_mean[k]
+        self.batch_m2[k] += ch.m2 + delta * delta * (na * nb / n)
+        self.batch_mean[k] += delta * (nb / n)
+        self.batch_count[k] = n
 
     def fold(self, ch: ChunkMoments) -> None:
         """Chan's rule: merge the next chunk (in index order) into the total."""
+        if self.n_batches and ch.count:
+            self._fold_batch(ch)
         self.chunks_done += 1
         self.lifted += ch.lifted
         self.liftoff += ch.liftoff
@@ -138,6 +157,13 @@ class EnsembleMoments:
         return self.m2 / (self.count - 1) if self.count > 1 else np.full_like(self.m2, np.nan)
 
     @property
+    def batch_var(self) -> np.ndarray:
+        """Unbiased variance of each batch, (K, n_out, n_ch) (NaN where a batch has < 2 members)."""
+        denom = (self.batch_count - 1).astype(float)[:, None, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(denom > 0, self.batch_m2 / np.where(denom > 0, denom, 1.0), np.nan)
+
+    @property
     def cov(self) -> np.ndarray:
         return self.co / (self.count - 1) if self.count > 1 else np.full_like(self.co, np.nan)
 
@@ -147,7 +173,7 @@ class EnsembleMoments:
 
     # -- checkpoint state -------------------------------------------------------------------
 
-    ARRAYS = ("mean", "m2", "co", "co2", "liftoff", "status", "trajectories")
+    ARRAYS = ("mean", "m2", "co", "co2", "liftoff", "status", "trajectories", "batch_count", "batch_mean", "batch_m2")
     SCALARS = ("count", "chunks_done", "lifted")
 
     def state(self) -> dict:

@@ -538,3 +538,30 @@ def test_large_model_stability_limit_matches_dense():
     for method in ("rk4", "rk3"):
         tab = FIXED_METHODS[method]
         assert max_stable_step(tab, stability_eigenvalues(toml)) == pytest.approx(max_stable_step(tab, dense), rel=1e-6)
+
+
+def test_batches_are_bitwise_reproducible_resumable_and_sum_to_the_total(tmp_path):
+    """Batch statistics (chunk c folds into batch c mod K) follow the same fixed order as the
+    totals: equal across block sizes, threads and a resume, and their pooled mean and variance
+    are the ensemble's."""
+    case = load_case("taxi-60", {"duration": 0.5})
+    ref = run_ensemble(make_plan(case, n=320, seed=3, block=64, batches=10), workers=2, progress=False)
+    other = run_ensemble(make_plan(case, n=320, seed=3, block=16, batches=10), workers=1, progress=False)
+    ckpt = str(tmp_path / "b.ckpt")
+    plan = make_plan(case, n=320, seed=3, block=32, batches=10)
+    assert run_ensemble(plan, checkpoint=ckpt, stop_after_blocks=3, progress=False) is None
+    resumed = run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
+    for res in (other, resumed):
+        for name in ("batch_count", "batch_mean", "batch_var", "mean", "var"):
+            assert np.array_equal(getattr(ref, name), getattr(res, name)), name
+    assert list(ref.batch_count) == [32] * 10
+    w = ref.batch_count[:, None, None].astype(float)
+    pooled_mean = (w * ref.batch_mean).sum(0) / w.sum()
+    pooled_m2 = ((w - 1) * ref.batch_var + w * (ref.batch_mean - pooled_mean) ** 2).sum(0)
+    assert np.allclose(pooled_mean, ref.mean, rtol=1e-12, atol=1e-14)
+    scale = ref.var.max(axis=1, keepdims=True)  # at t = 0 the variances are 1e-38: rounding of the pooling
+    assert np.all(np.abs(pooled_m2 / (w.sum() - 1) - ref.var) <= 1e-10 * scale)
+    plain = run_ensemble(make_plan(case, n=320, seed=3, block=64), progress=False)
+    assert np.array_equal(plain.var, ref.var) and plain.batch_mean is None  # batches change nothing else
+    with pytest.raises(MCSimError, match="batches = 1"):
+        make_plan(case, n=320, seed=3, batches=1)

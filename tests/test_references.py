@@ -67,6 +67,25 @@ def test_a_correct_reference_agrees_in_every_form(tmp_path, pem):
     assert json.load(open(tmp_path / "v" / "summary.json"))["references"]["hdf5"] == h5_path
 
 
+def test_a_reference_five_percent_off_in_variance_is_rejected_at_n_2000(tmp_path, pem):
+    """The issue's criterion: on a taxi case at N = 2000 the correct reference agrees on every
+    comparison and a copy with every variance 5 % too large is rejected. The pointwise
+    family-wise test alone cannot see 5 % at this N (one standard error of a variance is 3.2 %);
+    the pooled test over time, from the run's 20 independent batches, does."""
+    case = load_case("taxi-60", CASE)
+    good = _write_csv(tmp_path / "good.csv", pem)
+    off = _write_csv(tmp_path / "off.csv", pem, var_factor=1.05)
+    summary = validate(case, n=2000, seed=5, out_dir=str(tmp_path / "v"), channels=CHANNELS, references=[("good", good), ("off", off)])
+    rows = {m: [r for r in summary["results"] if r["method"] == m] for m in ("good", "off", "pem")}
+    assert all(r["agrees"] for r in rows["good"] + rows["pem"])
+    assert all(r["batches"] == 20 for r in rows["good"])
+    var_off = [r for r in rows["off"] if r["statistic"] == "var"]
+    assert not all(r["agrees"] for r in var_off)
+    assert max(r["pooled_t"] for r in var_off) > max(r["pooled_threshold"] for r in var_off)
+    # the means of the 5 %-off copy are the correct ones: they agree
+    assert all(r["agrees"] for r in rows["off"] if r["statistic"] == "mean")
+
+
 def test_interpolation_error_is_estimated_off_the_grid(pem):
     case = load_case("taxi-60", CASE)
     from mcsim.grid import output_grid

@@ -8,6 +8,11 @@ verdict ``agrees`` holds when ``max |z|`` stays below the Bonferroni threshold f
 false-alarm rate of 1 % over every (channel, statistic, time) compared; ``coverage`` is the
 fraction of output times where ``analytic + b`` lies inside the Monte Carlo 95 % interval.
 
+A pooled test over time (:func:`_pooled`, from the run's independent batches) sees a small
+systematic error that no single time can (5 % of a variance at N = 2000); ``agrees`` requires
+both. External references (files, callables) are compared the same way
+(:mod:`mcsim.validation.references`).
+
 ``b(t)`` is the Monte Carlo engine's own time-discretisation bias, measured rather than assumed:
 the pseudo-excitation statistics with the engine's tableau and step minus those with the
 sixth-order reference (both deterministic; formulation errors cancel in the difference). The
@@ -50,9 +55,11 @@ def _standard_errors(var, N: int):
 
 
 def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
-    """Per channel and statistic: coverage, max |z|, rms z, verdict (see module docstring).
+    """Per channel and statistic: coverage, max |z|, rms z, verdict (see module docstring), and,
+    when the run kept batches, the pooled test over time (:func:`_pooled`).
     ``bias``: ``(mean, var)`` arrays of the engine's discretisation bias on ``mc``'s channels."""
     N = mc.n_realizations
+    n_pooled = 2 * len(mc.channels)
     threshold = norm.isf(FAMILY_ALPHA / (2 * n_compared))
     out = []
     for i, ch in enumerate(mc.channels):
@@ -86,19 +93,59 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
             # a variance must be finite and not negative beyond rounding
             finite_ok = bool(np.all(np.isfinite(an_val)) and (stat == "mean" or np.all(an_val >= -1e-9 * np.max(np.abs(an_val)))))
             max_z = float(np.max(np.abs(z)))
-            out.append(
-                {
-                    "channel": ch,
-                    "method": method,
-                    "statistic": stat,
-                    "coverage": float(np.mean(inside)),
-                    "max_abs_z": max_z,
-                    "rms_z": float(np.sqrt(np.mean(z * z))),
-                    "z_threshold": float(threshold),
-                    "agrees": bool(finite_ok and max_z < threshold),
-                }
-            )
+            row = {
+                "channel": ch,
+                "method": method,
+                "statistic": stat,
+                "coverage": float(np.mean(inside)),
+                "max_abs_z": max_z,
+                "rms_z": float(np.sqrt(np.mean(z * z))),
+                "z_threshold": float(threshold),
+                "agrees": bool(finite_ok and max_z < threshold),
+            }
+            err = err_mean[j] if stat == "mean" and err_mean is not None and err_mean.size else None
+            if stat == "var" and err_var is not None and err_var.size:
+                err = err_var[j]
+            pooled = _pooled(mc, i, stat, target, sel, var_se, err, n_pooled)
+            if pooled is not None:
+                row.update(pooled)
+                row["agrees"] = bool(row["agrees"] and pooled["pooled_agrees"])
+            out.append(row)
     return out
+
+
+def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> dict | None:
+    """The pooled test over time, from the run's K independent batches (None without batches).
+
+    Per batch b: ``T_b`` = the time average of ``z_b(t) = (x_b(t) - target(t)) / SE_b(t)`` over
+    the compared times, with ``SE_b`` the standard error of a batch of ``n_b`` realisations. The
+    batches share no realisation, so the ``T_b`` are independent and
+    ``t = mean(T_b) / (sd(T_b) / sqrt(K))`` is Student-t with K - 1 degrees of freedom whatever
+    the correlation over time; a reference's interpolation error ``e(t)`` is a bound on a
+    systematic offset and is allowed for (``|mean T_b|`` less the time average of ``e / SE_b``).
+    Bonferroni over the ``n_tests`` (channel, statistic) pairs at the family rate.
+    """
+    from scipy.stats import t as student
+
+    if getattr(mc, "batch_mean", None) is None:
+        return None
+    K = mc.batch_mean.shape[0]
+    counts = np.asarray(mc.batch_count, dtype=float)
+    if K < 2 or np.any(counts < 3):
+        return None
+    values = mc.batch_mean[:, i] if stat == "mean" else mc.batch_var[:, i]
+    T = np.empty(K)
+    allowance = np.empty(K)
+    for b in range(K):
+        se_mean, se_var = _standard_errors(var_se, int(counts[b]))
+        se = (se_mean if stat == "mean" else se_var)[sel]
+        T[b] = float(np.mean((values[b][sel] - target) / se))
+        allowance[b] = float(np.mean(err[sel] / se)) if err is not None else 0.0
+    spread = float(np.std(T, ddof=1)) / math.sqrt(K)
+    excess = max(0.0, abs(float(np.mean(T))) - float(np.mean(allowance)))
+    t_stat = excess / spread if spread > 0 else (0.0 if excess == 0 else math.inf)
+    threshold = float(student.isf(FAMILY_ALPHA / (2 * n_tests), K - 1))
+    return {"pooled_t": t_stat, "pooled_threshold": threshold, "batches": K, "pooled_agrees": bool(t_stat < threshold)}
 
 
 def _figure(path, ch, mc, analytics, bias=None):
@@ -177,7 +224,7 @@ def validate(
         external = _load_references(case, references, names)  # refused, if at all, before the run
         for ref in external.values():
             chosen += [c for c in ref.channels if c not in chosen]
-        plan = make_plan(case, n=n, seed=seed, channels=chosen)
+        plan = make_plan(case, n=n, seed=seed, channels=chosen, batches=_batches(n))
         mc = run_ensemble(plan, workers=workers, progress=progress)
         analytics = {}
         notes = [f"{m}: {applicability(case, m)}" for m in METHODS if m not in methods]
@@ -220,6 +267,15 @@ def validate(
             with open(os.path.join(tmp, "case.toml"), "w") as fh:
                 fh.write(case_to_toml(case))
         return summary
+
+
+BATCHES = 20  # independent sub-ensembles of a validation run, for the pooled test
+
+
+def _batches(n: int) -> int:
+    """As many batches as :data:`BATCHES`, fewer for a small ensemble (each at least 3 chunks)."""
+    k = min(BATCHES, -(-n // 16) // 3)
+    return k if k >= 2 else 0
 
 
 def _load_references(case: Case, references, names) -> dict:

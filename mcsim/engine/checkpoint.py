@@ -141,6 +141,9 @@ def _state_labels(plan) -> dict:
         "liftoff": ("1", "lifted-off realisations per output time"),
         "status": ("1", "status per realisation (-1 not yet run)"),
         "trajectories": (units, "kept trajectories, (M, n_ch, n_out): units per channel"),
+        "batch_count": ("1", "successful realisations per batch"),
+        "batch_mean": (units, "running mean of each batch, (K, n_out, n_ch)"),
+        "batch_m2": ([product_unit(u, u) for u in units], "running sum of squared deviations of each batch"),
     }
 
 
@@ -225,6 +228,11 @@ class HDF5Checkpoint(CheckpointBackend):
                             f"checkpoint '{path}' was written where the numbers' last bits differ: {changed}; "
                             "accepted: resume with the same libraries and BLAS threads (or delete it to start afresh)"
                         )
+                missing = [k for k in EnsembleMoments.ARRAYS if k not in f]
+                if missing:
+                    raise MCSimError(
+                        f"checkpoint '{path}' lacks {', '.join(missing)} (an older mcsim wrote it); delete it to start afresh"
+                    )
                 arrays = {k: f[k][...] for k in EnsembleMoments.ARRAYS}
                 scalars = {k: int(f.attrs[k]) for k in EnsembleMoments.SCALARS}
                 progress = _progress({k: f.attrs[f"progress.{k}"] for k in PROGRESS if f"progress.{k}" in f.attrs})

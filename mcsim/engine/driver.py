@@ -97,6 +97,7 @@ def run_ensemble(
         coarse=prep.inputs.coarse,
         n_total=plan.n,
         n_trajectories=plan.trajectories,
+        n_batches=plan.batches,
     )
     earlier = {"steps_total": 0, "wall_time": 0.0}  # work of the runs this one resumes
     if resume:

@@ -46,6 +46,7 @@ class RunPlan:
     rtol: float = 1e-7
     atol: float = 1e-10
     max_steps: int = 2_000_000
+    batches: int = 0  # independent sub-ensembles kept beside the totals (pooled tests in validate)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -84,17 +85,29 @@ def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
     n_pairs, n_pairs2 = len(plan.cov_pairs), len(plan.cov2_pairs)
     series = 8.0 * n_out
     fold = series * (2 * n_ch + n_pairs + 1) + 8.0 * n_pairs2 * n_c * n_c + plan.n + 8.0 * plan.trajectories * n_ch * n_out
+    fold += 2 * series * n_ch * plan.batches
     chunk = series * (2 * n_ch + n_pairs + 1) + 8.0 * n_pairs2 * n_c * n_c
     traces = 8.0 * 4 * inp.sampler.n * plan.block + 16.0 * inp.sampler.n_fft
     in_flight = 2 * (workers or os.cpu_count() or 1)
     block = series * n_ch * plan.block + n_out * plan.block + traces + chunk * (plan.block // CHUNK)
     block += 8.0 * min(plan.block, plan.trajectories) * n_ch * n_out
     result = series * n_ch * 6 + 8.0 * n_pairs * n_out + 8.0 * n_pairs2 * n_c * n_c + 8.0 * plan.trajectories * n_ch * n_out
+    result += 2 * series * n_ch * plan.batches
     output = result + plan.n + series + 64.0 * n_ch + 8192.0
     steps = inp.grid.n_steps
     return RunBudget(
         memory=fold + in_flight * block + 2 * result, output=output, steps_per_realisation=steps, steps=float(steps) * plan.n
     )
+
+
+def _check_batches(batches, n: int) -> int:
+    """0 (none) or K in [2, 1000] batches, each of at least one chunk of realisations."""
+    k = check_int("batches", batches, 0, hi=1000)
+    if k == 1 or (k and -(-n // CHUNK) < k):
+        raise MCSimError(
+            f"batches = {k!r}: accepted 0, or 2 to {min(1000, -(-n // CHUNK))} (one chunk of {CHUNK} realisations at least per batch)"
+        )
+    return k
 
 
 def make_plan(
@@ -114,6 +127,7 @@ def make_plan(
     rtol: float = 1e-7,
     atol: float = 1e-10,
     max_steps: int = 2_000_000,
+    batches: int = 0,
 ) -> RunPlan:
     """Validate a run's settings and resolve its defaults into a :class:`RunPlan`.
 
@@ -155,6 +169,7 @@ def make_plan(
         rtol=float(rtol),
         atol=float(atol),
         max_steps=check_int("max_steps", max_steps, 1),
+        batches=_check_batches(batches, n),
     )
     prepare(plan)
     budget = run_budget(plan)
