@@ -200,8 +200,6 @@ def _write_csv(csv_dir: str, h5_path: str, layout: str = "per-trace") -> None:
     the header of :func:`csv_header`; 10 significant digits."""
     import h5py
 
-    if layout not in CSV_LAYOUTS:
-        raise MCSimError(f"csv layout = {layout!r}: accepted one of {', '.join(CSV_LAYOUTS)}")
     with atomic_directory(csv_dir) as tmp, h5py.File(h5_path, "r") as f:
         x, mean, attrs = f["x"][...], f["h_mean"][...], dict(f.attrs)
         count = f["h"].shape[0]

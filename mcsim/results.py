@@ -115,7 +115,6 @@ class Statistics:
                 label(attach(ds, t), kind, what)
             else:
                 label(ds, kind, what)
-        self._scales = {"t": t, "channels": ch}
 
     def _write_more(self, f) -> None:
         """Datasets beyond the shared layout (subclasses)."""
@@ -308,7 +307,7 @@ class EnsembleResult(Statistics):
                 "1",
                 "realisation index of each trajectory",
             )
-            attach(ds, trajectory, self._scales["channels"], self._scales["t"])
+            attach(ds, trajectory, f["channels"], f["t"])
             label(ds, [channel_unit(c) for c in self.channels], "time history of the first realisations").attrs["coordinates"] = (
                 "channel_units"
             )
@@ -321,7 +320,7 @@ class EnsembleResult(Statistics):
                 ("batch_var", [product_unit(x, x) for x in units], "variance of each batch"),
             ):
                 ds = f.create_dataset(name, data=getattr(self, name), fletcher32=True)
-                label(attach(ds, batch, self._scales["channels"], self._scales["t"]), u, what).attrs["coordinates"] = "channel_units"
+                label(attach(ds, batch, f["channels"], f["t"]), u, what).attrs["coordinates"] = "channel_units"
         f.attrs["lifted_fraction"] = self.lifted_fraction
 
     @classmethod

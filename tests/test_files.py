@@ -29,12 +29,18 @@ def files(tmp_path_factory):
     res = run_ensemble(plan, checkpoint=str(folder / "stop.ckpt"), stop_after_blocks=1, progress=False, workers=1)
     assert res is None  # the checkpoint of an interrupted run
     out["checkpoint"] = str(folder / "stop.ckpt")
-    res = run_ensemble(
-        make_plan(
-            case, n=64, seed=4, block=16, cov_pairs=["z1.disp:tyre.force"], cov2_pairs=["z1.disp:z1.disp"], cov2_dt=0.1, trajectories=3
-        ),
-        progress=False,
+    full = make_plan(
+        case,
+        n=64,
+        seed=4,
+        block=16,
+        cov_pairs=["z1.disp:tyre.force"],
+        cov2_pairs=["z1.disp:z1.disp"],
+        cov2_dt=0.1,
+        trajectories=3,
+        batches=2,
     )
+    res = run_ensemble(full, progress=False)
     out["run"] = str(folder / "run.h5")
     res.to_hdf5(out["run"])
     for method in ("exact", "pem"):
@@ -88,6 +94,7 @@ def test_results_open_in_xarray_with_named_dimensions(files, kind):
         assert str(ds["mean"].sel(channels="tyre.force").channel_units.values) == "N"
         if kind == "run":
             assert ds["status"].dims == ("realisation",) and ds["trajectories"].dims == ("trajectory", "channels", "t")
+            assert ds["batch_var"].dims == ("batch", "channels", "t") and ds["batch_count"].dims == ("batch",)
     with h5py.File(files[kind], "r") as f:
         channels = [c.decode() for c in f["channels"][...]]
         t = f["t"][...]
@@ -116,5 +123,6 @@ def test_labelled_files_read_back_and_verify(files):
         assert verify_file(files[kind]) == [], kind
     res = EnsembleResult.from_hdf5(files["run"])
     assert res.cov2_t is not None and list(res.cov2) == ["z1.disp|z1.disp"] and res.trajectories.shape[0] == 3
+    assert res.batch_var.shape == (2, len(res.channels), res.t.size) and list(res.batch_count) == [32, 32]
     an = AnalyticResult.from_hdf5(files["pem"])
     assert list(an.cov2) == ["z1.disp|z1.disp"] and os.path.exists(files["exact"])

@@ -811,3 +811,27 @@ def test_reliability_doc_holds_the_case_key_table_and_names_its_tests():
     for module, name in named:
         source = open(os.path.join(ROOT, "tests", f"{module or 'test_reliability'}.py")).read()
         assert f"def {name}(" in source, (module, name)
+
+
+@pytest.mark.parametrize(
+    "error, code, fragment",
+    [
+        (RuntimeError("a bug"), 70, "internal error (RuntimeError: a bug); nothing was written; please report it"),
+        (MemoryError(), 1, "out of memory"),
+        (OSError(5, "Input/output error", "x.h5"), 1, "Input/output error ('x.h5')"),
+    ],
+)
+def test_unexpected_failures_are_one_line_with_their_exit_status(capsys, monkeypatch, error, code, fragment):
+    """Whatever escapes the checks (a bug, memory, the operating system) is still one line, with
+    the documented exit status; MCSIM_DEBUG=1 shows the traceback of a bug instead."""
+
+    def broken(model):
+        raise error
+
+    monkeypatch.setattr(mcsim.cli, "modes_summary", broken)
+    got = cli(capsys, "modes", "taxi-60")
+    assert_one_line_error(got[0], got[2], expect_code=code, fragment=fragment)
+    if code == 70:
+        monkeypatch.setenv("MCSIM_DEBUG", "1")
+        with pytest.raises(RuntimeError, match="a bug"):
+            main(["modes", "taxi-60"])
