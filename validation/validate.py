@@ -75,9 +75,9 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
         b_mean, b_var = (bias[0][i], bias[1][i]) if bias is not None else (0.0, 0.0)
         se_mean, se_var = _standard_errors(var_se, N)
         # an external reference off the run's grid carries its interpolation error
-        err_mean, err_var = getattr(an, "mean_err", None), getattr(an, "var_err", None)
-        if err_mean is not None and err_mean.size:
-            se_mean, se_var = np.hypot(se_mean, err_mean[j]), np.hypot(se_var, err_var[j])
+        errs = {"mean": an.mean_err[j], "var": an.var_err[j]} if getattr(an, "mean_err", np.zeros(0)).size else {}
+        if errs:
+            se_mean, se_var = np.hypot(se_mean, errs["mean"]), np.hypot(se_var, errs["var"])
         for stat, mc_val, an_val, b, lo, hi, se in (
             ("mean", mc.mean[i], an.mean[j], b_mean, mc.mean_lo[i], mc.mean_hi[i], se_mean),
             ("var", mc.var[i], var, b_var, mc.var_lo[i], mc.var_hi[i], se_var),
@@ -103,10 +103,7 @@ def compare(mc, an, method: str, n_compared: int, bias=None) -> list[dict]:
                 "z_threshold": float(threshold),
                 "agrees": bool(finite_ok and max_z < threshold),
             }
-            err = err_mean[j] if stat == "mean" and err_mean is not None and err_mean.size else None
-            if stat == "var" and err_var is not None and err_var.size:
-                err = err_var[j]
-            pooled = _pooled(mc, i, stat, target, sel, var_se, err, n_pooled)
+            pooled = _pooled(mc, i, stat, target, sel, var_se, errs.get(stat), n_pooled)
             if pooled is not None:
                 row.update(pooled)
                 row["agrees"] = bool(row["agrees"] and pooled["pooled_agrees"])
