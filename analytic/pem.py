@@ -162,8 +162,8 @@ class _MapsNodes:
         N = 2 * model.n
         dt, stride, n_steps = inputs.grid.dt, inputs.grid.stride, inputs.grid.n_steps
         n_seg = n_steps // stride
-        kt, ct = model.tyre_stiffness, model.tyre_damping
         R, G, point_t = interval_maps(model, tab, inputs.grid, workers)
+        kt, ct = model.tyre_coefficients(point_t)  # (n_seg, P): residual flexibility varies them
         P = point_t.shape[1]
         # input u = K_us h + C_us h' with h = e E, h' = V (e' + i W e) E, E = exp(i W x_c):
         # one product per interval, [y; E_0; iW E_0; E_1; ...] -> y at its end

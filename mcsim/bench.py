@@ -144,9 +144,9 @@ def numpy_exact_lti_rate(case, block=512, channels=None, stats: bool = False):
     basis = np.array([[1, 0, -3, 2], [0, dx, -2 * dx, dx], [0, 0, 3, -2], [0, 0, -dx, dx]], dtype=float)  # in s^m
     coef = np.zeros((4, 4))  # rows: tau^m / m!, columns: d
     for m in range(4):
-        coef[m] += model.tyre_stiffness * basis[:, m] * a**m * factorial(m)
+        coef[m] += ss.tyre_stiffness * basis[:, m] * a**m * factorial(m)
         if m < 3:
-            coef[m] += model.tyre_damping * basis[:, m + 1] * (m + 1) * a ** (m + 1) * factorial(m)
+            coef[m] += ss.tyre_damping * basis[:, m + 1] * (m + 1) * a ** (m + 1) * factorial(m)
     G = Gamma @ coef
     rows = output_map(model, 0.0, channels or default_channels(model)).state_space(ss)
     C = rows.C
@@ -195,6 +195,8 @@ def diffrax_rk4_rate(case, block=256, states: bool = False):
     Minv = jnp.asarray(model.mass_inv)
     k = jnp.asarray(model.runway.wavenumber)
     r0, r1 = model.runway_slice.start, model.runway_slice.stop
+    if model.residual is not None:
+        raise ValueError("the diffrax peer integrates the paper's model (runway.residual_flexibility = false)")
     kt, ct = model.tyre_stiffness, model.tyre_damping
     m = case.motion
     x0, dx, nx = float(inp.sampler.x[0]), float(inp.sampler.dx), int(inp.sampler.n)

@@ -187,6 +187,7 @@ class OutputMap:
     road: np.ndarray  # (n_out,)
     road_rate: np.ndarray  # (n_out,)
     kinds: tuple = ()  # per name (kind code, coordinate index), from the one parse below
+    offset: np.ndarray | float = 0.0  # (n_out,): residual flexibility's static parts, else 0
 
     def program(self, n_vehicle: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kernels' recording program ``(kind, index, weights)``: coordinate channels by
@@ -218,27 +219,31 @@ class OutputMap:
             C=C,
             D=ss.tyre_stiffness * acc_u + self.road,
             E=ss.tyre_damping * acc_u + self.road_rate,
-            y0=self.acc @ ss.load[n:],
+            y0=self.acc @ ss.load[n:] + self.offset if np.any(self.offset) else self.acc @ ss.load[n:],
         )
 
     def state_space_over_time(self, model, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`state_space` at every time of the array ``t`` at once, for a map built with
         the same times: ``(C (n_t, n_out, 2n), D (n_t, n_out), E (n_t, n_out))``. The tyre enters
-        ``A(t)`` as rank-one terms in ``b(t)``, so only those are evaluated per time."""
+        ``A(t)`` as rank-one terms in ``b(t)``, so only those are evaluated per time. The constant
+        parts (``y0``) are left out: the maps carry the random part only."""
         n = model.n
         free = model.contact_free_state_space().A  # [[0, I], [-M^-1 K_0, -M^-1 C_0]]
         b, db = model.contact_vector(t)
         mb = model.tyre_input(t)  # M^-1 b(t)
-        kt, ct = model.tyre_stiffness, model.tyre_damping
+        kt, ct = (np.asarray(v)[..., None] for v in model.tyre_coefficients(t))  # per time, per row
         acc_u = np.einsum("...kn,...n->...k", self.acc, mb)
         Cq = self.disp + self.acc @ free[n:, :n] - acc_u[..., :, None] * (kt * b + ct * db)[..., None, :]
-        Cv = self.vel + self.acc @ free[n:, n:] - ct * acc_u[..., :, None] * b[..., None, :]
+        Cv = self.vel + self.acc @ free[n:, n:] - (ct * acc_u)[..., :, None] * b[..., None, :]
         return np.concatenate([Cq, Cv], axis=-1), kt * acc_u + self.road, ct * acc_u + self.road_rate
 
     def __call__(self, q, qd, qdd, h=0.0, h_dot=0.0):
         """Evaluate for states of shape ``(n,)`` or ``(n, B)``."""
         out = self.disp @ q + self.vel @ qd + self.acc @ qdd
-        return out + np.multiply.outer(self.road, np.asarray(h)) + np.multiply.outer(self.road_rate, np.asarray(h_dot))
+        out = out + np.multiply.outer(self.road, np.asarray(h)) + np.multiply.outer(self.road_rate, np.asarray(h_dot))
+        if np.any(self.offset):
+            out = out + np.reshape(self.offset, np.shape(self.offset) + (1,) * (np.ndim(out) - np.ndim(self.offset)))
+        return out
 
 
 def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
@@ -264,12 +269,21 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
     k = len(names)
     lead = np.shape(t)  # an array of times gives rows with a leading time axis
     D, V, A = np.zeros(lead + (k, n)), np.zeros(lead + (k, n)), np.zeros(lead + (k, n))
-    road, road_rate = np.zeros(k), np.zeros(k)
+    residual = model.residual is not None
+    # with residual flexibility the tyre's coefficients vary along the run: per-time rows
+    road, road_rate = (np.zeros(lead + (k,)), np.zeros(lead + (k,))) if residual else (np.zeros(k), np.zeros(k))
+    offset = np.zeros(lead + (k,))
     coord_index = {c: i for i, c in enumerate(model.coordinates)}
     ac = model.case.aircraft
     b, db = model.contact_vector(t)
     psi, _ = model.contact(t)
     psi = np.moveaxis(psi, 0, -1)
+    kt, ct = (np.asarray(v)[..., None] for v in model.tyre_coefficients(t))
+    R, _ = model.residual_compliance(t)
+    s, sd = model.road_depression(t)
+    # the tyre force F_t = K (delta + s) + C (delta' + s'), one row shared by the contact's
+    tyre_disp, tyre_vel = kt * b + ct * db, ct * b
+    tyre_offset = kt[..., 0] * s + ct[..., 0] * sd
     kinds = []
     for row, name in enumerate(names):
         head, _, suffix = name.rpartition(".")
@@ -279,10 +293,11 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
             kinds[-1] = (_SUFFIX_KIND[suffix], coord_index[head])
         elif name == "tyre.force":
             kinds[-1] = (CH_TYRE, 0)
-            D[..., row, :] = model.tyre_stiffness * b + model.tyre_damping * db
-            V[..., row, :] = model.tyre_damping * b
-            road[row] = -model.tyre_stiffness
-            road_rate[row] = -model.tyre_damping
+            D[..., row, :] = tyre_disp
+            V[..., row, :] = tyre_vel
+            road[..., row] = -kt[..., 0] if residual else -model.tyre_stiffness
+            road_rate[..., row] = -ct[..., 0] if residual else -model.tyre_damping
+            offset[..., row] = tyre_offset
         elif name == "strut.force":
             kinds[-1] = (CH_STRUT, 0)
             D[..., row, 0], D[..., row, 1] = ac.strut_stiffness, -ac.strut_stiffness
@@ -297,4 +312,13 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
         elif name == "runway.contact.disp":
             kinds[-1] = (CH_CONTACT, 0)
             D[..., row, model.runway_slice] = psi
-    return OutputMap(names=names, disp=D, vel=V, acc=A, road=road, road_rate=road_rate, kinds=tuple(kinds))
+            if residual:  # plus the truncated modes' R (F_t - W): R times the tyre row, less R W
+                Rr = np.asarray(R)[..., None]
+                D[..., row, :] += Rr * tyre_disp
+                V[..., row, :] += Rr * tyre_vel
+                road[..., row] = -R * kt[..., 0]
+                road_rate[..., row] = -R * ct[..., 0]
+                offset[..., row] = R * tyre_offset - s
+    return OutputMap(
+        names=names, disp=D, vel=V, acc=A, road=road, road_rate=road_rate, kinds=tuple(kinds), offset=offset if residual else 0.0
+    )

@@ -271,6 +271,11 @@ class RunwaySpec:
         bounds=(0, 1e5),
     )
     moving_weight: bool = _param(True, check="bool", doc="include the static gear load on the runway")
+    residual_flexibility: bool = _param(
+        False,
+        check="bool",
+        doc="add the truncated modes' compliance at the contact, in series with the tyre (mcsim.residual)",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

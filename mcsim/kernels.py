@@ -26,6 +26,7 @@ from numba import njit
 
 from .channels import CH_ACC, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
 from .kinematics import contact_kinematics_kernel
+from .residual import reduced_tyre, residual_at_scalar
 from .status import STATUS_MAX_STEPS, STATUS_NONFINITE, STATUS_OK
 
 __all__ = [
@@ -71,6 +72,10 @@ class KernelModel(NamedTuple):
     mean_amplitude: float  # sinusoid amplitude and wavenumber
     mean_wavenumber: float
     mean_origin: float  # h_m(a0): the input is measured from the start
+    residual: bool  # residual flexibility of the truncated runway modes (mcsim.residual)
+    residual_dt: float  # its table of R(t), R'(t) on t = m residual_dt
+    residual_R: np.ndarray
+    residual_Rdot: np.ndarray
 
 
 class RoadTraces(NamedTuple):
@@ -152,6 +157,17 @@ def _contact(t, km, psi, dpsi):
 
 
 @njit(cache=True, nogil=True)
+def _tyre_at(t, km):
+    """The tyre's ``(K, C)`` at ``t``, the residual compliance ``R`` and the road depression
+    ``R W``, ``R' W`` (:mod:`mcsim.residual`); ``K_us``, ``C_us`` and zeros without it."""
+    if km.residual:
+        R, Rd = residual_at_scalar(t, km.residual_dt, km.residual_R, km.residual_Rdot)
+        k, c = reduced_tyre(km.tyre_stiffness, km.tyre_damping, R, Rd)
+        return k, c, R, R * km.moving_load, Rd * km.moving_load
+    return km.tyre_stiffness, km.tyre_damping, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, nogil=True)
 def _road(t, km, road, h, hd):
     """Road input at the contact for every realisation: ``h`` and its rate ``hd``; returns (x, V)."""
     x, V = contact_kinematics_kernel(t, km.a0, km.speed, km.acceleration)
@@ -178,6 +194,11 @@ def _road(t, km, road, h, hd):
     for r in range(h.size):
         h[r] = hm + w00 * TR[i0, r] + w10 * TS[i0, r] + w01 * TR[i0 + 1, r] + w11 * TS[i0 + 1, r]
         hd[r] = V * (hmp + d00 * TR[i0, r] + d10 * TS[i0, r] + d01 * TR[i0 + 1, r] + d11 * TS[i0 + 1, r])
+    if km.residual:  # the truncated modes' static deflection: a dip in the road under the tyre
+        _, _, _, sh, shd = _tyre_at(t, km)
+        for r in range(h.size):
+            h[r] -= sh
+            hd[r] -= shd
     return x, V
 
 
@@ -222,7 +243,7 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
     _contact(t, km, psi, dpsi)
     x, V = _road(t, km, road, h, hd)
     # tyre deflection and rate through the rank-one contact
-    kus, cus = km.tyre_stiffness, km.tyre_damping
+    kus, cus, _, _, _ = _tyre_at(t, km)
     for r in range(B):
         F[r] = y[1, r] - h[r]
         hd[r] = y[n + 1, r] - hd[r]
@@ -247,8 +268,8 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
 
 
 @njit(cache=True, nogil=True)
-def record(o, y, dy, F, psi, km, program, Y):
-    """Channel values of the block at output index ``o`` into ``Y[o, :, :]``."""
+def record(o, t, y, dy, F, psi, km, program, Y):
+    """Channel values of the block at output index ``o`` (time ``t``) into ``Y[o, :, :]``."""
     ch_w = program.weights
     nv = ch_w.shape[1]
     n = y.shape[0] // 2
@@ -274,6 +295,8 @@ def record(o, y, dy, F, psi, km, program, Y):
                 v = 0.0
                 for j in range(psi.size):
                     v += psi[j] * y[nv + j, r]
+                if km.residual:  # and the truncated modes' R (F_t - W)
+                    v += _tyre_at(t, km)[2] * (F[r] - km.moving_load)
             Y[o, c, r] = v
 
 
@@ -324,7 +347,7 @@ def _output(o, t, y, dy, km, road, sc, psi, program, rec):
     for r in range(B):
         flag[r] = 0
     rhs_block(t, y, dy, km, road, psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
-    record(o, y, dy, sc.F, psi, km, program, rec.Y)
+    record(o, t, y, dy, sc.F, psi, km, program, rec.Y)
     for r in range(B):
         rec.liftoff[o, r] = flag[r]
         if flag[r]:
@@ -432,7 +455,7 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
         t = t_out[0]
         flag[0] = 0
         rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
-        record(0, y, K[0], sc.F, sc.psi, km, program, Yr)
+        record(0, t, y, K[0], sc.F, sc.psi, km, program, Yr)
         rec.liftoff[0, r] = flag[0]
         if flag[0]:
             rec.lifted[r] = 1
@@ -486,7 +509,7 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
                     flag[0] = 0
                     rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
                     if land:
-                        record(o, y, K[0], sc.F, sc.psi, km, program, Yr)
+                        record(o, t, y, K[0], sc.F, sc.psi, km, program, Yr)
                         rec.liftoff[o, r] = flag[0]
                         o += 1
                 else:
@@ -647,7 +670,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
     n = nv + npr
     B = road.height.shape[1]
     s = b.size
-    kus, cus, wload, wgear = km.tyre_stiffness, km.tyre_damping, km.moving_load, km.gear_load
+    wload, wgear = km.moving_load, km.gear_load
     unilateral = km.unilateral
     lifted = rec.lifted
     rinv = km.runway_compliance
@@ -682,6 +705,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
             _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq)
             _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv)
             x, V = _road(ti, km, road, h, hd)
+            kus, cus, _, _, _ = _tyre_at(ti, km)
             for r in range(B):
                 # _limit_tyre_force written out: as a call it keeps this loop from vectorising
                 f = kus * (yv[1, r] - Sq[r] - h[r]) + cus * (yv[nv + 1, r] - Sqd[r] - Sdq[r] - hd[r])

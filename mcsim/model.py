@@ -34,6 +34,7 @@ import numpy as np
 
 from .blas import with_pinned_blas
 from .config import Case
+from .residual import ResidualCompliance, reduced_tyre
 from .runway import RunwayModes, runway_modes
 from .track import MeanProfile
 from .wing import WingModes, wing_modes
@@ -120,6 +121,8 @@ class AircraftRunwayModel:
     moving_load : ``W_g`` if ``runway.moving_weight`` else 0
     frozen : True for ``coupling = "frozen"``; x_ref : its contact point (m)
     mean_profile : MeanProfile
+    residual : :class:`~mcsim.residual.ResidualCompliance` of the truncated runway modes, or
+        None (``runway.residual_flexibility = false``, the paper's model)
     """
 
     Z1 = 0
@@ -191,6 +194,12 @@ class AircraftRunwayModel:
         self.gear_load = (ac.sprung_mass + wing_mass + ac.unsprung_mass) * g
         self.strut_load = (ac.sprung_mass + wing_mass) * g
         self.moving_load = self.gear_load if case.runway.moving_weight else 0.0
+        self.residual = self._residual()
+
+    def _residual(self) -> ResidualCompliance | None:
+        if not self.case.runway.residual_flexibility:
+            return None
+        return ResidualCompliance(self.case, self.n_runway, self.frozen, self.x_ref)
 
     # ---------------------------------------------------------------------------------------
     # time-dependent pieces
@@ -213,6 +222,33 @@ class AircraftRunwayModel:
             return psi, np.zeros_like(psi)
         x = self.case.contact_position(t)
         return self.runway.shape(x), self.runway.slope(x) * self.case.forward_speed(t)
+
+    def tyre_coefficients(self, t):
+        """``(K, C)`` of the tyre at ``t`` (shaped like ``t``): ``K_us`` and ``C_us``, or with
+        residual flexibility the reduced series coefficients ``K_eff``, ``C_eff``
+        (:func:`mcsim.residual.reduced_tyre`)."""
+        if self.residual is None:
+            if np.ndim(t) == 0:
+                return self.tyre_stiffness, self.tyre_damping
+            return np.full(np.shape(t), self.tyre_stiffness), np.full(np.shape(t), self.tyre_damping)
+        R, Rd = self.residual_compliance(t)
+        return reduced_tyre(self.tyre_stiffness, self.tyre_damping, R, Rd)
+
+    def residual_compliance(self, t):
+        """``(R, dR/dt)`` of the truncated runway modes at the contact (zero without residual
+        flexibility), shaped like ``t``."""
+        if self.residual is None:
+            z = 0.0 if np.ndim(t) == 0 else np.zeros(np.shape(t))
+            return z, z
+        R, Rd = self.residual.at(t)
+        return (float(R), float(Rd)) if np.ndim(t) == 0 else (R, Rd)
+
+    def road_depression(self, t):
+        """``(R W, R' W)``: the truncated modes' static deflection under the moving gear load
+        and its rate, which the tyre feels as a dip in the road (zero without residual
+        flexibility)."""
+        R, Rd = self.residual_compliance(t)
+        return R * self.moving_load, Rd * self.moving_load
 
     def mean_input(self, t):
         """Mean road input felt by the tyre: ``(h_m(x_c) - h_m(a0), V h_m'(x_c))``."""
@@ -237,7 +273,11 @@ class AircraftRunwayModel:
         """``F(t)`` (length n) for road input ``h``, ``h_dot`` at the contact, with the moving
         static gear load and lift."""
         b, _ = self.contact_vector(t)
-        F = b * (self.tyre_stiffness * h + self.tyre_damping * h_dot)
+        k, c = self.tyre_coefficients(t)
+        if self.residual is not None:
+            s, sd = self.road_depression(t)
+            h, h_dot = h - s, h_dot - sd
+        F = b * (k * h + c * h_dot)
         psi, _ = self.contact(t)
         F[self.runway_slice] -= self.moving_load * psi
         F[: self.n_vehicle] += self.case.forward_speed(t) ** 2 * self.lift_vector
@@ -266,15 +306,16 @@ class AircraftRunwayModel:
         """Dense ``M``, ``C(t)``, ``K(t)`` of the case's coupling at time ``t``."""
         free = self.contact_free_matrices()
         b, db = self.contact_vector(t)
-        C = free.C + self.tyre_damping * np.outer(b, b)
-        K = free.K + self.tyre_stiffness * np.outer(b, b) + self.tyre_damping * np.outer(b, db)
+        kt, ct = self.tyre_coefficients(t)
+        C = free.C + ct * np.outer(b, b)
+        K = free.K + kt * np.outer(b, b) + ct * np.outer(b, db)
         return Matrices(M=free.M, C=C, K=K)
 
     def elastic_stiffness(self, t: float = 0.0) -> np.ndarray:
         """Dense stiffness without the convective damping term: ``K0 + K_us b b^T``."""
         mats = self.matrices(t)
         b, db = self.contact_vector(t)
-        return mats.K - self.tyre_damping * np.outer(b, db)
+        return mats.K - self.tyre_coefficients(t)[1] * np.outer(b, db)
 
     @functools.cached_property
     def mass_inv(self) -> np.ndarray:
@@ -290,16 +331,17 @@ class AircraftRunwayModel:
     def state_space(self, t: float = 0.0) -> StateSpace:
         """The first-order form at time ``t`` (:class:`StateSpace`)."""
         mats = self.matrices(t)
-        return self._state_space(mats.C, mats.K, self.tyre_input(t), self.mass_inv @ self.deterministic_force(t))
+        kt, ct = self.tyre_coefficients(t)
+        return self._state_space(mats.C, mats.K, self.tyre_input(t), self.mass_inv @ self.deterministic_force(t), kt, ct)
 
     def contact_free_state_space(self) -> StateSpace:
         """The first-order form without the tyre (vehicle and runway blocks only): the part of
         :meth:`state_space` that does not depend on time; the tyre adds rank-one terms."""
         free = self.contact_free_matrices()
         zero = np.zeros(self.n)
-        return self._state_space(free.C, free.K, zero, zero)
+        return self._state_space(free.C, free.K, zero, zero, self.tyre_stiffness, self.tyre_damping)
 
-    def _state_space(self, C, K, tyre_input, load) -> StateSpace:
+    def _state_space(self, C, K, tyre_input, load, kt, ct) -> StateSpace:
         n, Minv = self.n, self.mass_inv
         A = np.zeros((2 * n, 2 * n))
         A[:n, n:] = np.eye(n)
@@ -309,7 +351,7 @@ class AircraftRunwayModel:
         lift[n:] = load
         u = np.zeros(2 * n)
         u[n:] = tyre_input
-        return StateSpace(A=A, tyre_input=u, load=lift, tyre_stiffness=self.tyre_stiffness, tyre_damping=self.tyre_damping)
+        return StateSpace(A=A, tyre_input=u, load=lift, tyre_stiffness=kt, tyre_damping=ct)
 
     def structured_form(self) -> StructuredForm:
         """The first-order form in the kernels' O(n_p) layout (:class:`StructuredForm`)."""
@@ -355,7 +397,11 @@ class AircraftRunwayModel:
         qdv, qdr = qd[:nv], qd[r]
         delta = qv[self.Z2] - psi @ qr - h
         delta_dot = qdv[self.Z2] - psi @ qdr - dpsi @ qr - h_dot
-        tyre = self.tyre_stiffness * delta + self.tyre_damping * delta_dot
+        kt, ct = self.tyre_coefficients(t)
+        if self.residual is not None:
+            s, sd = self.road_depression(t)
+            delta, delta_dot = delta + s, delta_dot + sd
+        tyre = kt * delta + ct * delta_dot
         V = self.case.forward_speed(t)
         fv = -(self.vehicle_damping @ qdv) - self.vehicle_stiffness @ qv
         fv += (V * V * self.lift_vector).reshape((nv,) + (1,) * (q.ndim - 1))
@@ -376,7 +422,7 @@ class AircraftRunwayModel:
         """
         F = self.deterministic_force(t, h, 0.0)
         psi, _ = self.contact(t)
-        kus = self.tyre_stiffness
+        kus = self.tyre_coefficients(t)[0]
         nv, r = self.n_vehicle, self.runway_slice
         k = self.runway_stiffness
         Fv, Fr = F[:nv], F[r]
@@ -410,6 +456,8 @@ class AircraftRunwayModel:
         if init.state == "static":
             return self.static_solution(0.0), qd0
         d_t = self.gear_load / self.tyre_stiffness
+        if self.residual is not None:  # no load in the series pair: tyre force W_g at delta = d_t
+            d_t = self.gear_load / self.tyre_coefficients(0.0)[0] - self.road_depression(0.0)[0]
         d_s = self.strut_load / self.case.aircraft.strut_stiffness
         q0 = np.zeros(self.n)
         q0[self.Z1] = d_s + d_t
@@ -425,7 +473,7 @@ class AircraftRunwayModel:
         kin = 0.5 * qd[:nv] @ self.vehicle_mass @ qd[:nv] + 0.5 * np.sum(self.runway_mass * qd[r] ** 2)
         pot = 0.5 * q[:nv] @ self.vehicle_stiffness @ q[:nv] + 0.5 * np.sum(self.runway_stiffness * q[r] ** 2)
         delta = q[self.Z2] - psi @ q[r]
-        return float(kin + pot + 0.5 * self.tyre_stiffness * delta * delta)
+        return float(kin + pot + 0.5 * self.tyre_coefficients(t)[0] * delta * delta)
 
     def frozen_eigenvalues(self) -> np.ndarray:
         """Eigenvalues ``lambda`` (rad/s) of the frozen first-order system ``p' = -A p``.
@@ -447,6 +495,7 @@ def frozen_variant(model: AircraftRunwayModel) -> AircraftRunwayModel:
     frozen.case = dataclasses.replace(model.case, runway=runway)
     frozen.frozen = True
     frozen.time_invariant = frozen.case.motion.acceleration == 0.0
+    frozen.residual = frozen._residual()
     return frozen
 
 

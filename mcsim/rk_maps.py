@@ -144,7 +144,7 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
     point : (stride, s) int, the interval point each stage reads (:func:`segment_points`)
     n_points : number of distinct points per interval
     MK0, MC0 : ``M^-1 K_0``, ``M^-1 C_0`` (n, n), the contact-free parts
-    kt, ct : tyre stiffness and damping
+    kt, ct : (n_seg, stride, s): tyre stiffness and damping at every stage time
     mb, b, db : (n_seg, stride, s, n): ``M^-1 b``, ``b`` and ``db/dt`` at every stage time
 
     Returns
@@ -172,7 +172,7 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
             T[r, r] = 1.0
         for m in range(stride - 1, -1, -1):
             for i in range(s):
-                _stage_matrices(MK0, MC0, kt, ct, mb[k, m, i], b[k, m, i], db[k, m, i], MK, MC)
+                _stage_matrices(MK0, MC0, kt[k, m, i], ct[k, m, i], mb[k, m, i], b[k, m, i], db[k, m, i], MK, MC)
                 # stage state Y_i = P y + sum_l Q_l u_l
                 for r in range(N):
                     for cc in range(N):
@@ -235,7 +235,8 @@ def interval_maps(model, tab, grid, workers: int = 1):
     ``grid`` with the tableau ``tab``: ``y(t_{k+1}) = R[k] y(t_k) + G[k] @ u(point_t[k])``.
 
     Returns ``(R (n_seg, 2n, 2n), G (n_seg, 2n, P), point_t (n_seg, P))``: the inputs
-    ``u = K_us h + C_us h'`` are read at the ``P`` distinct stage times of each interval
+    ``u = K h + C h'`` (:meth:`~mcsim.model.AircraftRunwayModel.tyre_coefficients` at the same
+    times) are read at the ``P`` distinct stage times of each interval
     (:func:`segment_points`). Intervals are split across ``workers`` threads (the kernel releases
     the GIL; each interval's maps are computed alone, so the split does not change them).
     """
@@ -249,7 +250,7 @@ def interval_maps(model, tab, grid, workers: int = 1):
     start = np.arange(n_seg) * stride
     stage_t = (start[:, None, None] + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
     point_t = (start[:, None] + offs[None, :]) * dt
-    kt, ct = model.tyre_stiffness, model.tyre_damping
+    kt, ct = model.tyre_coefficients(stage_t)  # (n_seg, stride, s): residual flexibility varies them
     b, db = model.contact_vector(stage_t)
     mb = np.ascontiguousarray(model.tyre_input(stage_t))
     A0 = model.contact_free_state_space().A
@@ -257,7 +258,7 @@ def interval_maps(model, tab, grid, workers: int = 1):
     cuts = np.linspace(0, n_seg, max(1, workers) + 1).astype(int)
 
     def part(a, z):
-        return segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb[a:z], b[a:z], db[a:z])
+        return segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt[a:z], ct[a:z], mb[a:z], b[a:z], db[a:z])
 
     if workers > 1:
         with ThreadPoolExecutor(workers) as pool:

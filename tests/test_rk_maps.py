@@ -49,7 +49,7 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
     bs = np.array([[[bvec(t)[0] for t in row] for row in seg] for seg in st])
     dbs = np.array([[[bvec(t)[1] for t in row] for row in seg] for seg in st])
     mb = bs @ Minv.T
-    R, G = segment_maps(tab.A, tab.b, dt, point, offs.size, MK0, MC0, kt, ct, mb, bs, dbs)
+    R, G = segment_maps(tab.A, tab.b, dt, point, offs.size, MK0, MC0, np.full(st.shape, kt), np.full(st.shape, ct), mb, bs, dbs)
     y0 = rng.standard_normal(2 * n)
     y, ym = y0.copy(), y0.copy()
     for k in range(n_seg):

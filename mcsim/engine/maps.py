@@ -133,7 +133,7 @@ def exact_interval_maps(model, grid, sampler, first: np.ndarray, width: int):
     ss = model.state_space(0.0)
     A, b = ss.A, ss.tyre_input
     N = A.shape[0]
-    kt, ct = model.tyre_stiffness, model.tyre_damping
+    kt, ct = model.tyre_coefficients(0.0)  # constant: R is too in a time-invariant case
     V = float(case.forward_speed(0.0))
     x0, dx, nx = float(sampler.x[0]), float(sampler.dx), int(sampler.n)
     aug = np.zeros((N + 4, N + 4))
@@ -192,7 +192,7 @@ def ensemble_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean:
     else:
         R, G, point_t = interval_maps(model, tab, grid, workers)
     x0, dx, nx = float(sampler.x[0]), float(sampler.dx), int(sampler.n)
-    kt, ct = model.tyre_stiffness, model.tyre_damping
+    kt, ct = (np.asarray(v)[..., None] for v in model.tyre_coefficients(point_t))  # per point
     # trace points read by each interval's stages, and by each output
     i_pts, w_pts, dw_pts = _hermite_rows(case.contact_position(point_t), case.forward_speed(point_t), x0, dx, nx)
     t_out = grid.t

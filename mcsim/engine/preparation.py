@@ -108,6 +108,10 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
         mean_amplitude=float(case.profile.mean.amplitude),
         mean_wavenumber=float(mp.wavenumber),
         mean_origin=float(mp.height(m.a0)),
+        residual=model.residual is not None,
+        residual_dt=model.residual.dt if model.residual is not None else 1.0,
+        residual_R=model.residual.R if model.residual is not None else np.zeros(2),
+        residual_Rdot=model.residual.Rdot if model.residual is not None else np.zeros(2),
     )
 
 

@@ -1,0 +1,229 @@
+"""Residual flexibility of the runway: the compliance of the truncated modes at the contact.
+
+The runway is a simply supported Euler-Bernoulli beam on a viscously damped Winkler foundation
+(:mod:`mcsim.runway`). Its modes are sines, and for a constant upward force ``G`` moving at
+speed ``V`` every mode settles into a harmonic steady state, so the deflection under the load is
+``w = R_full(x, V) G`` with (SPEC section 3, ``d(k) = E I k^4 - m V^2 k^2 + i c_f V k + k_f``)::
+
+    R_full(x, V) = (2 / L) sum_{j >= 1} sin(k_j x) Im[exp(i k_j x) / d(k_j)],   k_j = j pi / L.
+
+Poisson summation turns the whole series into images of the infinite beam's moving-load
+deflection ``w_inf(s; V) = (1 / 2 pi) int exp(i k s) / d(k) dk`` (s: load position minus point)::
+
+    R_full(x, V) = sum_m [w_inf(2 m L) - w_inf(2 x + 2 m L)],
+
+and ``w_inf`` is a sum of residues at the roots of the quartic ``d``: a closed form with the
+finite-length end effects (the images) included. The model retains ``n_p`` modes, which respond
+by themselves; the truncated ones act as the residual compliance
+``R(x, V) = R_full(x, V) - R_retained(x, V)`` (the first ``n_p`` terms of the series), placed in
+series between the tyre and the retained modes. It is the steady-state compliance of the moving
+load at the current speed, so it carries the truncated modes' dynamic amplification; under frozen
+coupling the runway sees a fixed load point and ``V = 0``.
+
+The series spring and the tyre's damper form a first-order relation (derived in
+``docs/model.md``): with ``delta'`` the gap the tyre and the residual share and ``alpha = 1 +
+K_us R``, the tyre deflection ``delta_t`` obeys ``c_us R delta_t' = delta' - alpha delta_t``. Its
+time constant ``tau = C_us R / alpha`` (about 2e-5 s for the paper's data) is far below any step
+a Runge-Kutta method can take, and the tyre force follows its slow manifold; to first order in
+``tau`` (:func:`reduced_tyre`)::
+
+    F_t = K_eff (delta + R W) + C_eff (delta' + R' W),
+    K_eff = K_us / alpha - C_us K_us R' / alpha^3,   C_eff = C_us / alpha^2,
+
+with a relative error of order ``(tau omega)^2`` at frequency ``omega`` (1e-5 at the wheel-hop
+mode), tested against the full relation in ``tests/test_residual.py``. The static part ``R W``
+of the residual deflection acts on the tyre like a depression of the road under the wheel.
+
+``R(t)`` along the run is tabulated with its time derivative at the case's step ``dt`` and read
+by cubic Hermite interpolation (:func:`residual_at`), the same numbers in the NumPy forms and in
+the kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "ResidualCompliance",
+    "infinite_beam_compliance",
+    "full_compliance",
+    "retained_compliance",
+    "residual_compliance",
+    "residual_at",
+    "residual_at_scalar",
+    "reduced_tyre",
+]
+
+
+def _quartic_roots(spec, V) -> np.ndarray:
+    """Roots of ``d(k) = E I k^4 - m V^2 k^2 + i c_f V k + k_f`` for each speed, ``(..., 4)``;
+    scaled by ``lambda_0 = (k_f / E I)^(1/4)`` so the companion matrix is well conditioned."""
+    V = np.asarray(V, dtype=float)
+    EI, m, kf = spec.bending_stiffness, spec.mass_per_length, spec.foundation_stiffness
+    cf = 2.0 * spec.foundation_damping_ratio * np.sqrt(kf * m)
+    lam0 = (kf / EI) ** 0.25
+    # z^4 + a2 z^2 + a1 z + 1 = 0 with k = lam0 z
+    a2 = -m * V**2 / (EI * lam0**2)
+    a1 = 1j * cf * V / (EI * lam0**3)
+    comp = np.zeros(V.shape + (4, 4), dtype=complex)
+    comp[..., 0, 1] = -a2
+    comp[..., 0, 2] = -a1
+    comp[..., 0, 3] = -1.0
+    comp[..., 1, 0] = comp[..., 2, 1] = comp[..., 3, 2] = 1.0
+    return lam0 * np.linalg.eigvals(comp)
+
+
+def _d_prime(spec, V, k):
+    m = spec.mass_per_length
+    cf = 2.0 * spec.foundation_damping_ratio * np.sqrt(spec.foundation_stiffness * m)
+    return 4.0 * spec.bending_stiffness * k**3 - 2.0 * m * V**2 * k + 1j * cf * V
+
+
+def infinite_beam_compliance(spec, V, s=0.0, derivative: bool = False):
+    """The infinite beam's steady-state deflection per unit moving force ``w_inf(s; V)`` (m/N)
+    at ``s`` = load position minus observation point, by residues; ``derivative`` gives
+    ``d w_inf / d s`` (1/N). ``V`` and ``s`` broadcast. Beyond the critical speed
+    ``sqrt(2 sqrt(k_f E I) / m)`` of an undamped beam the value stays finite with damping."""
+    V = np.asarray(V, dtype=float)
+    s = np.asarray(s, dtype=float)
+    V, s = np.broadcast_arrays(V, s)
+    roots = _quartic_roots(spec, V)  # (..., 4)
+    dp = _d_prime(spec, V[..., None], roots)
+    upper = roots.imag > 0.0
+    sg = s[..., None]
+    # s >= 0 closes in the upper half plane, s < 0 in the lower one
+    take = np.where(sg >= 0.0, upper, ~upper)
+    sign = np.where(sg >= 0.0, 1.0, -1.0)
+    ex = np.exp(1j * roots * np.where(take, sg, 0.0))
+    term = np.where(take, sign * 1j * ex / dp, 0.0)
+    if derivative:
+        term = term * 1j * roots
+    return np.sum(term, axis=-1).real
+
+
+def full_compliance(spec, x, V, derivative: bool = False):
+    """``R_full(x, V)`` of the finite simply supported beam by images of the infinite beam
+    (m/N); ``derivative`` gives ``d R_full / d x``. Images fainter than 1e-18 of the direct
+    term are left out (they decay like ``exp(-Im k |s|)``)."""
+    x = np.asarray(x, dtype=float)
+    V = np.asarray(V, dtype=float)
+    x, V = np.broadcast_arrays(x, V)
+    L = spec.length
+    decay = np.min(np.abs(_quartic_roots(spec, V).imag))
+    n_img = int(min(1000, np.ceil(45.0 / max(2.0 * L * decay, 1e-300)) + 1))
+    out = np.zeros(x.shape)
+    for m in range(-n_img, n_img + 1):
+        if not derivative:
+            out += infinite_beam_compliance(spec, V, 2.0 * m * L)
+            out -= infinite_beam_compliance(spec, V, 2.0 * x + 2.0 * m * L)
+        else:
+            out -= 2.0 * infinite_beam_compliance(spec, V, 2.0 * x + 2.0 * m * L, derivative=True)
+    return out
+
+
+def retained_compliance(spec, n_modes: int, x, V, derivative: bool = False):
+    """The first ``n_modes`` terms of the modal series: what the retained modes deflect under a
+    constant force moving at ``V`` in their steady state (m/N); ``derivative``: d/dx."""
+    x = np.asarray(x, dtype=float)
+    V = np.asarray(V, dtype=float)
+    x, V = np.broadcast_arrays(x, V)
+    out = np.zeros(x.shape)
+    if n_modes == 0:
+        return out
+    L, EI, m, kf = spec.length, spec.bending_stiffness, spec.mass_per_length, spec.foundation_stiffness
+    cf = 2.0 * spec.foundation_damping_ratio * np.sqrt(kf * m)
+    flat_x, flat_V = x.ravel(), V.ravel()
+    res = np.zeros(flat_x.size)
+    chunk = max(1, 2_000_000 // n_modes)
+    k = np.arange(1, n_modes + 1) * np.pi / L
+    for a in range(0, flat_x.size, chunk):
+        xs, Vs = flat_x[a : a + chunk, None], flat_V[a : a + chunk, None]
+        g = 1.0 / (EI * k**4 + kf - m * k**2 * Vs**2 + 1j * cf * Vs * k)
+        e = np.exp(1j * k * xs) * g
+        if derivative:
+            terms = k * (np.cos(k * xs) * e.imag + np.sin(k * xs) * e.real)
+        else:
+            terms = np.sin(k * xs) * e.imag
+        res[a : a + chunk] = (2.0 / L) * terms.sum(axis=1)
+    return res.reshape(x.shape)
+
+
+def residual_compliance(spec, n_modes: int, x, V, derivative: bool = False):
+    """``R(x, V) = R_full - R_retained``: the truncated modes' compliance at the load (m/N);
+    ``derivative``: d/dx."""
+    return full_compliance(spec, x, V, derivative) - retained_compliance(spec, n_modes, x, V, derivative)
+
+
+class ResidualCompliance:
+    """``R(t)`` and ``dR/dt`` along a case's run, tabulated at its step ``dt`` from t = 0 to the
+    end (one step beyond), the one table every method reads (:func:`residual_at`).
+
+    Moving coupling: ``R(x_c(t), V(t))``, ``dR/dt = V dR/dx + a dR/dV`` (dR/dV by a central
+    difference of 1e-2 m/s: R varies on the scale of the critical speed, so its error is some
+    1e-8 of the speed term). Frozen coupling: ``R(x_ref, 0)``, constant.
+    """
+
+    def __init__(self, case, n_modes: int, frozen: bool, x_ref: float):
+        spec = case.runway
+        self.dt = float(case.dt)
+        n = int(np.ceil(case.duration / self.dt - 1e-9)) + 2
+        t = np.arange(n) * self.dt
+        if frozen:
+            R0 = float(residual_compliance(spec, n_modes, x_ref, 0.0))
+            self.R, self.Rdot = np.full(n, R0), np.zeros(n)
+        else:
+            x, V = case.contact_position(t), case.forward_speed(t)
+            self.R = residual_compliance(spec, n_modes, x, V)
+            self.Rdot = V * residual_compliance(spec, n_modes, x, V, derivative=True)
+            a = case.motion.acceleration
+            if a != 0.0:
+                dV = 1e-2
+                dR = residual_compliance(spec, n_modes, x, V + dV) - residual_compliance(spec, n_modes, x, V - dV)
+                self.Rdot = self.Rdot + a * dR / (2.0 * dV)
+        self.R = np.ascontiguousarray(self.R, dtype=float)
+        self.Rdot = np.ascontiguousarray(self.Rdot, dtype=float)
+
+    def at(self, t):
+        """``(R, dR/dt)`` at the times ``t`` (any shape)."""
+        t = np.asarray(t, dtype=float)
+        R, Rd = residual_at(t.ravel(), self.dt, self.R, self.Rdot)
+        return R.reshape(t.shape), Rd.reshape(t.shape)
+
+
+@njit(cache=True, nogil=True)
+def residual_at_scalar(t, dt, R, Rdot):
+    """Cubic Hermite reading of the table at one time (the end cells continue beyond it)."""
+    u = t / dt
+    n = R.size
+    i = int(np.floor(u))
+    if i < 0:
+        i = 0
+    if i > n - 2:
+        i = n - 2
+    s = u - i
+    s2 = s * s
+    s3 = s2 * s
+    w00, w10, w01, w11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, -2 * s3 + 3 * s2, (s3 - s2) * dt
+    d00, d10, d01, d11 = (6 * s2 - 6 * s) / dt, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / dt, 3 * s2 - 2 * s
+    r = w00 * R[i] + w10 * Rdot[i] + w01 * R[i + 1] + w11 * Rdot[i + 1]
+    rd = d00 * R[i] + d10 * Rdot[i] + d01 * R[i + 1] + d11 * Rdot[i + 1]
+    return r, rd
+
+
+@njit(cache=True, nogil=True)
+def residual_at(t, dt, R, Rdot):
+    """:func:`residual_at_scalar` at every time of the 1-d array ``t``."""
+    r = np.empty(t.size)
+    rd = np.empty(t.size)
+    for m in range(t.size):
+        r[m], rd[m] = residual_at_scalar(t[m], dt, R, Rdot)
+    return r, rd
+
+
+@njit(cache=True, nogil=True)
+def reduced_tyre(kt, ct, R, Rdot):
+    """``(K_eff, C_eff)`` of the tyre in series with the residual compliance ``R`` (its rate
+    ``Rdot``): the slow manifold of the series relation to first order in its time constant."""
+    alpha = 1.0 + kt * R
+    return kt / alpha - ct * kt * Rdot / alpha**3, ct / (alpha * alpha)
