@@ -30,8 +30,11 @@ a Runge-Kutta method can take, and the tyre force follows its slow manifold; to 
     F_t = K_eff (delta + R W) + C_eff (delta' + R' W),
     K_eff = K_us / alpha - C_us K_us R' / alpha^3,   C_eff = C_us / alpha^2,
 
-with a relative error of order ``(tau omega)^2`` at frequency ``omega`` (1e-5 at the wheel-hop
-mode), tested against the full relation in ``tests/test_residual.py``. The static part ``R W``
+The neglected term is ``tau C_us delta''`` / alpha``: in the frequency domain the reduced
+impedance ``K_eff + i omega C_eff`` misses the exact series impedance ``(K_us + i omega C_us) /
+(1 + R (K_us + i omega C_us))`` by the relative amount ``omega^2 tau C_us / (alpha K_us)``: 1e-7
+at the body modes, 1e-4 at the wheel hop (145 rad/s), 4e-4 at 300 rad/s for the paper's data
+(``tests/test_residual.py`` solves the whole model both ways). The static part ``R W``
 of the residual deflection acts on the tyre like a depression of the road under the wheel.
 
 ``R(t)`` along the run is tabulated with its time derivative at the case's step ``dt`` and read

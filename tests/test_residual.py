@@ -1,0 +1,135 @@
+"""Residual flexibility of the truncated runway modes (``runway.residual_flexibility``).
+
+References: Hetenyi's static deflection of the infinite beam on a Winkler foundation, direct
+quadrature of the moving-load Fourier integral, the modal series summed to 200 000 modes, the
+series impedance of tyre and residual spring solved exactly in the frequency domain, and runs of
+the model with thousands of retained modes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from mcsim import load_case
+from mcsim.engine import make_plan, run_ensemble
+from mcsim.model import build_model
+from mcsim.residual import full_compliance, infinite_beam_compliance, retained_compliance
+
+FLAT = {"aero": {"lift": False}, "profile": {"mean": {"slope": 0.0, "amplitude": 0.0}}}
+SMOOTH = {**FLAT, "profile": {**FLAT["profile"], "psd": {"A_r": 0.0}}}  # no roughness: the mean
+
+
+def _runway(case):
+    sp = case.runway
+    cf = 2.0 * sp.foundation_damping_ratio * math.sqrt(sp.foundation_stiffness * sp.mass_per_length)
+    return sp, sp.bending_stiffness, sp.mass_per_length, sp.foundation_stiffness, cf
+
+
+def test_infinite_beam_compliance_against_hetenyi_and_the_fourier_integral():
+    sp, EI, m, kf, cf = _runway(load_case("taxi-60"))
+    lam = (kf / (4.0 * EI)) ** 0.25
+    assert infinite_beam_compliance(sp, 0.0) == pytest.approx(lam / (2.0 * kf), rel=1e-12)
+    # composite Gauss-Legendre on [0, 200] rad/m (20 panels per rad/m, 30 points each), the
+    # tail beyond by 1 / (E I k^4); the integrand is Re[exp(i k s) / d(k)] (d(-k) = conj d(k))
+    xg, wg = np.polynomial.legendre.leggauss(30)
+    edges = np.linspace(0.0, 200.0, 4001)
+    lo, hi = edges[:-1, None], edges[1:, None]
+    k = ((hi - lo) / 2 * xg + (lo + hi) / 2).ravel()
+    wk = ((hi - lo) / 2 * wg).ravel()
+    for kmh in (40.0, 60.0, 80.0, 300.0):
+        V = kmh / 3.6
+        g = 1.0 / (EI * k**4 + kf - m * k * k * V * V + 1j * cf * V * k)
+        for s in (0.0, 0.7, -0.7, 2.5):
+            tail = quad(lambda q: 1.0 / (EI * q**4), 200.0, np.inf, weight="cos", wvar=s)[0] if s else 1.0 / (3 * EI * 200.0**3)
+            ref = (np.sum(wk * (g * np.exp(1j * k * s)).real) + tail) / math.pi
+            got = float(infinite_beam_compliance(sp, V, s))
+            assert got == pytest.approx(ref, rel=1e-7), (kmh, s)
+        # the slope by a central difference
+        d = float(infinite_beam_compliance(sp, V, 0.3, derivative=True))
+        fd = (infinite_beam_compliance(sp, V, 0.3 + 1e-5) - infinite_beam_compliance(sp, V, 0.3 - 1e-5)) / 2e-5
+        assert d == pytest.approx(float(fd), rel=1e-6)
+    # the dynamic amplification of the moving load (the figures of issue 13)
+    amp = [infinite_beam_compliance(sp, v / 3.6) / infinite_beam_compliance(sp, 0.0) - 1 for v in (40, 60, 80)]
+    np.testing.assert_allclose(amp, [0.0023, 0.0052, 0.0093], atol=1e-4)
+
+
+def test_finite_beam_by_images_equals_the_modal_series():
+    """The closed form (images of the infinite beam) against the sine series itself, summed to
+    200 000 modes plus its tail, in mid-runway and within a metre of either end."""
+    case = load_case("taxi-60", {"runway": {"length": 300.0}, "duration": 5.0})
+    sp, EI, m, kf, cf = _runway(case)
+    N = 200_000
+    tail = sp.length**3 / (EI * math.pi**4) / (3.0 * N**3)  # sum_{j>N} (2/L) sin^2 / (EI k^4), sin^2 ~ 1/2
+    for x in (150.0, 0.6, sp.length - 0.9, 3.0):
+        for V in (0.0, 60 / 3.6):
+            ref = float(retained_compliance(sp, N, x, V)) + tail
+            assert float(full_compliance(sp, x, V)) == pytest.approx(ref, rel=2e-7), (x, V)
+    d = float(full_compliance(sp, 0.6, 10.0, derivative=True))
+    fd = float(full_compliance(sp, 0.6 + 1e-5, 10.0) - full_compliance(sp, 0.6 - 1e-5, 10.0)) / 2e-5
+    assert d == pytest.approx(fd, rel=1e-6)
+    # in mid-runway it is the infinite beam; near a support the image holds it up (stiffer)
+    assert full_compliance(sp, 150.0, 0.0) == pytest.approx(float(infinite_beam_compliance(sp, 0.0)), rel=1e-12)
+    assert full_compliance(sp, 0.6, 0.0) < 0.85 * infinite_beam_compliance(sp, 0.0)
+
+
+def test_reduced_tyre_against_the_exact_series_impedance():
+    """The tyre (K_us, C_us) in series with the residual spring 1/R has the impedance
+    ``(K_us + i w C_us) / (1 + R (K_us + i w C_us))``, exactly; the model's reduced coefficients
+    keep its first order in ``tau = C_us R / (1 + K_us R)``. Frozen taxi-60 at 30 modes: tyre
+    force and contact deflection per unit road height, the whole model solved both ways in the
+    frequency domain; the impedance misses by ``w^2 tau C_us / ((1 + K_us R) K_us)`` (derived in
+    mcsim.residual), 1e-7 at the body modes and 1e-4 at the wheel hop."""
+    case = load_case("taxi-60", {"runway": {"n_modes": 30, "coupling": "frozen", "residual_flexibility": True}})
+    m = build_model(case)
+    R, Rd = m.residual_compliance(0.0)
+    assert Rd == 0.0 and R > 0.0
+    kt, ct = m.tyre_stiffness, m.tyre_damping
+    tau = ct * R / (1.0 + kt * R)
+    free = m.contact_free_matrices()
+    b, _ = m.contact_vector(0.0)
+    psi = -b[m.runway_slice]
+    red = m.matrices(0.0)
+    ke, ce = m.tyre_coefficients(0.0)
+    for w in (0.5, 5.0, 30.0, 145.0, 300.0):
+        Z0 = -(w**2) * free.M + 1j * w * free.C + free.K
+        kap = (kt + 1j * w * ct) / (1.0 + R * (kt + 1j * w * ct))  # exact series impedance
+        # full: Z0 Q = -b kap (b.Q - H) with H = 1
+        Q = np.linalg.solve(Z0 + kap * np.outer(b, b), kap * b)
+        F_full = kap * (b @ Q - 1.0)
+        w_full = psi @ Q[m.runway_slice] + R * F_full
+        Zr = -(w**2) * red.M + 1j * w * red.C + red.K
+        Qr = np.linalg.solve(Zr, (ke + 1j * w * ce) * b)
+        F_red = (ke + 1j * w * ce) * (b @ Qr - 1.0)
+        w_red = psi @ Qr[m.runway_slice] + R * F_red
+        bound = 1.5 * w**2 * tau * ct / ((1.0 + kt * R) * kt) + 1e-12
+        assert abs(F_red / F_full - 1.0) < bound, (w, abs(F_red / F_full - 1.0), bound)
+        assert abs(w_red / w_full - 1.0) < bound, w
+        assert bound < 1e-3  # the reduction is a small correction where the tyre acts
+        # the residual spring matters: the rigid-runway tyre misses by far more
+        Q0 = np.linalg.solve(Z0 + (kt + 1j * w * ct) * np.outer(b, b), (kt + 1j * w * ct) * b)
+        assert abs((kt + 1j * w * ct) * (b @ Q0 - 1.0) / F_full - 1.0) > 50 * bound
+
+
+@pytest.mark.parametrize("kmh", [40.0, 60.0, 80.0])
+def test_thirty_modes_with_residual_deflect_like_the_infinite_beam(kmh):
+    """Lift off, flat mean, no roughness: the contact deflection under the gear load after the
+    start-up transient, n_p = 30 with residual flexibility and n_p = 0 (the whole runway as the
+    residual), against the infinite beam's moving-load steady state (target 0.1 %)."""
+    W = None
+    for n_p in (30, 0):
+        case = load_case("taxi-60", {**SMOOTH, "duration": 3.0, "motion": {"speed_kmh": kmh}, "runway": {"n_modes": n_p, "residual_flexibility": True}})
+        m = build_model(case)
+        W = m.gear_load
+        r = run_ensemble(make_plan(case, n=2, seed=1, channels=["runway.contact.disp"]), progress=False)
+        late = r.t >= 1.5
+        ref = -W * full_compliance(case.runway, case.contact_position(r.t[late]), kmh / 3.6)
+        assert np.max(np.abs(r.mean[0, late] / ref - 1.0)) < 1e-5, n_p
+        assert float(-ref[-1]) == pytest.approx(W * float(infinite_beam_compliance(case.runway, kmh / 3.6)), rel=1e-12)
+    # without it 30 modes hold only a few percent of the bowl
+    case = load_case("taxi-60", {**SMOOTH, "duration": 3.0, "motion": {"speed_kmh": kmh}, "runway": {"n_modes": 30}})
+    r = run_ensemble(make_plan(case, n=2, seed=1, channels=["runway.contact.disp"]), progress=False)
+    assert abs(r.mean[0, -1]) < 0.1 * W * float(infinite_beam_compliance(case.runway, kmh / 3.6))
