@@ -345,8 +345,9 @@ def test_nonfinite_realisations_are_never_success(monkeypatch):
     assert np.all(np.isnan(res.var))
 
 
-def test_adaptive_max_steps_status_and_agreement_with_rk4():
-    case = load_case("landing-0.9", {"duration": 1.0})
+@pytest.mark.parametrize("runway", [{}, {"n_modes": 30, "residual_flexibility": True}])
+def test_adaptive_max_steps_status_and_agreement_with_rk4(runway):
+    case = load_case("landing-0.9", {"duration": 1.0, "runway": runway})
     chans = ["z1.disp", "z2.vel", "tyre.force", "wingL.1.disp"]
     fixed = run_ensemble(make_plan(case, n=32, seed=2, channels=chans), workers=2, progress=False)
     adapt = run_ensemble(make_plan(case, n=32, seed=2, channels=chans, method="dopri54", rtol=1e-8), workers=2, progress=False)
@@ -492,7 +493,15 @@ def test_builtin_dt_variances_within_half_percent_of_quarter_step():
 
 
 @pytest.mark.parametrize(
-    "over", [{}, {"runway": {"n_modes": 40}}, {"runway": {"n_modes": 40, "coupling": "frozen"}}, {"runway": {"n_modes": 0}}]
+    "over",
+    [
+        {},
+        {"runway": {"n_modes": 40}},
+        {"runway": {"n_modes": 40, "coupling": "frozen"}},
+        {"runway": {"n_modes": 0}},
+        {"runway": {"n_modes": 30, "residual_flexibility": True}},  # tyre coefficients vary along the run
+        {"runway": {"n_modes": 0, "residual_flexibility": True}},  # a flexible runway without modal states
+    ],
 )
 @pytest.mark.parametrize("method", ["rk4", "rk3"])
 def test_structured_runway_recursion_equals_generic_rk(over, method):

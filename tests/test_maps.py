@@ -29,6 +29,8 @@ def _pair(case, **kw):
         ("taxi-40", {"duration": 1.0}, "rk6"),  # seven stages, four distinct times per step
         ("taxi-40", {"duration": 0.5, "dt": 1.25e-4}, "heun2"),
         ("takeoff-iso", {"duration": 2.0}, "rk3"),
+        ("landing-1.2", {"duration": 2.0, "runway": {"n_modes": 30, "residual_flexibility": True}}, "rk4"),
+        ("takeoff-2.0", {"duration": 2.0, "runway": {"n_modes": 0, "residual_flexibility": True}}, "rk4"),
     ],
 )
 def test_maps_give_the_stage_kernels_solution_to_rounding(name, overrides, method):
