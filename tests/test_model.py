@@ -122,7 +122,7 @@ def test_eigenvalues_solve_the_quadratic_problem(taxi60):
     assert np.min(lam.real) == pytest.approx(-423.6, abs=0.5)
 
 
-def _free_run(m, t_end, q0, qd0, with_power=False):
+def _free_run(m, t_end, q0, qd0, with_power=False, stiffness_rate=True):
     n = m.n
     b_of = m.contact_vector
 
@@ -133,8 +133,13 @@ def _free_run(m, t_end, q0, qd0, with_power=False):
         if with_power:
             b, db = b_of(t)
             delta, delta_dot = b @ q, b @ qd + db @ q
-            mats_C0 = m.matrices(t).C - m.tyre_damping * np.outer(b, b)
-            power = m.tyre_stiffness * delta * (db @ q) - qd @ mats_C0 @ qd - m.tyre_damping * delta_dot * (b @ qd)
+            kt, ct = m.tyre_coefficients(t)  # with residual flexibility they vary along the run
+            mats_C0 = m.matrices(t).C - ct * np.outer(b, b)
+            power = kt * delta * (db @ q) - qd @ mats_C0 @ qd - ct * delta_dot * (b @ qd)
+            if stiffness_rate:  # d/dt of 1/2 K(t) delta^2 at fixed delta
+                h = 1e-6
+                kdot = (m.tyre_coefficients(t + h)[0] - m.tyre_coefficients(t - h)[0]) / (2 * h)
+                power += 0.5 * kdot * delta * delta
             out.append([power])
         return np.concatenate(out)
 
@@ -158,10 +163,15 @@ def test_undamped_free_run_conserves_energy():
     assert np.all(np.diff(Ed) <= 1e-12 * Ed[0])
 
 
-def test_moving_coupling_power_balance():
-    """E(t) - E(0) = int [K_us delta (db/dt . q) - q'^T C0 q' - C_us delta' (b . q')] dt: the
-    moving contact's time-varying stiffness and the convective damper term, in one balance."""
-    over = {"runway": {"n_modes": 8, "moving_weight": False}, "aero": {"lift": False}, "motion": {"speed_kmh": 200.0}}
+@pytest.mark.parametrize("residual", [False, True])
+def test_moving_coupling_power_balance(residual):
+    """E(t) - E(0) = int [K delta (db/dt . q) - q'^T C0 q' - C delta' (b . q') + K' delta^2 / 2] dt:
+    the moving contact's time-varying stiffness and the convective damper term, in one balance.
+    With residual flexibility ``K``, ``C`` are the tyre's series coefficients, varying as the
+    truncated modes' compliance does under the moving wheel: ``1/2 K delta^2`` is then the
+    energy of tyre and residual spring in series, and ``K'`` does work."""
+    runway = {"n_modes": 8, "moving_weight": False, "residual_flexibility": residual}
+    over = {"runway": runway, "aero": {"lift": False}, "motion": {"speed_kmh": 200.0}}
     m = build_model(load_case("taxi-60", over))
     rng = np.random.default_rng(11)
     q0, qd0 = 1e-3 * rng.normal(size=m.n), 1e-2 * rng.normal(size=m.n)
@@ -172,6 +182,10 @@ def test_moving_coupling_power_balance():
     assert np.max(np.abs(E - E[0] - work)) < 1e-7 * E[0]
     # the convective term matters at this speed: dropping it breaks the balance
     assert np.max(np.abs(work)) > 1e-3 * E[0]
+    if residual:  # and so does the varying series stiffness
+        bare = _free_run(m, 1.0, q0, qd0, with_power=True, stiffness_rate=False)
+        Eb = np.array([m.energy(t, y[:n], y[n : 2 * n]) for t, y in zip(bare.t, bare.y.T)])
+        assert np.max(np.abs(Eb - Eb[0] - bare.y[-1])) > 100 * np.max(np.abs(E - E[0] - work))
 
 
 def test_rigid_wings_equal_heavier_fuselage():
