@@ -543,13 +543,17 @@ def converge_cmd(case, output, max_n, replications, workers):
             res = converge(c, out, counts=tuple(counts), replications=replications, workers=workers)
     click.echo(f"N study: slope {res['n_study']['slope']:.3f} (expected -0.5) against {res['n_study']['reference']}")
     click.echo(f"dt study: observed order {res['dt_study']['slope']:.2f} ({res['dt_study']['method']})")
-    rows = res["np_study"]["rows"]
-    click.echo(
-        "n_p study: "
-        + ", ".join(
-            f"n_p {r['n_p']}: contact {100 * r['contact_mean_rel']:+.1f}% tyre var {100 * r['tyre_var_rel']:+.2f}%" for r in rows[:-1]
+    P = res["np_study"]
+    for residual in (False, True):
+        rows = [r for r in P["rows"][:-1] if r["residual"] == residual]
+        click.echo(
+            f"n_p study {'with' if residual else 'without'} residual flexibility (against n_p = {P['reference']['n_p']} with it): "
+            + ", ".join(
+                f"n_p {r['n_p']}: contact {100 * r['contact_mean_rel']:+.1f}% (var {100 * r['contact_var_rel']:+.1f}%) "
+                f"tyre var {100 * r['tyre_var_rel']:+.2f}%"
+                for r in rows
+            )
         )
-    )
     click.echo(f"wrote {out}/converge.json and three figures")
 
 

@@ -72,13 +72,21 @@ def test_convergence_studies():
     D = dt_study(load_case("landing-1.2", {"duration": 1.0, "motion": {"acceleration": 0.0}}), steps=(5e-4, 2.5e-4, 1.25e-4))
     assert abs(D["slope"] - 4.0) < 0.3, D
     P = np_study(load_case("taxi-60"), modes=(3, 30, 300, 1200, 3000), n=64, duration=0.5)
-    rows = {r["n_p"]: r for r in P["rows"]}
+    rows = {(r["n_p"], r["residual"]): r for r in P["rows"]}
     # the bowl under the wheel (SPEC section 3) needs of the order of a thousand modes: with the
     # paper's three the runway is almost rigid; the differences shrink monotonically
-    assert abs(rows[3]["contact_mean_rel"]) > 0.9 and abs(rows[1200]["contact_mean_rel"]) < 0.15
-    errs = [abs(rows[m]["contact_mean_rel"]) for m in (3, 30, 300, 1200)]
+    assert abs(rows[3, False]["contact_mean_rel"]) > 0.9 and abs(rows[1200, False]["contact_mean_rel"]) < 0.15
+    errs = [abs(rows[m, False]["contact_mean_rel"]) for m in (3, 30, 300, 1200)]
     assert all(a > b for a, b in zip(errs, errs[1:]))
-    assert abs(rows[1200]["tyre_var_rel"]) < 0.02 < abs(rows[3]["tyre_var_rel"])
+    assert abs(rows[1200, False]["tyre_var_rel"]) < 0.02 < abs(rows[3, False]["tyre_var_rel"])
+    # residual flexibility: the bowl at any n_p (the run is 0.5 s: the start-up transient is
+    # part of the end value, so a 1e-3 band), and the tyre force near the converged variance;
+    # the common seeds make each ratio's paired standard error small
+    for m in (3, 30, 300, 1200):
+        r = rows[m, True]
+        assert abs(r["contact_mean_rel"]) < 1e-3, r
+        assert abs(r["tyre_var_rel"]) < 0.01 and abs(r["tyre_var_rel"]) < abs(rows[m, False]["tyre_var_rel"]) / 4, r
+        assert 0 < r["tyre_var_se"] < 0.01
 
 
 def test_contact_model_form_study_runs_and_reports_liftoff():

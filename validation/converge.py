@@ -6,9 +6,10 @@
   fitted slope (expected -0.5).
 * **dt** (the stepper): the deterministic response (no roughness) of the frozen, constant-speed
   variant against the closed-form mean, as dt halves; the fitted slope is the observed order.
-* **n_p** (runway modal truncation): ``runway.contact.disp`` (mean, the bowl under the wheel),
-  ``tyre.force`` and ``z2.disp`` (variance) at the end of the run as n_p grows, relative to the
-  largest n_p: they settle as the runway's static bowl (about 0.75 m wide) is resolved.
+* **n_p** (runway modal truncation): ``runway.contact.disp`` (mean, the bowl under the wheel, and
+  variance), ``tyre.force`` and ``z2.disp`` (variance) at the end of the run as n_p grows,
+  without and with residual flexibility, relative to the largest n_p with it: without, they
+  settle only as the runway's static bowl (about 0.75 m wide) is resolved.
 """
 
 from __future__ import annotations
@@ -93,23 +94,40 @@ def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4", channe
 
 
 def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, duration=2.0, workers=None) -> dict:
-    """End-of-run statistics against n_p, relative to the largest n_p."""
+    """End-of-run statistics against n_p, without and with residual flexibility
+    (``runway.residual_flexibility``), relative to the largest n_p with it (the truncated modes
+    beyond are stiff enough to act statically).
+
+    Every run shares the seed, so the realisations meet the same roughness: each variance ratio
+    carries a paired standard error (``*_var_se``, from the kept trajectories), far below the
+    unpaired one.
+    """
     import dataclasses
 
-    rows = []
     chans = ["runway.contact.disp", "tyre.force", "z2.disp"]
-    for n_p in modes:
-        c = dataclasses.replace(case, duration=duration, runway=dataclasses.replace(case.runway, n_modes=n_p))
-        mc = run_ensemble(make_plan(c, n=n, seed=7, channels=chans), workers=workers, progress=False)
-        rows.append(
-            {"n_p": n_p, "contact_mean": float(mc.mean[0, -1]), "tyre_var": float(mc.var[1, -1]), "z2_var": float(mc.var[2, -1])}
-        )
-    last = rows[-1]
-    for r in rows:
-        r["contact_mean_rel"] = r["contact_mean"] / last["contact_mean"] - 1.0
-        r["tyre_var_rel"] = r["tyre_var"] / last["tyre_var"] - 1.0
-        r["z2_var_rel"] = r["z2_var"] / last["z2_var"] - 1.0
-    return {"rows": rows, "duration": duration, "n": n}
+    keys = (("contact", 0), ("tyre", 1), ("z2", 2))
+    runs = []
+    for residual in (False, True):
+        for n_p in modes:
+            runway = dataclasses.replace(case.runway, n_modes=n_p, residual_flexibility=residual)
+            c = dataclasses.replace(case, duration=duration, runway=runway)
+            mc = run_ensemble(make_plan(c, n=n, seed=7, channels=chans, trajectories=n), workers=workers, progress=False)
+            runs.append((n_p, residual, mc))
+    ref = runs[-1][2]
+    Y = ref.trajectories[:, :, -1]  # (N, channel) at the end of the run
+    rows = []
+    for n_p, residual, mc in runs:
+        X = mc.trajectories[:, :, -1]
+        row = {"n_p": n_p, "residual": residual, "contact_mean": float(mc.mean[0, -1])}
+        row["contact_mean_rel"] = row["contact_mean"] / float(ref.mean[0, -1]) - 1.0
+        for key, c in keys:
+            va, vb = float(mc.var[c, -1]), float(ref.var[c, -1])
+            d = (X[:, c] - X[:, c].mean()) ** 2 - (Y[:, c] - Y[:, c].mean()) ** 2
+            row[f"{key}_var"] = va
+            row[f"{key}_var_rel"] = va / vb - 1.0
+            row[f"{key}_var_se"] = float(d.std(ddof=1) / math.sqrt(d.size) / vb)
+        rows.append(row)
+    return {"rows": rows, "duration": duration, "n": n, "reference": {"n_p": modes[-1], "residual": True}}
 
 
 def _plots(tmp, N, D, P, case_name: str = ""):
@@ -138,17 +156,21 @@ def _plots(tmp, N, D, P, case_name: str = ""):
     fig.tight_layout()
     save_png(fig, os.path.join(tmp, "error_vs_dt.png"), dpi=100)
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    m = [r["n_p"] for r in P["rows"]][:-1]
-    for key, label in (
-        ("contact_mean_rel", "runway.contact.disp mean"),
-        ("tyre_var_rel", "tyre.force variance"),
-        ("z2_var_rel", "z2.disp variance"),
+    for key, label, colour in (
+        ("contact_mean_rel", "runway.contact.disp mean", "C0"),
+        ("contact_var_rel", "runway.contact.disp variance", "C1"),
+        ("tyre_var_rel", "tyre.force variance", "C2"),
+        ("z2_var_rel", "z2.disp variance", "C3"),
     ):
-        ax.loglog(m, [max(abs(r[key]), 1e-16) for r in P["rows"][:-1]], "o-", label=label)
-    ax.set_title(f"{case_name}: N = {P.get('n', '')} per n_p, duration {P.get('duration', '')} s", fontsize=9)
+        for residual, style in ((False, "o-"), (True, "s--")):
+            rows = [r for r in P["rows"] if r["residual"] == residual and not (residual and r is P["rows"][-1])]
+            lab = f"{label}{', residual flexibility' if residual else ''}"
+            ax.loglog([r["n_p"] for r in rows], [max(abs(r[key]), 1e-16) for r in rows], style, color=colour, label=lab, ms=4)
+    ax.set_title(f"{case_name}: N = {P.get('n', '')} per n_p (common seeds), duration {P.get('duration', '')} s", fontsize=9)
     ax.set_xlabel("runway modes n_p")
-    ax.set_ylabel(f"|relative difference| to n_p = {P['rows'][-1]['n_p']} (1)")
-    ax.legend()
+    ref = P["reference"]
+    ax.set_ylabel(f"|relative difference| to n_p = {ref['n_p']} with residual flexibility (1)")
+    ax.legend(fontsize=6)
     fig.tight_layout()
     save_png(fig, os.path.join(tmp, "error_vs_np.png"), dpi=100)
 
