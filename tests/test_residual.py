@@ -133,3 +133,33 @@ def test_thirty_modes_with_residual_deflect_like_the_infinite_beam(kmh):
     case = load_case("taxi-60", {**SMOOTH, "duration": 3.0, "motion": {"speed_kmh": kmh}, "runway": {"n_modes": 30}})
     r = run_ensemble(make_plan(case, n=2, seed=1, channels=["runway.contact.disp"]), progress=False)
     assert abs(r.mean[0, -1]) < 0.1 * W * float(infinite_beam_compliance(case.runway, kmh / 3.6))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["taxi-60", "landing-1.2"])
+def test_residual_variance_against_three_thousand_modes(name):
+    """Paired runs (common seeds, N = 200, the first 6 s) against n_p = 3000 with residual
+    flexibility (modes beyond 3000 are above 2800 rad/s: static for any force the tyre makes).
+    What docs/model.md states: the tyre force within 1 % on taxi-60 at any n_p (16 % off at the
+    paper's three modes without), within 5 % on landing-1.2; the mean bowl exact; the contact
+    deflection's variance low by a few percent on taxi-60 below 300 modes and by about half on
+    landing-1.2 below 30 (the truncated modes answer the wheel-hop content dynamically), within
+    3 % at 1000 modes."""
+    from mcsim.validation.converge import residual_study
+
+    res = residual_study(load_case(name), n=200, duration=6.0)
+    rows = {(r["n_p"], r["residual"]): r for r in res["rows"]}
+    tyre_band = 0.01 if name == "taxi-60" else 0.05
+    for key, r in rows.items():
+        if key[1]:
+            assert abs(r["contact_mean_rel"]) < 1e-3, key
+            assert abs(r["tyre.force"]["max_rel"]) < tyre_band, (key, r["tyre.force"])
+    bare = rows[3, False]
+    assert bare["contact_mean_rel"] < -0.99 and abs(bare["tyre.force"]["mean_rel"]) > 0.05
+    assert abs(rows[3000, False]["contact_mean_rel"] + 0.0064) < 1e-3  # 3000 modes alone: the bowl 0.64 % short
+    contact = {k: r["runway.contact.disp"]["mean_rel"] for k, r in rows.items() if k[1]}
+    assert abs(contact[1000, True]) < 0.03
+    if name == "taxi-60":
+        assert -0.05 < contact[30, True] < 0 and -0.05 < contact[3, True] < 0
+    else:
+        assert -0.6 < contact[30, True] < -0.3

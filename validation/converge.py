@@ -27,7 +27,7 @@ from mcsim.engine import make_plan, run_ensemble
 from mcsim.errors import MCSimError, check_int
 from mcsim.io import atomic_directory, outputs
 
-__all__ = ["n_study", "dt_study", "np_study", "converge"]
+__all__ = ["n_study", "dt_study", "np_study", "residual_study", "converge"]
 
 N_CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "runway.1.disp"]
 
@@ -93,6 +93,26 @@ def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4", channe
     return {"steps": list(steps), "max_relative_error": errs, "slope": slope, "method": method, "fitted": [bool(k) for k in keep]}
 
 
+def _paired(X, Y):
+    """Variance ratio ``var X / var Y - 1`` per column and its paired standard error, for runs
+    on common seeds (rows: realisations)."""
+    vx, vy = X.var(axis=0, ddof=1), Y.var(axis=0, ddof=1)
+    d = (X - X.mean(axis=0)) ** 2 - (Y - Y.mean(axis=0)) ** 2
+    return vx / vy - 1.0, d.std(axis=0, ddof=1) / math.sqrt(d.shape[0]) / vy
+
+
+def _np_runs(case, variants, *, n, duration, channels, workers, seed=7):
+    """One run per ``(n_p, residual)`` of ``variants``, all on ``seed``, trajectories kept."""
+    import dataclasses
+
+    out = []
+    for n_p, residual in variants:
+        runway = dataclasses.replace(case.runway, n_modes=n_p, residual_flexibility=residual)
+        c = dataclasses.replace(case, duration=duration, runway=runway)
+        out.append(run_ensemble(make_plan(c, n=n, seed=seed, channels=channels, trajectories=n), workers=workers, progress=False))
+    return out
+
+
 def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, duration=2.0, workers=None) -> dict:
     """End-of-run statistics against n_p, without and with residual flexibility
     (``runway.residual_flexibility``), relative to the largest n_p with it (the truncated modes
@@ -102,32 +122,51 @@ def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, dura
     carries a paired standard error (``*_var_se``, from the kept trajectories), far below the
     unpaired one.
     """
-    import dataclasses
-
     chans = ["runway.contact.disp", "tyre.force", "z2.disp"]
-    keys = (("contact", 0), ("tyre", 1), ("z2", 2))
-    runs = []
-    for residual in (False, True):
-        for n_p in modes:
-            runway = dataclasses.replace(case.runway, n_modes=n_p, residual_flexibility=residual)
-            c = dataclasses.replace(case, duration=duration, runway=runway)
-            mc = run_ensemble(make_plan(c, n=n, seed=7, channels=chans, trajectories=n), workers=workers, progress=False)
-            runs.append((n_p, residual, mc))
-    ref = runs[-1][2]
-    Y = ref.trajectories[:, :, -1]  # (N, channel) at the end of the run
+    variants = [(n_p, residual) for residual in (False, True) for n_p in modes]
+    runs = _np_runs(case, variants, n=n, duration=duration, channels=chans, workers=workers)
+    ref = runs[-1]
     rows = []
-    for n_p, residual, mc in runs:
-        X = mc.trajectories[:, :, -1]
+    for (n_p, residual), mc in zip(variants, runs):
         row = {"n_p": n_p, "residual": residual, "contact_mean": float(mc.mean[0, -1])}
         row["contact_mean_rel"] = row["contact_mean"] / float(ref.mean[0, -1]) - 1.0
-        for key, c in keys:
-            va, vb = float(mc.var[c, -1]), float(ref.var[c, -1])
-            d = (X[:, c] - X[:, c].mean()) ** 2 - (Y[:, c] - Y[:, c].mean()) ** 2
-            row[f"{key}_var"] = va
-            row[f"{key}_var_rel"] = va / vb - 1.0
-            row[f"{key}_var_se"] = float(d.std(ddof=1) / math.sqrt(d.size) / vb)
+        rel, se = _paired(mc.trajectories[:, :, -1], ref.trajectories[:, :, -1])
+        for c, key in enumerate(("contact", "tyre", "z2")):
+            row[f"{key}_var"] = float(mc.var[c, -1])
+            row[f"{key}_var_rel"] = float(rel[c])
+            row[f"{key}_var_se"] = float(se[c])
         rows.append(row)
     return {"rows": rows, "duration": duration, "n": n, "reference": {"n_p": modes[-1], "residual": True}}
+
+
+def residual_study(
+    case: Case,
+    *,
+    variants=((3, False), (3, True), (30, True), (300, True), (1000, True), (3000, False)),
+    reference=(3000, True),
+    n=200,
+    duration=6.0,
+    settle=1.0,
+    workers=None,
+) -> dict:
+    """How residual flexibility converges with n_p: per variant ``(n_p, residual)``, the
+    variance of ``tyre.force``, ``runway.contact.disp`` and ``z2.disp`` against ``reference``
+    over the outputs from ``settle`` on (mean and largest relative difference, the paired z
+    there) and the mean contact deflection's relative difference, on common seeds."""
+    chans = ["tyre.force", "runway.contact.disp", "z2.disp"]
+    runs = _np_runs(case, [reference, *variants], n=n, duration=duration, channels=chans, workers=workers)
+    ref = runs[0]
+    late = ref.t >= settle
+    rows = []
+    for (n_p, residual), mc in zip(variants, runs[1:]):
+        row = {"n_p": n_p, "residual": residual}
+        row["contact_mean_rel"] = float(np.mean(mc.mean[1, late]) / np.mean(ref.mean[1, late]) - 1.0)
+        for c, name in enumerate(chans):
+            rel, se = _paired(mc.trajectories[:, c, late], ref.trajectories[:, c, late])
+            k = int(np.argmax(np.abs(rel)))
+            row[name] = {"mean_rel": float(np.mean(rel)), "max_rel": float(rel[k]), "z_at_max": float(rel[k] / se[k])}
+        rows.append(row)
+    return {"case": case.name, "reference": {"n_p": reference[0], "residual": reference[1]}, "n": n, "duration": duration, "rows": rows}
 
 
 def _plots(tmp, N, D, P, case_name: str = ""):
