@@ -15,6 +15,9 @@
   of an augmented generator, in NumPy with BLAS products over a block (:func:`numpy_exact_lti_rate`).
 * **n_p scaling**: the engine's cost per realisation as the runway modes go 3, 30, 300, 1000, by
   the path it chooses and by the stage kernel.
+* **residual flexibility**: the engine (the path it chooses, and the stage kernel) and ``pem``
+  on taxi-60 and landing-1.2 (first 4 s) at n_p = 3 without, and at n_p = 3 and 30 with
+  ``runway.residual_flexibility``, as ratios to the first (:func:`residual_cost`).
 * **pem** (``--pem``): wall time of ``method = "pem"`` (default channels) on every built-in case
   and on taxi-60 and landing-1.2 with an ISO 8608 class C road,
   and the batched step-map propagation against per-node kernel runs of the same tableau and
@@ -293,6 +296,35 @@ def np_scaling(base, modes=(3, 30, 300, 1000), n=256, duration=2.0, workers=None
     return out
 
 
+def residual_cost(cases=("taxi-60", "landing-1.2"), variants=((3, False), (3, True), (30, True)), n=1000, duration=4.0, workers=None):
+    """Cost of residual flexibility: per case and ``(n_p, residual)``, realisations per second
+    of the engine by the path it chooses and by the stage kernel, and the seconds of ``pem``
+    (default channels), all on the first ``duration`` seconds."""
+    from .analytic.pem import pem_statistics
+
+    out: dict = {}
+    for name in cases:
+        rows = {}
+        for n_p, residual in variants:
+            case = load_case(name, {"duration": duration, "runway": {"n_modes": n_p, "residual_flexibility": residual}})
+            pem_statistics(load_case(name, {"duration": 0.2, "runway": {"n_modes": n_p, "residual_flexibility": residual}}))
+            t0 = time.perf_counter()
+            pem_statistics(case)
+            rows[f"{n_p}{'+residual' if residual else ''}"] = {
+                "path": make_plan(case, n=2, seed=1).propagation,
+                "engine_rate": _engine_rate(case, n, workers),
+                "stages_rate": _engine_rate(case, n, workers, propagation="stages"),
+                "pem_s": time.perf_counter() - t0,
+            }
+        base = next(iter(rows.values()))
+        for r in rows.values():
+            r["engine_cost_ratio"] = base["engine_rate"] / r["engine_rate"]
+            r["stages_cost_ratio"] = base["stages_rate"] / r["stages_rate"]
+            r["pem_cost_ratio"] = r["pem_s"] / base["pem_s"]
+        out[name] = rows
+    return out
+
+
 def memory_study(base="taxi-60", counts=(1000, 100000), duration=1.0):
     """Peak resident memory (MiB) of ``mcsim run`` at each count, each in a fresh process."""
     import tempfile
@@ -353,7 +385,9 @@ def pem_study(cases=None, baseline_duration=20.0) -> dict:
     return out
 
 
-def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memory=False, pem=False, paths=True, paths_n=1000) -> dict:
+def run_bench(
+    *, n=2000, baseline_duration=1.0, workers=None, scaling=True, memory=False, pem=False, paths=True, paths_n=1000, residual=True
+) -> dict:
     """All benchmark figures as a dictionary (see the module docstring)."""
     full = load_case("taxi-60")
     short = load_case("taxi-60", {"duration": baseline_duration})
@@ -393,6 +427,8 @@ def run_bench(*, n=2000, baseline_duration=1.0, workers=None, scaling=True, memo
         res["cost_path"] = {str(k): v[2] for k, v in cost.items()}
         res["cost_per_realisation_stages_s"] = {str(k): v[1] for k, v in cost.items()}
         res["cost_ratio_stages_vs_np3"] = {str(k): v[1] / cost[3][1] for k, v in cost.items()}
+    if residual:
+        res["residual_cost"] = residual_cost(workers=workers)
     if memory:
         mem = memory_study()
         res["peak_rss_mib"] = {str(k): v for k, v in mem.items()}
@@ -440,6 +476,14 @@ def format_table(res: dict) -> str:
                 f"    n_p = {k:>5}: {1e3 * res['cost_per_realisation_s'][k]:9.3f} ms   {v:6.2f} x n_p = 3 ({path})"
                 + (f";  stages {1e3 * res['cost_per_realisation_stages_s'][k]:9.3f} ms {st:6.2f} x" if st is not None else "")
             )
+    if "residual_cost" in res:
+        lines.append("  residual flexibility (first 4 s; cost against n_p = 3 without it, same process):")
+        for name, rows in res["residual_cost"].items():
+            for k, r in rows.items():
+                lines.append(
+                    f"    {name:<12} n_p = {k:<11} engine {r['engine_rate']:7.0f}/s {r['engine_cost_ratio']:5.2f} x ({r['path']})"
+                    f"   stages {r['stages_rate']:6.0f}/s {r['stages_cost_ratio']:5.2f} x   pem {r['pem_s']:6.2f} s {r['pem_cost_ratio']:5.2f} x"
+                )
     if "peak_rss_mib" in res:
         lines.append(
             "  peak memory of `mcsim run` (1 s runs): " + ", ".join(f"N = {k}: {v:.0f} MiB" for k, v in res["peak_rss_mib"].items())

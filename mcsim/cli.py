@@ -602,7 +602,8 @@ def paper_cmd(output, n, seed, analytic, workers):
 @click.option("--memory", is_flag=True, help="also measure peak memory at N = 1e3 and 1e5")
 @click.option("--pem", is_flag=True, help="also time method=pem on every built-in case (about 2 min)")
 @click.option("--no-paths", is_flag=True, help="skip maps against stages on every built-in case (about 2 min)")
-def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem, no_paths):
+@click.option("--no-residual", is_flag=True, help="skip the cost of residual flexibility (about 1 min)")
+def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem, no_paths, no_residual):
     """Engine speed on taxi-60 against solve_ivp, a NumPy RK4 and a NumPy exact-LTI propagation,
     the composed maps against the stage kernel on every built-in case, and the cost against n_p."""
     from .bench import format_table, main_json, run_bench
@@ -612,7 +613,14 @@ def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem, n
     check_float("baseline-duration", baseline_duration, lo=0.01, hi=3600.0, unit="s")
     _check_workers(workers)
     res = run_bench(
-        n=n, baseline_duration=baseline_duration, workers=workers, scaling=not no_scaling, memory=memory, pem=pem, paths=not no_paths
+        n=n,
+        baseline_duration=baseline_duration,
+        workers=workers,
+        scaling=not no_scaling,
+        memory=memory,
+        pem=pem,
+        paths=not no_paths,
+        residual=not no_residual,
     )
     click.echo(main_json(res) if as_json else format_table(res))
 

@@ -83,45 +83,96 @@ def _d_prime(spec, V, k):
     return 4.0 * spec.bending_stiffness * k**3 - 2.0 * m * V**2 * k + 1j * cf * V
 
 
+@njit(cache=True, nogil=True)
+def _continue_roots(a2, a1, z0):
+    """Roots of ``z^4 + a2 z^2 + a1 z + 1`` along sorted coefficient arrays, each from the
+    previous speed's by Newton's method (the roots move smoothly with the speed and stay apart);
+    ``z0`` holds the first speed's roots. Returns ``(roots (n, 4), converged)``."""
+    n = a2.size
+    out = np.empty((n, 4), dtype=np.complex128)
+    out[0] = z0
+    ok = True
+    for i in range(1, n):
+        for j in range(4):
+            z = out[i - 1, j]
+            done = False
+            for _ in range(50):
+                z2 = z * z
+                f = (z2 + a2[i]) * z2 + a1[i] * z + 1.0
+                df = (4.0 * z2 + 2.0 * a2[i]) * z + a1[i]
+                step = f / df
+                z = z - step
+                if abs(step) <= 4e-16 * abs(z):
+                    done = True
+                    break
+            ok = ok and done
+            out[i, j] = z
+    return out, ok
+
+
+def _roots_of_speeds(spec, V):
+    """Roots and ``d'`` at the roots for every speed of ``V``: once per distinct speed, by the
+    companion matrix for few speeds and by Newton continuation from one to the next for many
+    (a take-off has one speed per step), checked to stay four distinct roots."""
+    V = np.asarray(V, dtype=float)
+    speeds, inverse = np.unique(V, return_inverse=True)
+    if speeds.size <= 64:
+        roots = _quartic_roots(spec, speeds)
+    else:
+        EI, m, kf = spec.bending_stiffness, spec.mass_per_length, spec.foundation_stiffness
+        cf = 2.0 * spec.foundation_damping_ratio * np.sqrt(kf * m)
+        lam0 = (kf / EI) ** 0.25
+        a2 = -m * speeds**2 / (EI * lam0**2) + 0j
+        a1 = 1j * cf * speeds / (EI * lam0**3)
+        z, ok = _continue_roots(a2, a1, _quartic_roots(spec, speeds[:1])[0] / lam0)
+        gaps = np.abs(z[:, :, None] - z[:, None, :]) + np.eye(4)[None] * 1e300
+        if not ok or gaps.min() < 1e-6:  # a root jumped onto another: solve each speed directly
+            roots = _quartic_roots(spec, speeds)
+        else:
+            roots = lam0 * z
+    dp = _d_prime(spec, speeds[:, None], roots)
+    return roots[inverse].reshape(V.shape + (4,)), dp[inverse].reshape(V.shape + (4,))
+
+
+def _residues(roots, dp, s, derivative: bool):
+    """``w_inf(s)`` (or its slope) from the roots: ``s >= 0`` closes in the upper half plane,
+    ``s < 0`` in the lower one."""
+    sg = np.asarray(s, dtype=float)[..., None]
+    upper = roots.imag > 0.0
+    take = np.where(sg >= 0.0, upper, ~upper)
+    sign = np.where(sg >= 0.0, 1.0, -1.0)
+    term = np.where(take, sign * 1j * np.exp(1j * roots * np.where(take, sg, 0.0)) / dp, 0.0)
+    if derivative:
+        term = term * 1j * roots
+    return np.sum(term, axis=-1).real
+
+
 def infinite_beam_compliance(spec, V, s=0.0, derivative: bool = False):
     """The infinite beam's steady-state deflection per unit moving force ``w_inf(s; V)`` (m/N)
     at ``s`` = load position minus observation point, by residues; ``derivative`` gives
     ``d w_inf / d s`` (1/N). ``V`` and ``s`` broadcast. Beyond the critical speed
     ``sqrt(2 sqrt(k_f E I) / m)`` of an undamped beam the value stays finite with damping."""
-    V = np.asarray(V, dtype=float)
-    s = np.asarray(s, dtype=float)
-    V, s = np.broadcast_arrays(V, s)
-    roots = _quartic_roots(spec, V)  # (..., 4)
-    dp = _d_prime(spec, V[..., None], roots)
-    upper = roots.imag > 0.0
-    sg = s[..., None]
-    # s >= 0 closes in the upper half plane, s < 0 in the lower one
-    take = np.where(sg >= 0.0, upper, ~upper)
-    sign = np.where(sg >= 0.0, 1.0, -1.0)
-    ex = np.exp(1j * roots * np.where(take, sg, 0.0))
-    term = np.where(take, sign * 1j * ex / dp, 0.0)
-    if derivative:
-        term = term * 1j * roots
-    return np.sum(term, axis=-1).real
+    V, s = np.broadcast_arrays(np.asarray(V, dtype=float), np.asarray(s, dtype=float))
+    roots, dp = _roots_of_speeds(spec, V)
+    return _residues(roots, dp, s, derivative)
 
 
 def full_compliance(spec, x, V, derivative: bool = False):
     """``R_full(x, V)`` of the finite simply supported beam by images of the infinite beam
     (m/N); ``derivative`` gives ``d R_full / d x``. Images fainter than 1e-18 of the direct
     term are left out (they decay like ``exp(-Im k |s|)``)."""
-    x = np.asarray(x, dtype=float)
-    V = np.asarray(V, dtype=float)
-    x, V = np.broadcast_arrays(x, V)
+    x, V = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(V, dtype=float))
     L = spec.length
-    decay = np.min(np.abs(_quartic_roots(spec, V).imag))
+    roots, dp = _roots_of_speeds(spec, V)
+    decay = np.min(np.abs(roots.imag)) if roots.size else 1.0
     n_img = int(min(1000, np.ceil(45.0 / max(2.0 * L * decay, 1e-300)) + 1))
     out = np.zeros(x.shape)
     for m in range(-n_img, n_img + 1):
         if not derivative:
-            out += infinite_beam_compliance(spec, V, 2.0 * m * L)
-            out -= infinite_beam_compliance(spec, V, 2.0 * x + 2.0 * m * L)
+            out += _residues(roots, dp, np.full(x.shape, 2.0 * m * L), False)
+            out -= _residues(roots, dp, 2.0 * x + 2.0 * m * L, False)
         else:
-            out -= 2.0 * infinite_beam_compliance(spec, V, 2.0 * x + 2.0 * m * L, derivative=True)
+            out -= 2.0 * _residues(roots, dp, 2.0 * x + 2.0 * m * L, True)
     return out
 
 

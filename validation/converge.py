@@ -208,7 +208,7 @@ def _plots(tmp, N, D, P, case_name: str = ""):
     ax.set_title(f"{case_name}: N = {P.get('n', '')} per n_p (common seeds), duration {P.get('duration', '')} s", fontsize=9)
     ax.set_xlabel("runway modes n_p")
     ref = P["reference"]
-    ax.set_ylabel(f"|relative difference| to n_p = {ref['n_p']} with residual flexibility (1)")
+    ax.set_ylabel(f"|relative difference| to n_p = {ref['n_p']} + residual (1)")
     ax.legend(fontsize=6)
     fig.tight_layout()
     save_png(fig, os.path.join(tmp, "error_vs_np.png"), dpi=100)
