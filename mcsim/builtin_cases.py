@@ -4,7 +4,8 @@ and landing.
 All data are the paper's section 3. The wing is uniform (the paper gives only root values), with
 two stores of 0.2 rho_w A_w(0) L_w at 0.46 L_w and 0.72 L_w on each wing. Three wing and three
 runway modes, as plotted in the paper; users raise ``runway.n_modes`` (SPEC section 3 explains
-why the contact deflection needs of the order of a thousand).
+why the contact deflection needs of the order of a thousand) or set
+``runway.residual_flexibility`` (docs/model.md: the truncated modes as a compliance in series).
 """
 
 from __future__ import annotations
