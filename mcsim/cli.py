@@ -65,6 +65,9 @@ def modes_summary(model) -> dict:
             "omega": model.runway.omega.tolist(),
             "modal_mass": model.runway.modal_mass.tolist(),
             "damping_rate": float(model.runway.foundation_damping / model.case.runway.mass_per_length),
+            # the truncated modes' compliance at the contact at t = 0, and the tyre's series pair
+            "residual_compliance": model.residual_compliance(0.0)[0] if model.residual is not None else None,
+            "tyre_coefficients": list(model.tyre_coefficients(0.0)),
         },
         "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
         "eigenvalue_convention": "lambda of p' = -A p (paper's alpha = -lambda), frozen at x_ref",
@@ -96,6 +99,13 @@ def modes_cmd(case, as_json):
         click.echo(f"  mode {k + 1}: omega {om:12.6f} rad/s")
     if len(data["runway"]["omega"]) > 10:
         click.echo(f"  ... {len(data['runway']['omega']) - 10} more")
+    R = data["runway"]["residual_compliance"]
+    if R is not None:
+        k, c = data["runway"]["tyre_coefficients"]
+        click.echo(
+            f"  residual flexibility at t = 0: R = {R:.6g} m/N of the truncated modes ({1e3 * R * model.gear_load:.4f} mm under "
+            f"W_g); the tyre in series: K {k:.6g} N/m, C {c:.6g} N s/m"
+        )
     click.echo(f"frozen first-order system at x_ref = {model.x_ref:.3f} m ({2 * model.n} eigenvalues, lambda = -alpha):")
     for re, im in data["eigenvalues"]:
         if im < 0:

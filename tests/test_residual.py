@@ -163,3 +163,17 @@ def test_residual_variance_against_three_thousand_modes(name):
         assert -0.05 < contact[30, True] < 0 and -0.05 < contact[3, True] < 0
     else:
         assert -0.6 < contact[30, True] < -0.3
+
+
+def test_modes_command_reports_the_residual_compliance(tmp_path, capsys):
+    from mcsim.cli import main
+
+    case = tmp_path / "res.toml"
+    case.write_text('base = "taxi-60"\n[runway]\nn_modes = 0\nresidual_flexibility = true\n')
+    with pytest.raises(SystemExit) as exit_info:
+        main(["modes", str(case)])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    m = build_model(load_case(str(case)))
+    bowl = 1e3 * m.gear_load * float(full_compliance(m.case.runway, m.case.motion.a0, 60 / 3.6))
+    assert f"{bowl:.4f} mm under W_g" in out and "the tyre in series" in out
