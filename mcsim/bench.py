@@ -482,7 +482,8 @@ def format_table(res: dict) -> str:
             for k, r in rows.items():
                 lines.append(
                     f"    {name:<12} n_p = {k:<11} engine {r['engine_rate']:7.0f}/s {r['engine_cost_ratio']:5.2f} x ({r['path']})"
-                    f"   stages {r['stages_rate']:6.0f}/s {r['stages_cost_ratio']:5.2f} x   pem {r['pem_s']:6.2f} s {r['pem_cost_ratio']:5.2f} x"
+                    f"   stages {r['stages_rate']:6.0f}/s {r['stages_cost_ratio']:5.2f} x"
+                    f"   pem {r['pem_s']:6.2f} s {r['pem_cost_ratio']:5.2f} x"
                 )
     if "peak_rss_mib" in res:
         lines.append(

@@ -121,7 +121,10 @@ def test_thirty_modes_with_residual_deflect_like_the_infinite_beam(kmh):
     residual), against the infinite beam's moving-load steady state (target 0.1 %)."""
     W = None
     for n_p in (30, 0):
-        case = load_case("taxi-60", {**SMOOTH, "duration": 3.0, "motion": {"speed_kmh": kmh}, "runway": {"n_modes": n_p, "residual_flexibility": True}})
+        case = load_case(
+            "taxi-60",
+            {**SMOOTH, "duration": 3.0, "motion": {"speed_kmh": kmh}, "runway": {"n_modes": n_p, "residual_flexibility": True}},
+        )
         m = build_model(case)
         W = m.gear_load
         r = run_ensemble(make_plan(case, n=2, seed=1, channels=["runway.contact.disp"]), progress=False)

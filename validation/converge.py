@@ -166,7 +166,13 @@ def residual_study(
             k = int(np.argmax(np.abs(rel)))
             row[name] = {"mean_rel": float(np.mean(rel)), "max_rel": float(rel[k]), "z_at_max": float(rel[k] / se[k])}
         rows.append(row)
-    return {"case": case.name, "reference": {"n_p": reference[0], "residual": reference[1]}, "n": n, "duration": duration, "rows": rows}
+    return {
+        "case": case.name,
+        "reference": {"n_p": reference[0], "residual": reference[1]},
+        "n": n,
+        "duration": duration,
+        "rows": rows,
+    }
 
 
 def _plots(tmp, N, D, P, case_name: str = ""):
