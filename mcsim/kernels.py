@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from .channels import CH_ACC, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
+from .hermite import hermite_weights
 from .kinematics import contact_kinematics_kernel
 from .residual import reduced_tyre, residual_at_scalar
 from .status import STATUS_MAX_STEPS, STATUS_NONFINITE, STATUS_OK
@@ -179,18 +180,7 @@ def _road(t, km, road, h, hd):
         hmp += km.mean_amplitude * hk * np.cos(hk * x)
     TR, TS = road.height, road.slope
     tdx = road.dx
-    u = (x - road.x0) / tdx
-    nx = TR.shape[0]
-    i0 = int(np.floor(u))
-    if i0 < 0:
-        i0 = 0
-    if i0 > nx - 2:
-        i0 = nx - 2
-    s = u - i0
-    s2 = s * s
-    s3 = s2 * s
-    w00, w10, w01, w11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * tdx, -2 * s3 + 3 * s2, (s3 - s2) * tdx
-    d00, d10, d01, d11 = (6 * s2 - 6 * s) / tdx, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / tdx, 3 * s2 - 2 * s
+    i0, w00, w10, w01, w11, d00, d10, d01, d11 = hermite_weights((x - road.x0) / tdx, TR.shape[0], tdx)
     for r in range(h.size):
         h[r] = hm + w00 * TR[i0, r] + w10 * TS[i0, r] + w01 * TR[i0 + 1, r] + w11 * TS[i0 + 1, r]
         hd[r] = V * (hmp + d00 * TR[i0, r] + d10 * TS[i0, r] + d01 * TR[i0 + 1, r] + d11 * TS[i0 + 1, r])

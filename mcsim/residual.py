@@ -47,6 +47,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .hermite import hermite_weights
+
 __all__ = [
     "ResidualCompliance",
     "infinite_beam_compliance",
@@ -248,18 +250,7 @@ class ResidualCompliance:
 @njit(cache=True, nogil=True)
 def residual_at_scalar(t, dt, R, Rdot):
     """Cubic Hermite reading of the table at one time (the end cells continue beyond it)."""
-    u = t / dt
-    n = R.size
-    i = int(np.floor(u))
-    if i < 0:
-        i = 0
-    if i > n - 2:
-        i = n - 2
-    s = u - i
-    s2 = s * s
-    s3 = s2 * s
-    w00, w10, w01, w11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, -2 * s3 + 3 * s2, (s3 - s2) * dt
-    d00, d10, d01, d11 = (6 * s2 - 6 * s) / dt, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / dt, 3 * s2 - 2 * s
+    i, w00, w10, w01, w11, d00, d10, d01, d11 = hermite_weights(t / dt, R.size, dt)
     r = w00 * R[i] + w10 * Rdot[i] + w01 * R[i + 1] + w11 * Rdot[i + 1]
     rd = d00 * R[i] + d10 * Rdot[i] + d01 * R[i + 1] + d11 * Rdot[i + 1]
     return r, rd

@@ -22,6 +22,7 @@ LAYERS = [
             "mcsim.status",
             "mcsim.tableaus",
             "mcsim.kinematics",
+            "mcsim.hermite",
             "mcsim.io",
             "mcsim.plotting",
             "mcsim.budget",
@@ -30,7 +31,7 @@ LAYERS = [
     ("case", {"mcsim.builtin_cases", "mcsim.psd", "mcsim.config", "mcsim.track", "mcsim.grid", "mcsim.applicability"}),
     (
         "model and roughness",
-        {"mcsim.wing", "mcsim.runway", "mcsim.model", "mcsim.channels", "mcsim.roughness", "mcsim.profiles", "mcsim"},
+        {"mcsim.wing", "mcsim.runway", "mcsim.residual", "mcsim.model", "mcsim.channels", "mcsim.roughness", "mcsim.profiles", "mcsim"},
     ),
     ("kernels and statistics", {"mcsim.kernels", "mcsim.rk_maps", "mcsim.stats", "mcsim.crossings", "mcsim.results"}),
     ("engine and analytic", {"mcsim.engine", "mcsim.analytic"}),
