@@ -31,7 +31,16 @@ LAYERS = [
     ("case", {"mcsim.builtin_cases", "mcsim.psd", "mcsim.config", "mcsim.track", "mcsim.grid", "mcsim.applicability"}),
     (
         "model and roughness",
-        {"mcsim.wing", "mcsim.runway", "mcsim.residual", "mcsim.model", "mcsim.channels", "mcsim.roughness", "mcsim.profiles", "mcsim"},
+        {
+            "mcsim.wing",
+            "mcsim.runway",
+            "mcsim.residual",
+            "mcsim.model",
+            "mcsim.channels",
+            "mcsim.roughness",
+            "mcsim.profiles",
+            "mcsim",
+        },
     ),
     ("kernels and statistics", {"mcsim.kernels", "mcsim.rk_maps", "mcsim.stats", "mcsim.crossings", "mcsim.results"}),
     ("engine and analytic", {"mcsim.engine", "mcsim.analytic"}),

@@ -180,3 +180,61 @@ def test_modes_command_reports_the_residual_compliance(tmp_path, capsys):
     m = build_model(load_case(str(case)))
     bowl = 1e3 * m.gear_load * float(full_compliance(m.case.runway, m.case.motion.a0, 60 / 3.6))
     assert f"{bowl:.4f} mm under W_g" in out and "the tyre in series" in out
+
+
+def _moving_harmonic_receptance(spec, V, omega):
+    """The infinite beam's deflection under a harmonic force ``exp(i w t)`` moving at ``V``, at
+    the force (m/N): ``(1/2pi) int dk / (E I k^4 + k_f - m (w - V k)^2 + i c_f (w - V k))`` by
+    composite Gauss-Legendre on [-100, 100] rad/m (the tail is below 1e-6 of the value), a block
+    of frequencies at a time."""
+    EI, m, kf = spec.bending_stiffness, spec.mass_per_length, spec.foundation_stiffness
+    cf = 2.0 * spec.foundation_damping_ratio * math.sqrt(kf * m)
+    xg, wg = np.polynomial.legendre.leggauss(20)
+    edges = np.linspace(-100.0, 100.0, 4001)
+    lo, hi = edges[:-1, None], edges[1:, None]
+    k = ((hi - lo) / 2 * xg + (lo + hi) / 2).ravel()
+    wk = ((hi - lo) / 2 * wg).ravel()
+    omega = np.asarray(omega, dtype=float)
+    out = np.empty(omega.size, dtype=complex)
+    for a in range(0, omega.size, 200):
+        e = omega[a : a + 200, None] - V * k[None, :]
+        out[a : a + 200] = np.sum(wk / (EI * k**4 + kf - m * e * e + 1j * cf * e), axis=1) / (2.0 * math.pi)
+    return out
+
+
+def test_stationary_variances_against_the_frequency_domain_and_the_exact_receptance():
+    """n_p = 0 with residual flexibility at constant speed, mid-runway: the system is time-
+    invariant, so its stationary variances follow from the frequency domain: the vehicle's
+    receptance at the gear, the tyre in series with the runway's receptance, the road's PSD
+    ``Phi(w / V) / V``. With the quasi-static compliance ``R`` (what the model holds) they must
+    equal pem's at the end of the run; with the exact receptance of the infinite beam under a
+    moving harmonic force they show what the quasi-static residual leaves out (the figures of
+    docs/model.md: tyre force +0.2 %, contact deflection -2.2 %; the Monte Carlo study against
+    3000 modes found +0.2 % and -2.4 %)."""
+    from mcsim.analytic import analytic_statistics
+
+    case = load_case("taxi-60", {"runway": {"n_modes": 0, "residual_flexibility": True}})
+    m = build_model(case)
+    V = case.forward_speed(0.0)
+    R, _ = m.residual_compliance(case.duration)
+    pem = analytic_statistics(case, "pem", channels=["tyre.force", "runway.contact.disp"])
+    mats = m.contact_free_matrices()
+    kt, ct = m.tyre_stiffness, m.tyre_damping
+    psd = case.profile.psd
+    omega = np.linspace(0.0, 700.0, 7001)[1:]
+    dw = omega[1] - omega[0]
+    road = psd.A_r * np.exp(-psd.k_r * (omega / V) ** 2) / V  # two-sided PSD of h_c(t), rad/s
+    z2 = np.eye(m.n)[m.Z2]
+    gear = np.array([np.linalg.solve(-(w**2) * mats.M + 1j * w * mats.C + mats.K, z2)[m.Z2] for w in omega])
+    kap = kt + 1j * omega * ct
+
+    def variances(H):
+        F = -kap / (1.0 + kap * (gear + H))  # tyre force per unit road height
+        return 2.0 * dw * np.sum(np.abs(F) ** 2 * road), 2.0 * dw * np.sum(np.abs(H * F) ** 2 * road)
+
+    quasi = variances(np.full(omega.size, R))
+    exact = variances(_moving_harmonic_receptance(case.runway, V, omega))
+    for c, v in enumerate(quasi):
+        assert pem.var[c, -1] == pytest.approx(v, rel=2e-3), pem.channels[c]
+    assert quasi[0] / exact[0] - 1 == pytest.approx(0.002, abs=0.001)
+    assert quasi[1] / exact[1] - 1 == pytest.approx(-0.022, abs=0.003)
