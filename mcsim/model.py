@@ -22,6 +22,11 @@ rank-one contact terms) so that one time step costs O(n_p) (:meth:`AircraftRunwa
 ``coupling = "frozen"`` evaluates ``psi`` at ``x_ref`` and drops ``db/dt``: the system is then
 time-invariant, the assumption of the paper's closed form. The road input ``h(x_c(t))`` still
 moves with the aircraft.
+
+``runway.residual_flexibility`` puts the truncated runway modes' compliance ``R(t)`` in series
+with the tyre (:mod:`mcsim.residual`): ``K_us``, ``C_us`` become the series pair's
+``K_eff(t)``, ``C_eff(t)`` (:meth:`AircraftRunwayModel.tyre_coefficients`) and the road input
+gains the dip ``R W`` (:meth:`AircraftRunwayModel.road_depression`); the form above is unchanged.
 """
 
 from __future__ import annotations
@@ -312,7 +317,8 @@ class AircraftRunwayModel:
         return Matrices(M=free.M, C=C, K=K)
 
     def elastic_stiffness(self, t: float = 0.0) -> np.ndarray:
-        """Dense stiffness without the convective damping term: ``K0 + K_us b b^T``."""
+        """Dense stiffness without the convective damping term: ``K0 + K b b^T`` (``K`` of
+        :meth:`tyre_coefficients`)."""
         mats = self.matrices(t)
         b, db = self.contact_vector(t)
         return mats.K - self.tyre_coefficients(t)[1] * np.outer(b, db)
@@ -466,8 +472,9 @@ class AircraftRunwayModel:
         return q0, qd0
 
     def energy(self, t, q, qd) -> float:
-        """Mechanical energy ``1/2 q'^T M q' + 1/2 q^T (K0 + K_us b b^T) q`` about static
-        equilibrium, for a free run (no road input)."""
+        """Mechanical energy ``1/2 q'^T M q' + 1/2 q^T (K0 + K b b^T) q`` about static
+        equilibrium, for a free run (no road input); with residual flexibility ``1/2 K_eff
+        delta^2`` is the energy of the tyre and the residual spring in series."""
         nv, r = self.n_vehicle, self.runway_slice
         psi, _ = self.contact(t)
         kin = 0.5 * qd[:nv] @ self.vehicle_mass @ qd[:nv] + 0.5 * np.sum(self.runway_mass * qd[r] ** 2)
