@@ -695,7 +695,12 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
             _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq)
             _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv)
             x, V = _road(ti, km, road, h, hd)
-            kus, cus, _, _, _ = _tyre_at(ti, km)
+            # the constants read directly when there is no residual: through the call the loop
+            # below runs 7 % slower
+            if km.residual:
+                kus, cus, _, _, _ = _tyre_at(ti, km)
+            else:
+                kus, cus = km.tyre_stiffness, km.tyre_damping
             for r in range(B):
                 # _limit_tyre_force written out: as a call it keeps this loop from vectorising
                 f = kus * (yv[1, r] - Sq[r] - h[r]) + cus * (yv[nv + 1, r] - Sqd[r] - Sdq[r] - hd[r])
