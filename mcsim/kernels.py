@@ -232,8 +232,12 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
     B = y.shape[1]
     _contact(t, km, psi, dpsi)
     x, V = _road(t, km, road, h, hd)
-    # tyre deflection and rate through the rank-one contact
-    kus, cus, _, _, _ = _tyre_at(t, km)
+    # tyre deflection and rate through the rank-one contact (constants read directly without
+    # residual flexibility: see integrate_fixed_structured)
+    if km.residual:
+        kus, cus, _, _, _ = _tyre_at(t, km)
+    else:
+        kus, cus = km.tyre_stiffness, km.tyre_damping
     for r in range(B):
         F[r] = y[1, r] - h[r]
         hd[r] = y[n + 1, r] - hd[r]
