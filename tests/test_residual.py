@@ -202,18 +202,20 @@ def _moving_harmonic_receptance(spec, V, omega):
     return out
 
 
-def test_stationary_variances_against_the_frequency_domain_and_the_exact_receptance():
+@pytest.mark.parametrize("kmh, tyre, contact", [(60.0, 0.002, -0.022), (215.0, 0.013, -0.474)])
+def test_stationary_variances_against_the_frequency_domain_and_the_exact_receptance(kmh, tyre, contact):
     """n_p = 0 with residual flexibility at constant speed, mid-runway: the system is time-
     invariant, so its stationary variances follow from the frequency domain: the vehicle's
     receptance at the gear, the tyre in series with the runway's receptance, the road's PSD
     ``Phi(w / V) / V``. With the quasi-static compliance ``R`` (what the model holds) they must
     equal pem's at the end of the run; with the exact receptance of the infinite beam under a
     moving harmonic force they show what the quasi-static residual leaves out (the figures of
-    docs/model.md: tyre force +0.2 %, contact deflection -2.2 %; the Monte Carlo study against
-    3000 modes found +0.2 % and -2.4 %)."""
+    docs/model.md: at 60 km/h tyre force +0.2 %, contact deflection -2.2 %, at the touchdown
+    speed +1.3 % and -47 %; the Monte Carlo study against 3000 modes found +0.2 % and -2.4 % on
+    taxi-60, +1.7 % and -47 % on landing-1.2)."""
     from mcsim.analytic import analytic_statistics
 
-    case = load_case("taxi-60", {"runway": {"n_modes": 0, "residual_flexibility": True}})
+    case = load_case("taxi-60", {"motion": {"speed_kmh": kmh}, "runway": {"n_modes": 0, "residual_flexibility": True}})
     m = build_model(case)
     V = case.forward_speed(0.0)
     R, _ = m.residual_compliance(case.duration)
@@ -236,5 +238,5 @@ def test_stationary_variances_against_the_frequency_domain_and_the_exact_recepta
     exact = variances(_moving_harmonic_receptance(case.runway, V, omega))
     for c, v in enumerate(quasi):
         assert pem.var[c, -1] == pytest.approx(v, rel=2e-3), pem.channels[c]
-    assert quasi[0] / exact[0] - 1 == pytest.approx(0.002, abs=0.001)
-    assert quasi[1] / exact[1] - 1 == pytest.approx(-0.022, abs=0.003)
+    assert quasi[0] / exact[0] - 1 == pytest.approx(tyre, abs=0.001)
+    assert quasi[1] / exact[1] - 1 == pytest.approx(contact, abs=0.003)
