@@ -18,6 +18,11 @@
   ``runway.contact.disp``  runway deflection at the contact point (m): at ``x_c(t)`` for moving
                   coupling, at ``x_ref`` for frozen coupling (the point the model couples).
 
+  With ``runway.residual_flexibility`` (:mod:`mcsim.residual`) ``K_us``, ``C_us`` above are the
+  series pair's ``K_eff(t)``, ``C_eff(t)`` acting on ``delta + R W`` and its rate, and
+  ``runway.contact.disp`` adds the truncated modes' ``R (F_t - W)``; the constant parts are the
+  rows' ``offset``.
+
   A rigid wing (``n_modes = 0``) has no tip or root-moment channels.
 """
 
