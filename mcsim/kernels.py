@@ -268,6 +268,7 @@ def record(o, t, y, dy, F, psi, km, program, Y):
     nv = ch_w.shape[1]
     n = y.shape[0] // 2
     B = y.shape[1]
+    rc = _tyre_at(t, km)[2]  # the residual compliance at this time (0 without it), once per block
     for c in range(program.kind.size):
         kind, idx = program.kind[c], program.index[c]
         for r in range(B):
@@ -290,7 +291,7 @@ def record(o, t, y, dy, F, psi, km, program, Y):
                 for j in range(psi.size):
                     v += psi[j] * y[nv + j, r]
                 if km.residual:  # and the truncated modes' R (F_t - W)
-                    v += _tyre_at(t, km)[2] * (F[r] - km.moving_load)
+                    v += rc * (F[r] - km.moving_load)
             Y[o, c, r] = v
 
 
