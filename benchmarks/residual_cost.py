@@ -2,26 +2,12 @@
 engine by the path it chooses and by the stage kernel, and pem, on taxi-60 and landing-1.2 (first
 4 s) at n_p = 3 without it and at n_p = 3 and 30 with it, as ratios in the same process."""
 
-import datetime
-import json
 import os
-import platform
 
-from mcsim.bench import residual_cost
+from mcsim.bench import record_results, residual_cost, residual_cost_lines
 
 if __name__ == "__main__":
     res = {"residual_cost": residual_cost()}
-    res["machine"] = {
-        "processor": platform.processor() or platform.machine(),
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-    }
-    res["date"] = datetime.date.today().isoformat()
-    out = os.path.join(os.path.dirname(__file__), "results", f"residual-{res['date']}.json")
-    with open(out, "w") as fh:
-        json.dump(res, fh, indent=2)
-    for name, rows in res["residual_cost"].items():
-        for k, r in rows.items():
-            line = f"{name:<12} n_p = {k:<11} engine {r['engine_cost_ratio']:5.2f} x ({r['path']})"
-            print(line + f"  stages {r['stages_cost_ratio']:5.2f} x  pem {r['pem_cost_ratio']:5.2f} x")
+    out = record_results(res, "residual", os.path.join(os.path.dirname(__file__), "results"))
+    print("\n".join(residual_cost_lines(res["residual_cost"])))
     print(f"-> {out}")

@@ -477,14 +477,7 @@ def format_table(res: dict) -> str:
                 + (f";  stages {1e3 * res['cost_per_realisation_stages_s'][k]:9.3f} ms {st:6.2f} x" if st is not None else "")
             )
     if "residual_cost" in res:
-        lines.append("  residual flexibility (first 4 s; cost against n_p = 3 without it, same process):")
-        for name, rows in res["residual_cost"].items():
-            for k, r in rows.items():
-                lines.append(
-                    f"    {name:<12} n_p = {k:<11} engine {r['engine_rate']:7.0f}/s {r['engine_cost_ratio']:5.2f} x ({r['path']})"
-                    f"   stages {r['stages_rate']:6.0f}/s {r['stages_cost_ratio']:5.2f} x"
-                    f"   pem {r['pem_s']:6.2f} s {r['pem_cost_ratio']:5.2f} x"
-                )
+        lines += residual_cost_lines(res["residual_cost"])
     if "peak_rss_mib" in res:
         lines.append(
             "  peak memory of `mcsim run` (1 s runs): " + ", ".join(f"N = {k}: {v:.0f} MiB" for k, v in res["peak_rss_mib"].items())
@@ -498,6 +491,38 @@ def format_table(res: dict) -> str:
             f"{res['pem_maps_speedup_vs_runs']:.1f} x faster"
         )
     return "\n".join(lines)
+
+
+def residual_cost_lines(cost: dict) -> list[str]:
+    """The table of :func:`residual_cost`, one line per case and variant."""
+    lines = ["  residual flexibility (first 4 s; cost against n_p = 3 without it, same process):"]
+    for name, rows in cost.items():
+        for k, r in rows.items():
+            lines.append(
+                f"    {name:<12} n_p = {k:<11} engine {r['engine_rate']:7.0f}/s {r['engine_cost_ratio']:5.2f} x ({r['path']})"
+                f"   stages {r['stages_rate']:6.0f}/s {r['stages_cost_ratio']:5.2f} x"
+                f"   pem {r['pem_s']:6.2f} s {r['pem_cost_ratio']:5.2f} x"
+            )
+    return lines
+
+
+def record_results(res: dict, prefix: str, folder: str) -> str:
+    """Write ``res`` with the machine and date as ``folder/PREFIX-DATE.json``; returns the path
+    (the benchmarks/ scripts keep what they measured this way)."""
+    import datetime
+    import platform
+
+    res["machine"] = {
+        "processor": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+    res["date"] = datetime.date.today().isoformat()
+    out = os.path.join(folder, f"{prefix}-{res['date']}.json")
+    os.makedirs(folder, exist_ok=True)
+    with open(out, "w") as fh:
+        json.dump(res, fh, indent=2)
+    return out
 
 
 def main_json(res: dict) -> str:
