@@ -2,21 +2,30 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from mcsim.applicability import applicability
 from mcsim.blas import with_pinned_blas
 from mcsim.channels import default_channels
 from mcsim.config import Case, case_to_toml
-from mcsim.errors import MCSimError
+from mcsim.errors import MCSimError, MCSimWarning
 from mcsim.grid import output_grid
 from mcsim.model import build_model
+from mcsim.receptance import residual_note
 
 from .closed_form import METHODS, covariance, mean, variance
 from .modal import modal_system
 from .result import AnalyticResult
 
 __all__ = ["AnalyticResult", "analytic_statistics"]
+
+
+def _residual_warning(model) -> None:
+    note = residual_note(model)  # every method holds the residual quasi-static
+    if note:
+        warnings.warn(note, MCSimWarning, stacklevel=3)
 
 
 @with_pinned_blas
@@ -46,10 +55,12 @@ def analytic_statistics(
     if method == "pem":
         from .pem import pem_statistics
 
+        _residual_warning(model)
         return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs, cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)
     reason = applicability(case, method)
     if reason:
         raise MCSimError(reason)
+    _residual_warning(model)
     variable = case.motion.acceleration != 0.0
     ms = modal_system(model, names, variable_speed=variable)
     t = grid.t

@@ -68,12 +68,24 @@ def modes_summary(model) -> dict:
             # the truncated modes' compliance at the contact at t = 0, and the tyre's series pair
             "residual_compliance": model.residual_compliance(0.0)[0] if model.residual is not None else None,
             "tyre_coefficients": list(model.tyre_coefficients(0.0)),
+            # what the quasi-static residual misses (mcsim.receptance), per speed
+            "residual_error": _residual_error(model),
         },
         "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
         "eigenvalue_convention": "lambda of p' = -A p (paper's alpha = -lambda), frozen at x_ref",
         "x_ref": model.x_ref,
         "coordinates": model.coordinates,
     }
+
+
+def _residual_error(model):
+    from .psd import psd_model
+    from .receptance import quasi_static_residual_error
+
+    if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
+        return None
+    est = quasi_static_residual_error(model)
+    return {k: v for k, v in est.items() if k != "worst"}
 
 
 @cli.command("modes")
@@ -106,6 +118,14 @@ def modes_cmd(case, as_json):
             f"  residual flexibility at t = 0: R = {R:.6g} m/N of the truncated modes ({1e3 * R * model.gear_load:.4f} mm under "
             f"W_g); the tyre in series: K {k:.6g} N/m, C {c:.6g} N s/m"
         )
+        est = data["runway"]["residual_error"]
+        if est is not None:
+            click.echo(
+                "  its quasi-static form against the truncated modes' moving receptance (stationary "
+                "frequency domain), variance error of tyre.force, runway.contact.disp:"
+            )
+            for V, tyre, contact in zip(est["speeds"], est["tyre.force"], est["runway.contact.disp"]):
+                click.echo(f"    at {V:8.3f} m/s ({3.6 * V:6.1f} km/h): {100 * tyre:+7.2f} %  {100 * contact:+7.2f} %")
     click.echo(f"frozen first-order system at x_ref = {model.x_ref:.3f} m ({2 * model.n} eigenvalues, lambda = -alpha):")
     for re, im in data["eigenvalues"]:
         if im < 0:

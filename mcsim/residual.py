@@ -58,6 +58,8 @@ __all__ = [
     "residual_at",
     "residual_at_scalar",
     "reduced_tyre",
+    "moving_harmonic_receptance",
+    "retained_receptance",
 ]
 
 
@@ -209,6 +211,61 @@ def residual_compliance(spec, n_modes: int, x, V, derivative: bool = False):
     """``R(x, V) = R_full - R_retained``: the truncated modes' compliance at the load (m/N);
     ``derivative``: d/dx."""
     return full_compliance(spec, x, V, derivative) - retained_compliance(spec, n_modes, x, V, derivative)
+
+
+def moving_harmonic_receptance(spec, V, omega):
+    """The infinite beam's deflection at a harmonic force ``exp(i omega t)`` moving at ``V``, at
+    the force (m/N): ``(1 / 2 pi) int dk / D(k)`` with ``D(k) = E I k^4 + k_f - m (omega - V k)^2
+    + i c_f (omega - V k)``, by residues at the quartic's two roots above the real axis (damping
+    keeps every root off it). ``omega = 0`` is :func:`infinite_beam_compliance` at ``s = 0``.
+
+    It is the exact frequency response of the runway under the moving tyre: the truncated modes'
+    dynamic part that the quasi-static residual ``R`` leaves out is its difference from
+    ``R`` (:func:`retained_receptance` removes the retained modes). ``V`` and ``omega`` broadcast.
+    """
+    V, w = np.broadcast_arrays(np.asarray(V, dtype=float), np.asarray(omega, dtype=float))
+    EI, m, kf = spec.bending_stiffness, spec.mass_per_length, spec.foundation_stiffness
+    cf = 2.0 * spec.foundation_damping_ratio * np.sqrt(kf * m)
+    lam0 = (kf / EI) ** 0.25
+    # D(lam0 z) / k_f = z^4 + a2 z^2 + a1 z + a0
+    a2 = -m * V**2 / (EI * lam0**2) + 0j
+    a1 = (2.0 * m * w * V - 1j * cf * V) * lam0 / kf
+    a0 = 1.0 - m * w * w / kf + 1j * cf * w / kf
+    comp = np.zeros(V.shape + (4, 4), dtype=complex)
+    comp[..., 0, 1] = -a2
+    comp[..., 0, 2] = -a1
+    comp[..., 0, 3] = -a0
+    comp[..., 1, 0] = comp[..., 2, 1] = comp[..., 3, 2] = 1.0
+    k = lam0 * np.linalg.eigvals(comp)
+    dD = 4.0 * EI * k**3 - 2.0 * m * V[..., None] ** 2 * k + (2.0 * m * w * V - 1j * cf * V)[..., None]
+    return np.sum(np.where(k.imag > 0.0, 1j / dD, 0.0), axis=-1)
+
+
+def retained_receptance(spec, n_modes: int, V, omega):
+    """The stationary part of the first ``n_modes`` sine modes' response at a harmonic force
+    moving at ``V`` (m/N): a mode forced through ``sin(k_j x(t))`` answers at ``omega -+ k_j V``
+    and is read through the same shape, so at ``omega`` it gives
+    ``(1 / 2L) [G_j(omega - k_j V) + G_j(omega + k_j V)]``, ``G_j(nu) = 1 / (E I k_j^4 + k_f -
+    m nu^2 + i c_f nu)``; the rest beats at ``omega -+ 2 k_j V`` with the position. As
+    ``n_modes`` grows it tends to :func:`moving_harmonic_receptance` (a Riemann sum of its
+    integral with step ``pi / L``). ``V`` and ``omega`` broadcast."""
+    V, w = np.broadcast_arrays(np.asarray(V, dtype=float), np.asarray(omega, dtype=float))
+    out = np.zeros(V.shape, dtype=complex)
+    if n_modes == 0:
+        return out
+    L, EI, m, kf = spec.length, spec.bending_stiffness, spec.mass_per_length, spec.foundation_stiffness
+    cf = 2.0 * spec.foundation_damping_ratio * np.sqrt(kf * m)
+    k = np.arange(1, n_modes + 1) * np.pi / L
+    stiff = EI * k**4 + kf
+    flat_V, flat_w = V.ravel(), w.ravel()
+    res = np.zeros(flat_V.size, dtype=complex)
+    chunk = max(1, 2_000_000 // n_modes)
+    for a in range(0, flat_V.size, chunk):
+        Vs, ws = flat_V[a : a + chunk, None], flat_w[a : a + chunk, None]
+        for sign in (1.0, -1.0):
+            nu = ws - sign * k * Vs
+            res[a : a + chunk] += np.sum(1.0 / (stiff - m * nu * nu + 1j * cf * nu), axis=1)
+    return (res / (2.0 * L)).reshape(V.shape)
 
 
 class ResidualCompliance:

@@ -35,6 +35,7 @@ LAYERS = [
             "mcsim.wing",
             "mcsim.runway",
             "mcsim.residual",
+            "mcsim.receptance",
             "mcsim.model",
             "mcsim.channels",
             "mcsim.roughness",

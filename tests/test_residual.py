@@ -17,7 +17,14 @@ from scipy.integrate import quad
 from mcsim import load_case
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.model import build_model
-from mcsim.residual import full_compliance, infinite_beam_compliance, retained_compliance
+from mcsim.receptance import quasi_static_residual_error, residual_note, stationary_variances
+from mcsim.residual import (
+    full_compliance,
+    infinite_beam_compliance,
+    moving_harmonic_receptance,
+    retained_compliance,
+    retained_receptance,
+)
 
 FLAT = {"aero": {"lift": False}, "profile": {"mean": {"slope": 0.0, "amplitude": 0.0}}}
 SMOOTH = {**FLAT, "profile": {**FLAT["profile"], "psd": {"A_r": 0.0}}}  # no roughness: the mean
@@ -161,11 +168,92 @@ def test_residual_variance_against_three_thousand_modes(name):
     assert bare["contact_mean_rel"] < -0.99 and abs(bare["tyre.force"]["mean_rel"]) > 0.05
     assert abs(rows[3000, False]["contact_mean_rel"] + 0.0064) < 1e-3  # 3000 modes alone: the bowl 0.64 % short
     contact = {k: r["runway.contact.disp"]["mean_rel"] for k, r in rows.items() if k[1]}
+    # the stationary frequency-domain estimate predicts these shortfalls: both are measured
+    # against 3000 modes with the (quasi-static) residual, so the estimate's difference to it
+    case = load_case(name)
+    speeds = np.linspace(case.forward_speed(1.0), case.forward_speed(6.0), 4)
+
+    def estimate(n_p):
+        m = build_model(load_case(name, {"runway": {"n_modes": n_p, "residual_flexibility": True}}))
+        return np.mean(quasi_static_residual_error(m, speeds)["runway.contact.disp"])
+
+    big = estimate(3000)
+    for n_p in (3, 30, 300):
+        predicted = estimate(n_p) - big
+        band = 0.006 if name == "taxi-60" else 0.03
+        assert abs(contact[n_p, True] - predicted) < band, (n_p, contact[n_p, True], predicted)
     assert abs(contact[1000, True]) < 0.03
     if name == "taxi-60":
         assert -0.05 < contact[30, True] < 0 and -0.05 < contact[3, True] < 0
     else:
         assert -0.6 < contact[30, True] < -0.3
+
+
+def test_moving_harmonic_receptance_against_adaptive_quadrature():
+    """The closed form (residues at the roots of a quartic in k) against adaptive quadrature of
+    its Fourier integral, at standstill, taxi and touchdown speeds, below, at and above the
+    foundation's frequency (217 rad/s); at omega = 0 it is the constant moving load's value."""
+    sp, EI, m, kf, cf = _runway(load_case("taxi-60"))
+    for V in (0.0, 60 / 3.6, 215 / 3.6):
+        assert complex(moving_harmonic_receptance(sp, V, 0.0)) == pytest.approx(float(infinite_beam_compliance(sp, V)), rel=1e-13)
+        for w in (10.0, 145.0, 217.0, 700.0):
+
+            def part(f, V=V, w=w):
+                e = lambda k: w - V * k  # noqa: E731
+                g = lambda k: f(1.0 / (EI * k**4 + kf - m * e(k) ** 2 + 1j * cf * e(k)))  # noqa: E731
+                return sum(
+                    quad(g, a, b, epsabs=0.0, epsrel=1e-12, limit=500)[0] for a, b in ((-np.inf, -50.0), (-50.0, 50.0), (50.0, np.inf))
+                )
+
+            ref = (part(np.real) + 1j * part(np.imag)) / (2.0 * math.pi)
+            assert abs(complex(moving_harmonic_receptance(sp, V, w)) / ref - 1.0) < 1e-10, (V, w)
+
+
+def test_retained_receptance_tends_to_the_infinite_beam():
+    """The stationary receptance of the first modes is a Riemann sum of the infinite beam's
+    integral with step pi / L that leaves out k = 0: with 20 000 modes (k up to 45 rad/m) it
+    misses the tail ``1 / (3 pi E I k^3)`` and that one term, ``G(0, omega) / 2L``; with 0 modes
+    it is zero."""
+    sp, EI, m, kf, cf = _runway(load_case("taxi-60"))
+    N = 20_000
+    kmax = N * math.pi / sp.length
+    omega = np.array([0.0, 50.0, 145.0, 180.0, 300.0])
+    for V in (0.0, 60 / 3.6):
+        full = moving_harmonic_receptance(sp, V, omega)
+        j0 = 1.0 / (kf - m * omega**2 + 1j * cf * omega) / (2.0 * sp.length)
+        tail = 1.0 / (3.0 * math.pi * EI * kmax**3)
+        got = retained_receptance(sp, N, V, omega) + j0 + tail
+        np.testing.assert_allclose(got, full, rtol=2e-5)
+        assert np.max(np.abs(retained_receptance(sp, N, V, omega) / full - 1.0)) > 1e-4  # the two terms matter
+    assert np.all(retained_receptance(sp, 0, 10.0, omega) == 0.0)
+
+
+def test_quasi_static_error_estimate_warns_a_run(recwarn):
+    """A landing with three modes and the residual: the estimate reports the contact deflection's
+    variance about half low near touchdown (what the Monte Carlo study finds), ``make_plan``
+    and pem warn with it; without roughness or without the residual there is nothing to say."""
+    from mcsim.analytic import analytic_statistics
+    from mcsim.errors import MCSimWarning
+
+    case = load_case("landing-1.2", {"duration": 1.0, "runway": {"residual_flexibility": True}})
+    m = build_model(case)
+    est = quasi_static_residual_error(m)
+    assert est["speeds"][-1] == pytest.approx(215 / 3.6) and len(est["speeds"]) == 8
+    worst, at = est["worst"]["runway.contact.disp"]
+    assert -0.5 < worst < -0.45 and at > 58.0  # flat near touchdown: the worst of 8 speeds
+    with pytest.warns(MCSimWarning, match=r"runway.contact.disp is -47\.\d % off at 5\d\.\d+ m/s"):
+        make_plan(case, n=2, seed=1)
+    with pytest.warns(MCSimWarning, match="quasi-static"):
+        analytic_statistics(case, "pem", channels=["tyre.force"])
+    assert residual_note(build_model(load_case("landing-1.2", {"duration": 1.0}))) is None
+    smooth = load_case("landing-1.2", {**SMOOTH, "duration": 1.0, "runway": {"residual_flexibility": True}})
+    assert residual_note(build_model(smooth)) is None
+    # more retained modes take the dynamic part in: the estimate falls with n_p
+    more = build_model(load_case("taxi-60", {"runway": {"n_modes": 1000, "residual_flexibility": True}}))
+    few = build_model(load_case("taxi-60", {"runway": {"residual_flexibility": True}}))
+    e_more = quasi_static_residual_error(more)["runway.contact.disp"][0]
+    e_few = quasi_static_residual_error(few)["runway.contact.disp"][0]
+    assert -0.03 < e_few < -0.015 and -0.002 < e_more < 0.0
 
 
 def test_modes_command_reports_the_residual_compliance(tmp_path, capsys):
@@ -180,6 +268,11 @@ def test_modes_command_reports_the_residual_compliance(tmp_path, capsys):
     m = build_model(load_case(str(case)))
     bowl = 1e3 * m.gear_load * float(full_compliance(m.case.runway, m.case.motion.a0, 60 / 3.6))
     assert f"{bowl:.4f} mm under W_g" in out and "the tyre in series" in out
+    est = quasi_static_residual_error(m)
+    assert (
+        f"({3.6 * est['speeds'][0]:6.1f} km/h): {100 * est['tyre.force'][0]:+7.2f} %  {100 * est['runway.contact.disp'][0]:+7.2f} %"
+        in out
+    )
 
 
 def _moving_harmonic_receptance(spec, V, omega):
@@ -236,6 +329,12 @@ def test_stationary_variances_against_the_frequency_domain_and_the_exact_recepta
 
     quasi = variances(np.full(omega.size, R))
     exact = variances(_moving_harmonic_receptance(case.runway, V, omega))
+    # the library's stationary response (mcsim.receptance) on its own grid, and its estimate
+    lib = stationary_variances(m, V, lambda w: np.full(w.size, R))
+    np.testing.assert_allclose(lib, quasi, rtol=2e-3)
+    est = quasi_static_residual_error(m)
+    assert est["tyre.force"][0] == pytest.approx(quasi[0] / exact[0] - 1, abs=3e-4)
+    assert est["runway.contact.disp"][0] == pytest.approx(quasi[1] / exact[1] - 1, abs=1e-3)
     for c, v in enumerate(quasi):
         assert pem.var[c, -1] == pytest.approx(v, rel=2e-3), pem.channels[c]
     assert quasi[0] / exact[0] - 1 == pytest.approx(tyre, abs=0.001)

@@ -25,6 +25,7 @@ from ..grid import OutputGrid, output_grid
 from ..kernels import EnsembleMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayMaps, Tableau, integrate_fixed_structured
 from ..model import AircraftRunwayModel, build_model, frozen_variant
 from ..profiles import case_sampler
+from ..receptance import residual_note
 from ..rk_maps import runway_maps
 from ..tableaus import FIXED_METHODS, max_stable_step
 
@@ -207,6 +208,9 @@ def _prepared(plan) -> Prepared:
             f"carrying 99.9% of the roughness reaches {omega_in:.4g} rad/s (omega dt = "
             f"{omega_in * dt:.2f} > {_INPUT_RESOLUTION}); take dt <= {_INPUT_RESOLUTION / omega_in:.3g} s"
         )
+    residual = residual_note(model)  # what the quasi-static residual flexibility misses here
+    if residual:
+        notes.append(residual)
     q0, qd0 = model.initial_state()
     names = list(plan.channels)
 
