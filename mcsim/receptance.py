@@ -25,7 +25,14 @@ import numpy as np
 from .psd import psd_model
 from .residual import moving_harmonic_receptance, retained_receptance
 
-__all__ = ["gear_receptance", "stationary_variances", "quasi_static_residual_error", "residual_note", "WARN_ABOVE"]
+__all__ = [
+    "gear_receptance",
+    "stationary_variances",
+    "quasi_static_residual_error",
+    "residual_note",
+    "fit_residual_pairs",
+    "WARN_ABOVE",
+]
 
 #: estimates above this relative variance error are reported by the run commands as a warning
 WARN_ABOVE = 0.01
@@ -42,32 +49,77 @@ def gear_receptance(model, omega) -> np.ndarray:
     return np.linalg.solve(Z, rhs)[:, model.Z2, 0]
 
 
-def _frequency_grid(model, V: float) -> np.ndarray:
+def _frequency_grid(model, V: float, points: int = 6000) -> np.ndarray:
     """Geometric from the body modes' decade to past the road band and the foundation's
     frequency: the resonances of the runway (damping ratio a few percent) and of the vehicle
     are resolved by 6000 points (the variances move by 1e-7 from 5000 to 40 000)."""
     sp = model.case.runway
     road_top = V * psd_model(model.case.profile.psd).band(1.0 - 1e-9)
     foundation = np.sqrt(sp.foundation_stiffness / sp.mass_per_length)
-    return np.geomspace(1e-3, max(road_top, 8.0 * foundation), 6000)
+    return np.geomspace(1e-3, max(road_top, 8.0 * foundation), points)
+
+
+def truncated_receptance(model, V: float, omega) -> np.ndarray:
+    """The truncated runway modes' exact receptance at the tyre moving at ``V`` (m/N): the
+    infinite beam's less the retained modes' (stationary parts; the runway's ends left out).
+    Under frozen coupling the load stands still on the runway: ``V = 0`` there."""
+    sp = model.case.runway
+    V_runway = 0.0 if model.frozen else float(V)
+    return moving_harmonic_receptance(sp, V_runway, omega) - retained_receptance(sp, model.n_runway, V_runway, omega)
+
+
+def _tyre_response(model, V: float, omega, residual):
+    """The tyre force per unit road height and the runway's receptance at the tyre, with the
+    truncated modes' receptance ``residual`` (an array on ``omega``)."""
+    sp = model.case.runway
+    ac = model.case.aircraft
+    kappa = ac.tyre_stiffness + 1j * omega * ac.tyre_damping
+    runway = retained_receptance(sp, model.n_runway, 0.0 if model.frozen else V, omega) + residual
+    return -kappa / (1.0 + kappa * (gear_receptance(model, omega) + runway)), runway
+
+
+def _road(model, V: float, omega) -> np.ndarray:
+    """The road height's two-sided PSD in time at the contact: ``Phi(omega / V) / V``."""
+    return psd_model(model.case.profile.psd)(omega / V) / V
 
 
 def stationary_variances(model, V: float, residual, omega=None) -> tuple[float, float]:
     """``(var tyre force, var contact deflection)`` at constant speed ``V`` > 0 with the
     truncated modes' receptance ``residual(omega)`` (a callable; m/N), in N^2 and m^2."""
     omega = _frequency_grid(model, V) if omega is None else np.asarray(omega, dtype=float)
-    sp = model.case.runway
-    V_runway = 0.0 if model.frozen else V  # frozen: the load stays at x_ref on the runway
-    ac = model.case.aircraft
-    kappa = ac.tyre_stiffness + 1j * omega * ac.tyre_damping
-    runway = retained_receptance(sp, model.n_runway, V_runway, omega) + residual(omega)
-    F = -kappa / (1.0 + kappa * (gear_receptance(model, omega) + runway))
-    road = psd_model(model.case.profile.psd)(omega / V) / V
-    weights = np.gradient(omega)  # trapezoid-like weights on the uneven grid
-    return (
-        float(2.0 * np.sum(weights * np.abs(F) ** 2 * road)),
-        float(2.0 * np.sum(weights * np.abs(runway * F) ** 2 * road)),
-    )
+    F, runway = _tyre_response(model, V, omega, residual(omega))
+    weights = 2.0 * np.gradient(omega) * _road(model, V, omega)  # trapezoid-like on the uneven grid
+    return float(np.sum(weights * np.abs(F) ** 2)), float(np.sum(weights * np.abs(runway * F) ** 2))
+
+
+def _variance_errors(model, V: float, approximate) -> tuple[float, float]:
+    """Relative variance errors ``(tyre force, contact deflection)`` of the truncated modes'
+    receptance ``approximate`` (a callable) against their exact one, at speed ``V``."""
+    omega = _frequency_grid(model, V)
+    exact = stationary_variances(model, V, lambda w: truncated_receptance(model, V, w), omega)
+    approx = stationary_variances(model, V, approximate, omega)
+    return approx[0] / exact[0] - 1.0, approx[1] / exact[1] - 1.0
+
+
+def _run_speeds(case) -> list[float]:
+    """The case's speed, or eight speeds over an accelerating run's range (standstill left out:
+    the road input vanishes there)."""
+    if case.motion.acceleration == 0.0:
+        return [float(case.forward_speed(0.0))]
+    ends = sorted([case.forward_speed(0.0), case.forward_speed(case.duration)])
+    return [float(v) for v in np.linspace(ends[0], ends[1], 8) if v > 1e-3 * max(abs(ends[1]), 1.0)]
+
+
+def _report(speeds, errors) -> dict:
+    out: dict = {"speeds": [float(v) for v in speeds]}
+    out["tyre.force"] = [e[0] for e in errors]
+    out["runway.contact.disp"] = [e[1] for e in errors]
+    out["worst"] = {}
+    for ch in ("tyre.force", "runway.contact.disp"):
+        if out[ch]:
+            i = int(np.argmax(np.abs(out[ch])))
+            out["worst"][ch] = (float(out[ch][i]), out["speeds"][i])
+    return out
 
 
 def quasi_static_residual_error(model, speeds=None) -> dict:
@@ -80,32 +132,12 @@ def quasi_static_residual_error(model, speeds=None) -> dict:
     "runway.contact.disp": [...], "worst": {channel: (error, speed)}}``; an error of ``-0.47``
     means the model's variance is 47 % low.
     """
-    case = model.case
-    sp = case.runway
-    if speeds is None:
-        if case.motion.acceleration == 0.0:
-            speeds = [case.forward_speed(0.0)]
-        else:
-            ends = sorted([case.forward_speed(0.0), case.forward_speed(case.duration)])
-            speeds = [v for v in np.linspace(ends[0], ends[1], 8) if v > 1e-3 * max(abs(ends[1]), 1.0)]
-    out: dict = {"speeds": [float(v) for v in speeds], "tyre.force": [], "runway.contact.disp": []}
+    speeds = _run_speeds(model.case) if speeds is None else [float(v) for v in speeds]
+    errors = []
     for V in speeds:
-        V_runway = 0.0 if model.frozen else float(V)
-        omega = _frequency_grid(model, float(V))
-
-        def exact(w, V_runway=V_runway):
-            return moving_harmonic_receptance(sp, V_runway, w) - retained_receptance(sp, model.n_runway, V_runway, w)
-
-        quasi_value = complex(exact(np.zeros(1))[0]).real  # the stationary R(V) of the truncated modes
-        ex = stationary_variances(model, float(V), exact, omega)
-        qs = stationary_variances(model, float(V), lambda w, r=quasi_value: np.full(w.size, r), omega)
-        out["tyre.force"].append(qs[0] / ex[0] - 1.0)
-        out["runway.contact.disp"].append(qs[1] / ex[1] - 1.0)
-    out["worst"] = {}
-    for ch in ("tyre.force", "runway.contact.disp"):
-        i = int(np.argmax(np.abs(out[ch])))
-        out["worst"][ch] = (float(out[ch][i]), out["speeds"][i])
-    return out
+        static = float(truncated_receptance(model, V, 0.0).real)  # R(V) of the truncated modes
+        errors.append(_variance_errors(model, V, lambda w, r=static: np.full(np.shape(w), r)))
+    return _report(speeds, errors)
 
 
 def residual_note(model) -> str | None:
@@ -126,3 +158,103 @@ def residual_note(model) -> str | None:
         f"{100 * tyre:+.1f} % (the worst of the run's speeds; stationary estimate, see `mcsim modes`); "
         "more runway.n_modes shrink it"
     )
+
+
+def _pair_basis(omega, poles, general: bool, proper: bool) -> np.ndarray:
+    """Columns of the rational basis for pole pairs ``(omega_0, zeta)``: ``1 / d - 1 / omega_0^2``
+    (the static part goes to the remainder) and, for general numerators, ``s / d`` (``proper``:
+    the last pair's less each other's, so the ``b1`` sum to zero), ``d = s^2 + 2 zeta omega_0 s
+    + omega_0^2``, ``s = i omega``."""
+    s = 1j * np.asarray(omega, dtype=float)[:, None]
+    w0, z = poles[:, 0][None, :], poles[:, 1][None, :]
+    d = s * s + 2.0 * z * w0 * s + w0 * w0
+    cols = [1.0 / d - 1.0 / (w0 * w0)]
+    if general:
+        rate = s / d
+        cols.append(rate[:, :-1] - rate[:, -1:] if proper else rate)
+    return np.concatenate(cols, axis=1)
+
+
+def _numerators(coef, n_pairs: int, general: bool, proper: bool) -> np.ndarray:
+    """``(b0, b1)`` per pair, shape ``(n_pairs, 2)``, from the basis coefficients."""
+    out = np.zeros((n_pairs, 2))
+    out[:, 0] = coef[:n_pairs]
+    if general:
+        b1 = coef[n_pairs:]
+        out[:, 1] = np.append(b1, -np.sum(b1)) if proper else b1
+    return out
+
+
+def fit_residual_pairs(model, speeds, n_pairs: int, *, general: bool = True, proper: bool = True, fit_points: int = 600) -> dict:
+    """A rational realisation of the truncated modes' moving receptance: ``n_pairs`` pole pairs
+    shared by the ``speeds`` (m/s), numerators per speed, and the quasi-static remainder that
+    keeps the static compliance ``R(V)`` exact::
+
+        H(omega) ~ D(V) + sum_i (b0_i(V) + b1_i(V) s) / (s^2 + 2 zeta_i omega_i s + omega_i^2).
+
+    ``general = False`` keeps ``b1 = 0`` (oscillators read at their own displacement);
+    ``proper`` imposes ``sum_i b1_i = 0`` so the deflection has no instantaneous response to the
+    force (relative degree 2: no algebraic loop through the tyre's damper). The poles are
+    found by variable projection (weighted linear least squares for the numerators inside a
+    nonlinear fit of the poles, the pairs added one at a time from five starting frequencies
+    about the foundation's), on ``fit_points`` frequencies weighted per log-frequency by each
+    speed's tyre-force response to the road. Returns ``{"poles": (n_pairs, 2) (omega_0, zeta),
+    "numerators": [(n_pairs, 2) (b0, b1) per speed], "static": [R(V)]}`` and, per speed, the
+    realisation's variance errors against the exact receptance (as
+    :func:`quasi_static_residual_error`, on its finer grid).
+    """
+    from scipy.optimize import least_squares
+
+    speeds = [float(v) for v in np.atleast_1d(speeds)]
+    data = []
+    for V in speeds:
+        omega = _frequency_grid(model, V, points=fit_points)
+        exact = truncated_receptance(model, V, omega)
+        static = float(truncated_receptance(model, V, 0.0).real)
+        F, _ = _tyre_response(model, V, omega, exact)
+        weight = np.sqrt(np.abs(F) ** 2 * _road(model, V, omega) * np.gradient(omega) / omega)
+        data.append((omega, (exact - static) / abs(static), weight / weight.max() + 1e-3))
+
+    def unpack(p):
+        return np.stack([np.exp(p[0::2]), 1.0 / (1.0 + np.exp(-p[1::2]))], axis=1)
+
+    def project(poles):
+        """The numerators' least-squares coefficients per speed and the weighted misfit."""
+        coefs, misfit = [], []
+        for omega, target, weight in data:
+            B = _pair_basis(omega, poles, general, proper)
+            A = B * weight[:, None]
+            c = np.linalg.lstsq(
+                np.concatenate([A.real, A.imag]), np.concatenate([(target * weight).real, (target * weight).imag]), rcond=None
+            )[0]
+            r = (B @ c - target) * weight
+            coefs.append(c)
+            misfit += [r.real, r.imag]
+        return coefs, np.concatenate(misfit)
+
+    sp = model.case.runway
+    foundation = np.sqrt(sp.foundation_stiffness / sp.mass_per_length)
+    p = np.zeros(0)
+    for k in range(1, n_pairs + 1):
+        tries = [
+            least_squares(lambda q: project(unpack(q))[1], np.r_[p, np.log(w), np.log(0.25)], method="trf", max_nfev=200 * k)
+            for w in foundation * np.array([0.7, 1.0, 1.4, 2.0, 3.0])
+        ]
+        p = min(tries, key=lambda sol: sol.cost).x
+    poles = unpack(p)
+    coefs, _ = project(poles)
+    statics = [float(truncated_receptance(model, V, 0.0).real) for V in speeds]
+    errors = []
+    for V, c, static in zip(speeds, coefs, statics):
+
+        def fitted(w, c=c, static=static):
+            return static + abs(static) * (_pair_basis(w, poles, general, proper) @ c)
+
+        errors.append(_variance_errors(model, V, fitted))
+    result = _report(speeds, errors)
+    result.update(
+        poles=poles,
+        numerators=[abs(st) * _numerators(c, n_pairs, general, proper) for c, st in zip(coefs, statics)],
+        static=statics,
+    )
+    return result

@@ -17,7 +17,7 @@ from scipy.integrate import quad
 from mcsim import load_case
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.model import build_model
-from mcsim.receptance import quasi_static_residual_error, residual_note, stationary_variances
+from mcsim.receptance import fit_residual_pairs, quasi_static_residual_error, residual_note, stationary_variances
 from mcsim.residual import (
     full_compliance,
     infinite_beam_compliance,
@@ -254,6 +254,29 @@ def test_quasi_static_error_estimate_warns_a_run(recwarn):
     e_more = quasi_static_residual_error(more)["runway.contact.disp"][0]
     e_few = quasi_static_residual_error(few)["runway.contact.disp"][0]
     assert -0.03 < e_few < -0.015 and -0.002 < e_more < 0.0
+
+
+def test_rational_residual_meets_the_variance_target_where_the_quasi_static_one_fails():
+    """What a dynamic residual needs (docs/model.md): at the touchdown speed with the paper's
+    three modes the quasi-static residual puts the contact deflection's variance 47 % low;
+    three pole pairs with general numerators (and no instantaneous response: sum b1 = 0) bring
+    it within 0.3 %, the tyre force within 0.1 %; oscillators read at their own displacement
+    (constant numerators) need more (two pairs: still over 5 % off). Over a landing's speeds
+    (10 to 215 km/h) four pairs with shared poles and numerators per speed hold both within the
+    issue's 1 %. The static compliance stays exact by construction."""
+    m = build_model(load_case("landing-1.2", {"runway": {"residual_flexibility": True}}))
+    V = 215 / 3.6
+    assert quasi_static_residual_error(m, [V])["runway.contact.disp"][0] < -0.45
+    fit = fit_residual_pairs(m, [V], 3)
+    assert abs(fit["runway.contact.disp"][0]) < 3e-3 and abs(fit["tyre.force"][0]) < 1e-3
+    b1 = fit["numerators"][0][:, 1]
+    assert abs(np.sum(b1)) < 1e-12 * np.max(np.abs(b1))
+    assert np.all(fit["poles"][:, 1] > 0.0)  # stable pairs
+    oscillators = fit_residual_pairs(m, [V], 2, general=False)
+    assert abs(oscillators["runway.contact.disp"][0]) > 0.05
+    landing = fit_residual_pairs(m, np.linspace(10.0, 215.0, 6) / 3.6, 4)
+    assert np.max(np.abs(landing["runway.contact.disp"])) < 8e-3
+    assert np.max(np.abs(landing["tyre.force"])) < 2e-3
 
 
 def test_modes_command_reports_the_residual_compliance(tmp_path, capsys):
