@@ -235,11 +235,13 @@ class OutputMap:
         n = model.n
         free = model.contact_free_state_space().A  # [[0, I], [-M^-1 K_0, -M^-1 C_0]]
         b, db = model.contact_vector(t)
-        mb = model.tyre_input(t)  # M^-1 b(t)
+        mb = model.tyre_input(t)  # M^-1 d(t)
         kt, ct = (np.asarray(v)[..., None] for v in model.tyre_coefficients(t))  # per time, per row
         acc_u = np.einsum("...kn,...n->...k", self.acc, mb)
         Cq = self.disp + self.acc @ free[n:, :n] - acc_u[..., :, None] * (kt * b + ct * db)[..., None, :]
         Cv = self.vel + self.acc @ free[n:, n:] - (ct * acc_u)[..., :, None] * b[..., None, :]
+        if model.pairs is not None:
+            Cv = Cv - acc_u[..., :, None] * model.tyre_velocity_extra(t)[..., None, :]
         return np.concatenate([Cq, Cv], axis=-1), kt * acc_u + self.road, ct * acc_u + self.road_rate
 
     def __call__(self, q, qd, qdd, h=0.0, h_dot=0.0):
@@ -281,13 +283,15 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
     coord_index = {c: i for i, c in enumerate(model.coordinates)}
     ac = model.case.aircraft
     b, db = model.contact_vector(t)
-    psi, _ = model.contact(t)
-    psi = np.moveaxis(psi, 0, -1)
+    _, psi, psi_vel, _, _ = model.contact_weights(t)  # the runway's deflection under the tyre
+    psi, psi_vel = np.moveaxis(psi, 0, -1), np.moveaxis(psi_vel, 0, -1)
     kt, ct = (np.asarray(v)[..., None] for v in model.tyre_coefficients(t))
     R, _ = model.residual_compliance(t)
     s, sd = model.road_depression(t)
     # the tyre force F_t = K (delta + s) + C (delta' + s'), one row shared by the contact's
     tyre_disp, tyre_vel = kt * b + ct * db, ct * b
+    if model.pairs is not None:
+        tyre_vel = tyre_vel + model.tyre_velocity_extra(t)
     tyre_offset = kt[..., 0] * s + ct[..., 0] * sd
     kinds = []
     for row, name in enumerate(names):
@@ -317,6 +321,8 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
         elif name == "runway.contact.disp":
             kinds[-1] = (CH_CONTACT, 0)
             D[..., row, model.runway_slice] = psi
+            if model.pairs is not None:
+                V[..., row, model.runway_slice] = psi_vel
             if residual:  # plus the truncated modes' R (F_t - W): R times the tyre row, less R W
                 Rr = np.asarray(R)[..., None]
                 D[..., row, :] += Rr * tyre_disp

@@ -66,7 +66,7 @@ def modes_summary(model) -> dict:
             "modal_mass": model.runway.modal_mass.tolist(),
             "damping_rate": float(model.runway.foundation_damping / model.case.runway.mass_per_length),
             # the truncated modes' compliance at the contact at t = 0, and the tyre's series pair
-            "residual_compliance": model.residual_compliance(0.0)[0] if model.residual is not None else None,
+            "residual_compliance": model.truncated_compliance(0.0) if model.residual is not None else None,
             "tyre_coefficients": list(model.tyre_coefficients(0.0)),
             # what the quasi-static residual misses (mcsim.receptance), per speed
             "residual_error": _residual_error(model),
@@ -80,11 +80,11 @@ def modes_summary(model) -> dict:
 
 def _residual_error(model):
     from .psd import psd_model
-    from .receptance import quasi_static_residual_error
+    from .receptance import residual_error
 
     if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
         return None
-    est = quasi_static_residual_error(model)
+    est = residual_error(model)
     return {k: v for k, v in est.items() if k != "worst"}
 
 
@@ -118,10 +118,14 @@ def modes_cmd(case, as_json):
             f"  residual flexibility at t = 0: R = {R:.6g} m/N of the truncated modes ({1e3 * R * model.gear_load:.4f} mm under "
             f"W_g); the tyre in series: K {k:.6g} N/m, C {c:.6g} N s/m"
         )
+        if model.pairs is not None:
+            for i, (w, z) in enumerate(model.pairs.poles):
+                click.echo(f"  residual pair {i + 1}: omega {w:12.6f} rad/s  zeta {z:8.5f}")
         est = data["runway"]["residual_error"]
         if est is not None:
+            form = "its quasi-static form" if model.pairs is None else f"it with {model.n_pairs} residual pairs"
             click.echo(
-                "  its quasi-static form against the truncated modes' moving receptance (stationary "
+                f"  {form} against the truncated modes' moving receptance (stationary "
                 "frequency domain), variance error of tyre.force, runway.contact.disp:"
             )
             for V, tyre, contact in zip(est["speeds"], est["tyre.force"], est["runway.contact.disp"]):

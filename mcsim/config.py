@@ -276,6 +276,12 @@ class RunwaySpec:
         check="bool",
         doc="add the truncated modes' compliance at the contact, in series with the tyre (mcsim.residual)",
     )
+    residual_pairs: int = _param(
+        0,
+        check="count",
+        doc="pole pairs that carry the truncated modes' dynamics (mcsim.receptance); 0: quasi-static residual",
+        bounds=(0, 8),
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -524,6 +530,13 @@ def _check_case(case: Case) -> None:
         raise CaseError(
             f"case key 'duration' = {T!r}: the run would leave the runway, x_c(t) reaches "
             f"{max(xs):.6g} m > runway.length = {L:g} m{hint}; accepted runs stay on 0 <= x_c <= {L:g} m"
+        )
+    if case.runway.residual_pairs and not case.runway.residual_flexibility:
+        raise _fail(
+            "runway.residual_pairs",
+            case.runway.residual_pairs,
+            "0 unless runway.residual_flexibility = true (the pairs are its dynamic part)",
+            "",
         )
     if case.runway.x_ref is not None and case.runway.x_ref > L:
         raise _fail("runway.x_ref", case.runway.x_ref, f"a position 0 <= x_ref <= runway.length = {L:g}", "m")

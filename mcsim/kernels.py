@@ -77,6 +77,13 @@ class KernelModel(NamedTuple):
     residual_dt: float  # its table of R(t), R'(t) on t = m residual_dt
     residual_R: np.ndarray
     residual_Rdot: np.ndarray
+    pairs: int  # residual pole pairs (mcsim.receptance): the last runway-block coordinates
+    pair_omega: np.ndarray  # (pairs,)
+    pair_zeta: np.ndarray
+    pair_b0: np.ndarray  # numerator tables (pairs, n_t) on t = m residual_dt, and their rates
+    pair_b0dot: np.ndarray
+    pair_b1: np.ndarray
+    pair_b1dot: np.ndarray
 
 
 class RoadTraces(NamedTuple):
@@ -154,7 +161,20 @@ def _contact(t, km, psi, dpsi):
             dpsi[j] = 0.0 if frozen else V * kw[j] * cj
             # rotation recurrence for sin((j+1) th), cos((j+1) th): error grows only like j eps
             sj, cj = sj * c1 + cj * s1, cj * c1 - sj * s1
+    for j in range(npr, npr + km.pairs):  # residual pairs: driven by F_t - W itself
+        psi[j] = 1.0
+        dpsi[j] = 0.0
     return x, V
+
+
+@njit(cache=True, nogil=True)
+def _pair_weight(t, km, p):
+    """Residual pair ``p``'s deflection weights at ``t`` (``disp``, ``disp_vel``, ``rate``,
+    ``rate_vel`` of :meth:`mcsim.model.AircraftRunwayModel.contact_weights`)."""
+    b0, b0d = residual_at_scalar(t, km.residual_dt, km.pair_b0[p], km.pair_b0dot[p])
+    b1, b1d = residual_at_scalar(t, km.residual_dt, km.pair_b1[p], km.pair_b1dot[p])
+    w, z = km.pair_omega[p], km.pair_zeta[p]
+    return b0, b1, b0d - b1 * w * w, b0 - 2.0 * z * w * b1 + b1d
 
 
 @njit(cache=True, nogil=True)
@@ -227,7 +247,8 @@ def _vehicle_acceleration(km, V, F, y, qv, qdv, out, ov):
 def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
     """``dy = f(t, y)`` for a block ``y`` of shape ``(2n, B)`` (q then q'); the tyre force into ``F``."""
     nv = km.vehicle_damping.shape[0]
-    npr = km.wavenumber.size
+    nsine = km.wavenumber.size
+    npr = nsine + km.pairs
     n = nv + npr
     B = y.shape[1]
     _contact(t, km, psi, dpsi)
@@ -241,11 +262,17 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
     for r in range(B):
         F[r] = y[1, r] - h[r]
         hd[r] = y[n + 1, r] - hd[r]
-    for j in range(npr):
+    for j in range(nsine):
         pj, dj = psi[j], dpsi[j]
         for r in range(B):
             F[r] -= pj * y[nv + j, r]
             hd[r] -= pj * y[n + nv + j, r] + dj * y[nv + j, r]
+    for p in range(km.pairs):
+        j = nsine + p
+        d, dv, rt, rv = _pair_weight(t, km, p)
+        for r in range(B):
+            F[r] -= d * y[nv + j, r] + dv * y[n + nv + j, r]
+            hd[r] -= rv * y[n + nv + j, r] + rt * y[nv + j, r]
     wgear, unilateral = km.gear_load, km.unilateral
     for r in range(B):
         F[r] = _limit_tyre_force(kus * F[r] + cus * hd[r], wgear, unilateral, r, lifted)
@@ -288,8 +315,12 @@ def record(o, t, y, dy, F, psi, km, program, Y):
                     v += ch_w[idx, k] * y[k, r]
             else:  # CH_CONTACT
                 v = 0.0
-                for j in range(psi.size):
+                for j in range(psi.size - km.pairs):
                     v += psi[j] * y[nv + j, r]
+                for p in range(km.pairs):  # the residual pairs' b0 y + b1 y'
+                    j = psi.size - km.pairs + p
+                    d, dv, _, _ = _pair_weight(t, km, p)
+                    v += d * y[nv + j, r] + dv * y[n + nv + j, r]
                 if km.residual:  # and the truncated modes' R (F_t - W)
                     v += rc * (F[r] - km.moving_load)
             Y[o, c, r] = v
@@ -385,13 +416,13 @@ def integrate_fixed(tab, km, road, q0, qd0, dt, n_steps, stride, program, rec):
     """Fixed-step explicit Runge-Kutta over ``n_steps`` steps of ``dt`` for a block, every stage
     through :func:`rhs_block`. Outputs every ``stride`` steps (and at t = 0) into ``rec``."""
     A, b, c = tab.A, tab.b, tab.c
-    n = km.vehicle_damping.shape[0] + km.wavenumber.size
+    n = km.vehicle_damping.shape[0] + km.runway_stiffness.size
     B = road.height.shape[1]
     s = b.size
     y = _initial_block(q0, qd0, B)
     K = np.empty((s, 2 * n, B))
     yt = np.empty((2 * n, B))
-    sc = _scratch(km.wavenumber.size, B)
+    sc = _scratch(km.runway_stiffness.size, B)
     # derivative at the start: it is both the first output's acceleration and stage 1 of step 1
     _output(0, 0.0, y, K[0], km, road, sc, sc.psi, program, rec)
     o = 0
@@ -429,12 +460,12 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
     if ``max_steps`` is exceeded, ``STATUS_NONFINITE`` on a non-finite error.
     """
     A, b, c, e = tab.A, tab.b, tab.c, error_weights
-    n = km.vehicle_damping.shape[0] + km.wavenumber.size
+    n = km.vehicle_damping.shape[0] + km.runway_stiffness.size
     TR, TS = road.height, road.slope
     B = TR.shape[1]
     s = b.size
     n_out = t_out.size
-    sc = _scratch(km.wavenumber.size, 1)
+    sc = _scratch(km.runway_stiffness.size, 1)
     flag = sc.flag
     y = np.empty((2 * n, 1))
     yn = np.empty((2 * n, 1))
@@ -521,11 +552,23 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
 
 
 @njit(cache=True, nogil=True)
-def _projection_weights(i, psi, dpsi, rinv, maps, w, gq):
+def _projection_weights(i, psi, dpsi, rinv, maps, w, gq, pw):
     """Weights shared by the block for stage ``i``'s contact projections ``psi.q``, ``psi.q'``,
-    ``psi'.q``: ``w`` on the step's start state (``psi_ij RM[i, j]``), ``gq`` on earlier stage inputs."""
+    ``psi'.q``: ``w`` on the step's start state (``psi_ij RM[i, j]``), ``gq`` on earlier stage
+    inputs. The last ``pw.shape[2]`` coordinates are residual pairs, read through their weights
+    ``pw[i]`` (disp, disp_vel, rate, rate_vel) and driven with weight ``psi = 1``."""
     RM, RW = maps.M, maps.W
-    npr = psi.shape[1]
+    n_pairs = pw.shape[2]
+    npr = psi.shape[1] - n_pairs
+    for p in range(n_pairs):
+        j = npr + p
+        d, dv, rt, rv = pw[i, 0, p], pw[i, 1, p], pw[i, 2, p], pw[i, 3, p]
+        w[0, j] = d * RM[i, j, 0, 0] + dv * RM[i, j, 1, 0]
+        w[1, j] = d * RM[i, j, 0, 1] + dv * RM[i, j, 1, 1]
+        w[2, j] = rv * RM[i, j, 1, 0]
+        w[3, j] = rv * RM[i, j, 1, 1]
+        w[4, j] = rt * RM[i, j, 0, 0]
+        w[5, j] = rt * RM[i, j, 0, 1]
     for j in range(npr):
         p, d = psi[i, j], dpsi[i, j]
         w[0, j] = p * RM[i, j, 0, 0]
@@ -543,14 +586,21 @@ def _projection_weights(i, psi, dpsi, rinv, maps, w, gq):
             a0 += psi[i, j] * RW[i, l, j, 0] * u
             a1 += psi[i, j] * RW[i, l, j, 1] * u
             a2 += dpsi[i, j] * RW[i, l, j, 0] * u
+        for p in range(n_pairs):
+            j = npr + p
+            u = rinv[j] * psi[l, j]
+            a0 += (pw[i, 0, p] * RW[i, l, j, 0] + pw[i, 1, p] * RW[i, l, j, 1]) * u
+            a1 += pw[i, 3, p] * RW[i, l, j, 1] * u
+            a2 += pw[i, 2, p] * RW[i, l, j, 0] * u
         gq[0, l] = a0
         gq[1, l] = a1
         gq[2, l] = a2
 
 
 @njit(cache=True, nogil=True)
-def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq):
-    """Stage ``i``'s ``psi.q`` (``Sq``), ``psi.q'`` (``Sqd``) and ``psi'.q`` (``Sdq``) per realisation."""
+def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq, n_pairs):
+    """Stage ``i``'s ``psi.q`` (``Sq``), ``psi.q'`` (``Sqd``) and ``psi'.q`` (``Sdq``) per
+    realisation (the last ``n_pairs`` coordinates: their deflection and rate weights)."""
     npr = w.shape[1]
     B = y.shape[1]
     for r in range(B):
@@ -558,15 +608,16 @@ def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq):
         Sqd[r] = 0.0
         Sdq[r] = 0.0
     if frozen:
-        for j in range(npr):
+        for j in range(npr - n_pairs):
             w0, w1, w2, w3 = w[0, j], w[1, j], w[2, j], w[3, j]
             for r in range(B):
                 qj = y[nv + j, r]
                 qdj = y[n + nv + j, r]
                 Sq[r] += w0 * qj + w1 * qdj
                 Sqd[r] += w2 * qj + w3 * qdj
-    else:
-        for j in range(npr):
+    first = npr - n_pairs if frozen else 0  # a pair's rate weight does not vanish when frozen
+    if first < npr:
+        for j in range(first, npr):
             w0, w1, w2, w3, w4, w5 = w[0, j], w[1, j], w[2, j], w[3, j], w[4, j], w[5, j]
             for r in range(B):
                 qj = y[nv + j, r]
@@ -661,7 +712,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
     """
     A, b, c = tab.A, tab.b, tab.c
     nv = km.vehicle_damping.shape[0]
-    npr = km.wavenumber.size
+    npr = km.runway_stiffness.size  # the sine modes, then the residual pairs
     n = nv + npr
     B = road.height.shape[1]
     s = b.size
@@ -677,6 +728,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
     dpsi = np.empty((s, npr))
     w = np.empty((6, npr))  # projection weights of the current stage
     gq = np.empty((3, s))  # input couplings of the projections to earlier stages
+    pw = np.empty((s, 4, km.pairs))  # the residual pairs' deflection weights at each stage
     Sq = np.empty(B)
     Sqd = np.empty(B)
     Sdq = np.empty(B)
@@ -696,8 +748,10 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
         for i in range(s):
             ti = t + c[i] * dt
             _contact(ti, km, psi[i], dpsi[i])
-            _projection_weights(i, psi, dpsi, rinv, maps, w, gq)
-            _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq)
+            for p in range(km.pairs):
+                pw[i, 0, p], pw[i, 1, p], pw[i, 2, p], pw[i, 3, p] = _pair_weight(ti, km, p)
+            _projection_weights(i, psi, dpsi, rinv, maps, w, gq, pw)
+            _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq, km.pairs)
             _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv)
             x, V = _road(ti, km, road, h, hd)
             # the constants read directly when there is no residual: through the call the loop

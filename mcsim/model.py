@@ -39,6 +39,8 @@ import numpy as np
 
 from .blas import with_pinned_blas
 from .config import Case
+from .errors import MCSimError
+from .receptance import ResidualPairs
 from .residual import ResidualCompliance, reduced_tyre
 from .runway import RunwayModes, runway_modes
 from .track import MeanProfile
@@ -199,7 +201,35 @@ class AircraftRunwayModel:
         self.gear_load = (ac.sprung_mass + wing_mass + ac.unsprung_mass) * g
         self.strut_load = (ac.sprung_mass + wing_mass) * g
         self.moving_load = self.gear_load if case.runway.moving_weight else 0.0
+        self.n_pairs = 0
+        self.pairs: ResidualPairs | None = None
         self.residual = self._residual()
+        if case.runway.residual_pairs:
+            self._install_pairs()
+
+    def _install_pairs(self) -> None:
+        """Append the residual's pole pairs to the runway block (unit mass, ``2 zeta omega``,
+        ``omega^2``: driven by ``F_t - W``) and hand their static share of ``R`` over to them:
+        the table becomes the quasi-static remainder ``D = R - sum b0 / omega^2``."""
+        pairs = ResidualPairs(self, self.case.runway.residual_pairs)
+        first = self.n_pairs == 0
+        self.pairs, self.n_pairs = pairs, pairs.n_pairs
+        assert self.residual is not None
+        t = np.arange(self.residual.R.size) * self.residual.dt
+        share, share_rate = pairs.static(t)
+        self.residual.R = np.ascontiguousarray(self.residual.R - share)
+        self.residual.Rdot = np.ascontiguousarray(self.residual.Rdot - share_rate)
+        if np.any(1.0 + self.tyre_stiffness * self.residual.R <= 0.0):
+            raise MCSimError("runway.residual_pairs: the fitted pairs take more than the whole residual compliance; take fewer pairs")
+        k = self.runway.n_modes
+        self.runway_mass = np.concatenate([self.runway.modal_mass, np.ones(self.n_pairs)])
+        self.runway_damping = np.concatenate([self.runway.modal_damping, 2.0 * pairs.zeta * pairs.omega])
+        self.runway_stiffness = np.concatenate([self.runway.modal_stiffness, pairs.omega**2])
+        if first:
+            self.n_runway = k + self.n_pairs
+            self.n = self.n_vehicle + self.n_runway
+            self.runway_slice = slice(self.n_vehicle, self.n)
+            self.coordinates += [f"residual.{i + 1}" for i in range(self.n_pairs)]
 
     def _residual(self) -> ResidualCompliance | None:
         if not self.case.runway.residual_flexibility:
@@ -228,6 +258,29 @@ class AircraftRunwayModel:
         x = self.case.contact_position(t)
         return self.runway.shape(x), self.runway.slope(x) * self.case.forward_speed(t)
 
+    def contact_weights(self, t):
+        """How each runway-block coordinate meets the tyre: ``(drive, disp, disp_vel, rate,
+        rate_vel)``, each ``(n_runway,) + np.shape(t)``. The coordinate is driven by ``drive
+        (F_t - W)``; the runway's deflection under the tyre is ``sum disp q + disp_vel q'`` and
+        its rate ``sum rate q + rate_vel q'``. A sine mode: ``psi``, ``psi``, 0, ``dpsi/dt``,
+        ``psi``. A residual pair (``b0 y + b1 y'`` read, ``y''`` replaced by its equation; the
+        ``b1`` sum to zero): 1, ``b0``, ``b1``, ``b0' - b1 omega^2``, ``b0 - 2 zeta omega b1 +
+        b1'``."""
+        psi, dpsi = self.contact(t)
+        if self.pairs is None:
+            return psi, psi, np.zeros_like(psi), dpsi, psi
+        b0, b0d, b1, b1d = self.pairs.at(t)
+        w = self.pairs.omega.reshape((-1,) + (1,) * np.ndim(t))
+        z = self.pairs.zeta.reshape(w.shape)
+        ones = np.ones_like(b0)
+        return (
+            np.concatenate([psi, ones]),
+            np.concatenate([psi, b0]),
+            np.concatenate([np.zeros_like(psi), b1]),
+            np.concatenate([dpsi, b0d - b1 * w * w]),
+            np.concatenate([psi, b0 - 2.0 * z * w * b1 + b1d]),
+        )
+
     def tyre_coefficients(self, t):
         """``(K, C)`` of the tyre at ``t`` (shaped like ``t``): ``K_us`` and ``C_us``, or with
         residual flexibility the reduced series coefficients ``K_eff``, ``C_eff``
@@ -248,6 +301,16 @@ class AircraftRunwayModel:
         R, Rd = self.residual.at(t)
         return (float(R), float(Rd)) if np.ndim(t) == 0 else (R, Rd)
 
+    def truncated_compliance(self, t):
+        """The truncated modes' whole static compliance ``R`` at the contact: with residual pairs
+        :meth:`residual_compliance` is only its quasi-static remainder ``D``, the pairs hold
+        ``sum b0 / omega^2`` (zero without residual flexibility)."""
+        R, _ = self.residual_compliance(t)
+        if self.pairs is None:
+            return R
+        share, _ = self.pairs.static(t)
+        return float(share) + R if np.ndim(t) == 0 else share + R
+
     def road_depression(self, t):
         """``(R W, R' W)``: the truncated modes' static deflection under the moving gear load
         and its rate, which the tyre feels as a dip in the road (zero without residual
@@ -264,27 +327,53 @@ class AircraftRunwayModel:
 
     def contact_vector(self, t) -> tuple[np.ndarray, np.ndarray]:
         """``b(t)`` and ``db/dt`` of the tyre deflection ``delta = b . q - h_c``: shape
-        ``np.shape(t) + (n,)`` (length n for a scalar time)."""
-        psi, dpsi = self.contact(t)
+        ``np.shape(t) + (n,)`` (length n for a scalar time). With residual pairs ``b`` holds the
+        deflection's displacement part and ``db`` its rate's (:meth:`contact_weights`)."""
         shape = np.shape(t) + (self.n,)
         b = np.zeros(shape)
         db = np.zeros(shape)
         b[..., self.Z2] = 1.0
+        if self.pairs is None:
+            psi, dpsi = self.contact(t)
+        else:
+            _, psi, _, dpsi, _ = self.contact_weights(t)
         b[..., self.runway_slice] = -np.moveaxis(psi, 0, -1)
         db[..., self.runway_slice] = -np.moveaxis(dpsi, 0, -1)
         return b, db
 
+    def force_vector(self, t) -> np.ndarray:
+        """The tyre force's direction on the coordinates (``M q'' + ... = -d F_t``): ``b`` for
+        sine modes; a residual pair is driven with weight 1."""
+        if self.pairs is None:
+            return self.contact_vector(t)[0]
+        drive = self.contact_weights(t)[0]
+        d = np.zeros(np.shape(t) + (self.n,))
+        d[..., self.Z2] = 1.0
+        d[..., self.runway_slice] = -np.moveaxis(drive, 0, -1)
+        return d
+
+    def tyre_velocity_extra(self, t) -> np.ndarray:
+        """What residual pairs add to the tyre force's velocity gradient beyond ``C b``: ``F_t =
+        (K b + C db) . q + (C b + extra) . q' + ...`` (zeros without pairs)."""
+        out = np.zeros(np.shape(t) + (self.n,))
+        if self.pairs is None:
+            return out
+        _, disp, disp_vel, _, rate_vel = self.contact_weights(t)
+        kt, ct = self.tyre_coefficients(t)
+        kt, ct = np.asarray(kt)[..., None], np.asarray(ct)[..., None]
+        out[..., self.runway_slice] = ct * np.moveaxis(disp - rate_vel, 0, -1) - kt * np.moveaxis(disp_vel, 0, -1)
+        return out
+
     def deterministic_force(self, t, h=0.0, h_dot=0.0) -> np.ndarray:
         """``F(t)`` (length n) for road input ``h``, ``h_dot`` at the contact, with the moving
         static gear load and lift."""
-        b, _ = self.contact_vector(t)
+        d = self.force_vector(t)
         k, c = self.tyre_coefficients(t)
         if self.residual is not None:
             s, sd = self.road_depression(t)
             h, h_dot = h - s, h_dot - sd
-        F = b * (k * h + c * h_dot)
-        psi, _ = self.contact(t)
-        F[self.runway_slice] -= self.moving_load * psi
+        F = d * (k * h + c * h_dot)
+        F[self.runway_slice] += self.moving_load * d[..., self.runway_slice]
         F[: self.n_vehicle] += self.case.forward_speed(t) ** 2 * self.lift_vector
         return F
 
@@ -311,17 +400,20 @@ class AircraftRunwayModel:
         """Dense ``M``, ``C(t)``, ``K(t)`` of the case's coupling at time ``t``."""
         free = self.contact_free_matrices()
         b, db = self.contact_vector(t)
+        d = self.force_vector(t)
         kt, ct = self.tyre_coefficients(t)
-        C = free.C + ct * np.outer(b, b)
-        K = free.K + kt * np.outer(b, b) + ct * np.outer(b, db)
+        C = free.C + ct * np.outer(d, b)
+        if self.pairs is not None:
+            C = C + np.outer(d, self.tyre_velocity_extra(t))
+        K = free.K + kt * np.outer(d, b) + ct * np.outer(d, db)
         return Matrices(M=free.M, C=C, K=K)
 
     def elastic_stiffness(self, t: float = 0.0) -> np.ndarray:
         """Dense stiffness without the convective damping term: ``K0 + K b b^T`` (``K`` of
         :meth:`tyre_coefficients`)."""
         mats = self.matrices(t)
-        b, db = self.contact_vector(t)
-        return mats.K - self.tyre_coefficients(t)[1] * np.outer(b, db)
+        _, db = self.contact_vector(t)
+        return mats.K - self.tyre_coefficients(t)[1] * np.outer(self.force_vector(t), db)
 
     @functools.cached_property
     def mass_inv(self) -> np.ndarray:
@@ -329,10 +421,9 @@ class AircraftRunwayModel:
         return np.linalg.inv(self.contact_free_matrices().M)
 
     def tyre_input(self, t) -> np.ndarray:
-        """``M^-1 b(t)``: the coordinates' response direction to the tyre force, shape
-        ``np.shape(t) + (n,)``."""
-        b, _ = self.contact_vector(t)
-        return b @ self.mass_inv.T
+        """``M^-1 d(t)`` (:meth:`force_vector`; ``b`` without residual pairs): the coordinates'
+        response direction to the tyre force, shape ``np.shape(t) + (n,)``."""
+        return self.force_vector(t) @ self.mass_inv.T
 
     def state_space(self, t: float = 0.0) -> StateSpace:
         """The first-order form at time ``t`` (:class:`StateSpace`)."""
@@ -397,12 +488,14 @@ class AircraftRunwayModel:
         -------
         qdd : array shaped like ``q``
         """
-        psi, dpsi = self.contact(t)
+        drive, disp, disp_vel, rate, rate_vel = self.contact_weights(t)
         nv, r = self.n_vehicle, self.runway_slice
         qv, qr = q[:nv], q[r]
         qdv, qdr = qd[:nv], qd[r]
-        delta = qv[self.Z2] - psi @ qr - h
-        delta_dot = qdv[self.Z2] - psi @ qdr - dpsi @ qr - h_dot
+        delta = qv[self.Z2] - disp @ qr - h
+        if self.pairs is not None:
+            delta = delta - disp_vel @ qdr
+        delta_dot = qdv[self.Z2] - rate_vel @ qdr - rate @ qr - h_dot
         kt, ct = self.tyre_coefficients(t)
         if self.residual is not None:
             s, sd = self.road_depression(t)
@@ -413,7 +506,7 @@ class AircraftRunwayModel:
         fv += (V * V * self.lift_vector).reshape((nv,) + (1,) * (q.ndim - 1))
         fv[self.Z2] -= tyre
         fr = (-self.runway_damping * qdr.T - self.runway_stiffness * qr.T).T
-        fr += np.multiply.outer(psi, tyre - self.moving_load)
+        fr += np.multiply.outer(drive, tyre - self.moving_load)
         # complex inputs are allowed (harmonic and pseudo-excitation responses)
         out = np.empty(q.shape, dtype=np.result_type(q, qd, h, h_dot, float))
         out[:nv] = self.vehicle_mass_inv @ fv
@@ -427,27 +520,29 @@ class AircraftRunwayModel:
         rank-one tyre coupling; the convective term, a velocity effect, plays no part.
         """
         F = self.deterministic_force(t, h, 0.0)
-        psi, _ = self.contact(t)
+        # the runway block is driven along u and deflects the tyre along v: the same shapes for
+        # sine modes, not for residual pairs (contact_weights)
+        u, v = self.contact_weights(t)[:2]
         kus = self.tyre_coefficients(t)[0]
         nv, r = self.n_vehicle, self.runway_slice
         k = self.runway_stiffness
         Fv, Fr = F[:nv], F[r]
 
         def runway_solve(y):
-            # (diag(k) + K_us psi psi^T)^-1 y by Sherman-Morrison
+            # (diag(k) + K_us u v^T)^-1 y by Sherman-Morrison
             yk = y / k
-            pk = psi / k
-            return yk - pk * (kus * (psi @ yk) / (1.0 + kus * (psi @ pk)))
+            pk = u / k
+            return yk - pk * (kus * (v @ yk) / (1.0 + kus * (v @ pk)))
 
         A = self.vehicle_stiffness.copy()
         A[self.Z2, self.Z2] += kus
-        g = runway_solve(psi)
+        g = runway_solve(u)
         S = A.copy()
-        S[self.Z2, self.Z2] -= kus * kus * (psi @ g)
+        S[self.Z2, self.Z2] -= kus * kus * (v @ g)
         rhs = Fv.copy()
-        rhs[self.Z2] += kus * (psi @ runway_solve(Fr))
+        rhs[self.Z2] += kus * (v @ runway_solve(Fr))
         qv = np.linalg.solve(S, rhs)
-        qr = runway_solve(Fr + kus * psi * qv[self.Z2])
+        qr = runway_solve(Fr + kus * u * qv[self.Z2])
         return np.concatenate([qv, qr])
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -476,7 +571,7 @@ class AircraftRunwayModel:
         equilibrium, for a free run (no road input); with residual flexibility ``1/2 K_eff
         delta^2`` is the energy of the tyre and the residual spring in series."""
         nv, r = self.n_vehicle, self.runway_slice
-        psi, _ = self.contact(t)
+        psi = self.contact_weights(t)[1]
         kin = 0.5 * qd[:nv] @ self.vehicle_mass @ qd[:nv] + 0.5 * np.sum(self.runway_mass * qd[r] ** 2)
         pot = 0.5 * q[:nv] @ self.vehicle_stiffness @ q[:nv] + 0.5 * np.sum(self.runway_stiffness * q[r] ** 2)
         delta = q[self.Z2] - psi @ q[r]
@@ -503,6 +598,8 @@ def frozen_variant(model: AircraftRunwayModel) -> AircraftRunwayModel:
     frozen.frozen = True
     frozen.time_invariant = frozen.case.motion.acceleration == 0.0
     frozen.residual = frozen._residual()
+    if model.pairs is not None:  # refitted: the frozen runway's receptance does not move
+        frozen._install_pairs()
     return frozen
 
 

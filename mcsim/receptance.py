@@ -29,8 +29,11 @@ __all__ = [
     "gear_receptance",
     "stationary_variances",
     "quasi_static_residual_error",
+    "residual_error",
     "residual_note",
     "fit_residual_pairs",
+    "pair_numerators",
+    "ResidualPairs",
     "WARN_ABOVE",
 ]
 
@@ -65,7 +68,7 @@ def truncated_receptance(model, V: float, omega) -> np.ndarray:
     Under frozen coupling the load stands still on the runway: ``V = 0`` there."""
     sp = model.case.runway
     V_runway = 0.0 if model.frozen else float(V)
-    return moving_harmonic_receptance(sp, V_runway, omega) - retained_receptance(sp, model.n_runway, V_runway, omega)
+    return moving_harmonic_receptance(sp, V_runway, omega) - retained_receptance(sp, model.runway.n_modes, V_runway, omega)
 
 
 def _tyre_response(model, V: float, omega, residual):
@@ -74,7 +77,7 @@ def _tyre_response(model, V: float, omega, residual):
     sp = model.case.runway
     ac = model.case.aircraft
     kappa = ac.tyre_stiffness + 1j * omega * ac.tyre_damping
-    runway = retained_receptance(sp, model.n_runway, 0.0 if model.frozen else V, omega) + residual
+    runway = retained_receptance(sp, model.runway.n_modes, 0.0 if model.frozen else V, omega) + residual
     return -kappa / (1.0 + kappa * (gear_receptance(model, omega) + runway)), runway
 
 
@@ -140,23 +143,39 @@ def quasi_static_residual_error(model, speeds=None) -> dict:
     return _report(speeds, errors)
 
 
+def residual_error(model, speeds=None) -> dict:
+    """:func:`quasi_static_residual_error`, or with residual pairs the same comparison for the
+    pairs' realisation (:meth:`ResidualPairs.receptance`) against the exact receptance."""
+    if model.pairs is None:
+        return quasi_static_residual_error(model, speeds)
+    speeds = _run_speeds(model.case) if speeds is None else [float(v) for v in speeds]
+    errors = []
+    for V in speeds:
+        static = float(truncated_receptance(model, V, 0.0).real)
+        errors.append(_variance_errors(model, V, lambda w, V=V, r=static: model.pairs.receptance(w, V, r)))
+    return _report(speeds, errors)
+
+
 def residual_note(model) -> str | None:
-    """The warning a run of ``model`` issues when its quasi-static residual misses more than
-    :data:`WARN_ABOVE` of a variance by :func:`quasi_static_residual_error` (None: no residual
-    flexibility, no roughness, standing still, or within it)."""
+    """The warning a run of ``model`` issues when its residual flexibility misses more than
+    :data:`WARN_ABOVE` of a variance by :func:`residual_error` (None: no residual flexibility,
+    no roughness, standing still, or within it)."""
     if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
         return None
-    est = quasi_static_residual_error(model)
+    est = residual_error(model)
     if not est["speeds"]:
         return None
     (tyre, _), (contact, at) = est["worst"]["tyre.force"], est["worst"]["runway.contact.disp"]
     if max(abs(tyre), abs(contact)) <= WARN_ABOVE:
         return None
+    if model.pairs is None:
+        what, remedy = "runway.residual_flexibility is quasi-static", "runway.residual_pairs (docs/model.md) or more runway.n_modes"
+    else:
+        what, remedy = f"runway.residual_pairs = {model.n_pairs}", "more pairs"
     return (
-        f"runway.residual_flexibility is quasi-static: against the truncated modes' moving receptance the "
-        f"variance of runway.contact.disp is {100 * contact:+.1f} % off at {at:.4g} m/s and tyre.force's "
-        f"{100 * tyre:+.1f} % (the worst of the run's speeds; stationary estimate, see `mcsim modes`); "
-        "more runway.n_modes shrink it"
+        f"{what}: against the truncated modes' moving receptance the variance of runway.contact.disp is "
+        f"{100 * contact:+.1f} % off at {at:.4g} m/s and tyre.force's {100 * tyre:+.1f} % (the worst of "
+        f"the run's speeds; stationary estimate, see `mcsim modes`); {remedy} shrink it"
     )
 
 
@@ -185,76 +204,207 @@ def _numerators(coef, n_pairs: int, general: bool, proper: bool) -> np.ndarray:
     return out
 
 
-def fit_residual_pairs(model, speeds, n_pairs: int, *, general: bool = True, proper: bool = True, fit_points: int = 600) -> dict:
+def _fit_data(model, V: float, fit_points: int):
+    """One speed's fit target: frequencies, the truncated receptance's dynamic part relative to
+    its static value ``R(V)``, the weights and ``R(V)``."""
+    omega = _frequency_grid(model, V, points=fit_points)
+    exact = truncated_receptance(model, V, omega)
+    static = float(truncated_receptance(model, V, 0.0).real)
+    F, _ = _tyre_response(model, V, omega, exact)
+    # per log-frequency, by the tyre force's response to a unit road height: a property of the
+    # aircraft, the runway and the speed, not of the roughness (a flat variant fits the same)
+    weight = np.abs(F) * np.sqrt(np.gradient(omega) / omega)
+    return omega, (exact - static) / abs(static), weight / weight.max() + 1e-3, static
+
+
+def _project(data, poles, general: bool, proper: bool, positive: bool):
+    """The numerators' weighted least-squares coefficients per speed and the weighted misfit."""
+    from scipy.optimize import nnls
+
+    coefs, misfit = [], []
+    for omega, target, weight, _ in data:
+        B = _pair_basis(omega, poles, general, proper)
+        A, y = B * weight[:, None], target * weight
+        Ar, yr = np.concatenate([A.real, A.imag]), np.concatenate([y.real, y.imag])
+        c = nnls(Ar, yr)[0] if positive else np.linalg.lstsq(Ar, yr, rcond=None)[0]
+        r = (B @ c - target) * weight
+        coefs.append(c)
+        misfit += [r.real, r.imag]
+    return coefs, np.concatenate(misfit)
+
+
+def pair_numerators(model, poles, speeds, *, fit_points: int = 300) -> list[np.ndarray]:
+    """The general, proper numerators ``(b0, b1)`` (``(n_pairs, 2)`` each) of fixed ``poles`` at
+    each of ``speeds``: the linear part of :func:`fit_residual_pairs`."""
+    data = [_fit_data(model, float(V), fit_points) for V in np.atleast_1d(speeds)]
+    coefs, _ = _project(data, poles, True, True, False)
+    return [abs(d[3]) * _numerators(c, poles.shape[0], True, True) for c, d in zip(coefs, data)]
+
+
+def fit_residual_pairs(
+    model, speeds, n_pairs: int, *, numerators: str = "general", proper: bool = True, fit_points: int = 300, evaluate: bool = True
+) -> dict:
     """A rational realisation of the truncated modes' moving receptance: ``n_pairs`` pole pairs
     shared by the ``speeds`` (m/s), numerators per speed, and the quasi-static remainder that
     keeps the static compliance ``R(V)`` exact::
 
         H(omega) ~ D(V) + sum_i (b0_i(V) + b1_i(V) s) / (s^2 + 2 zeta_i omega_i s + omega_i^2).
 
-    ``general = False`` keeps ``b1 = 0`` (oscillators read at their own displacement);
+    ``numerators``: "general" (``b0 + b1 s``), "constant" (``b1 = 0``: oscillators read at
+    their own displacement, ``b0`` of either sign) or "positive" (``b1 = 0``, ``b0 >= 0`` by
+    non-negative least squares: oscillators driven and read through one shape ``sqrt(b0)``, as
+    runway modes are, which the model's symmetric rank-one contact can hold).
     ``proper`` imposes ``sum_i b1_i = 0`` so the deflection has no instantaneous response to the
     force (relative degree 2: no algebraic loop through the tyre's damper). The poles are
     found by variable projection (weighted linear least squares for the numerators inside a
     nonlinear fit of the poles, the pairs added one at a time from five starting frequencies
     about the foundation's), on ``fit_points`` frequencies weighted per log-frequency by each
-    speed's tyre-force response to the road. Returns ``{"poles": (n_pairs, 2) (omega_0, zeta),
-    "numerators": [(n_pairs, 2) (b0, b1) per speed], "static": [R(V)]}`` and, per speed, the
-    realisation's variance errors against the exact receptance (as
+    speed's tyre-force response to a unit road height (not by the road's spectrum: the pairs
+    belong to the aircraft, the runway and the speed, whatever the roughness). Returns ``{"poles": (n_pairs, 2) (omega_0, zeta),
+    "numerators": [(n_pairs, 2) (b0, b1) per speed], "static": [R(V)]}`` and, with
+    ``evaluate``, per speed the realisation's variance errors against the exact receptance (as
     :func:`quasi_static_residual_error`, on its finer grid).
     """
     from scipy.optimize import least_squares
 
+    if numerators not in ("general", "constant", "positive"):
+        raise ValueError(f"numerators = {numerators!r}: accepted general, constant or positive")
+    general, positive = numerators == "general", numerators == "positive"
     speeds = [float(v) for v in np.atleast_1d(speeds)]
-    data = []
-    for V in speeds:
-        omega = _frequency_grid(model, V, points=fit_points)
-        exact = truncated_receptance(model, V, omega)
-        static = float(truncated_receptance(model, V, 0.0).real)
-        F, _ = _tyre_response(model, V, omega, exact)
-        weight = np.sqrt(np.abs(F) ** 2 * _road(model, V, omega) * np.gradient(omega) / omega)
-        data.append((omega, (exact - static) / abs(static), weight / weight.max() + 1e-3))
+    data = [_fit_data(model, V, fit_points) for V in speeds]
 
     def unpack(p):
-        return np.stack([np.exp(p[0::2]), 1.0 / (1.0 + np.exp(-p[1::2]))], axis=1)
-
-    def project(poles):
-        """The numerators' least-squares coefficients per speed and the weighted misfit."""
-        coefs, misfit = [], []
-        for omega, target, weight in data:
-            B = _pair_basis(omega, poles, general, proper)
-            A = B * weight[:, None]
-            c = np.linalg.lstsq(
-                np.concatenate([A.real, A.imag]), np.concatenate([(target * weight).real, (target * weight).imag]), rcond=None
-            )[0]
-            r = (B @ c - target) * weight
-            coefs.append(c)
-            misfit += [r.real, r.imag]
-        return coefs, np.concatenate(misfit)
+        return np.stack([np.exp(p[0::2]), 1.0 / (1.0 + np.exp(-np.clip(p[1::2], -700.0, 700.0)))], axis=1)
 
     sp = model.case.runway
     foundation = np.sqrt(sp.foundation_stiffness / sp.mass_per_length)
     p = np.zeros(0)
     for k in range(1, n_pairs + 1):
         tries = [
-            least_squares(lambda q: project(unpack(q))[1], np.r_[p, np.log(w), np.log(0.25)], method="trf", max_nfev=200 * k)
+            least_squares(
+                lambda q: _project(data, unpack(q), general, proper, positive)[1],
+                np.r_[p, np.log(w), np.log(0.25)],
+                method="trf",
+                max_nfev=200 * k,
+            )
             for w in foundation * np.array([0.7, 1.0, 1.4, 2.0, 3.0])
         ]
         p = min(tries, key=lambda sol: sol.cost).x
     poles = unpack(p)
-    coefs, _ = project(poles)
-    statics = [float(truncated_receptance(model, V, 0.0).real) for V in speeds]
-    errors = []
-    for V, c, static in zip(speeds, coefs, statics):
+    coefs, _ = _project(data, poles, general, proper, positive)
+    statics = [d[3] for d in data]
+    result: dict = {"speeds": speeds}
+    if evaluate:
+        errors = []
+        for V, c, static in zip(speeds, coefs, statics):
 
-        def fitted(w, c=c, static=static):
-            return static + abs(static) * (_pair_basis(w, poles, general, proper) @ c)
+            def fitted(w, c=c, static=static):
+                return static + abs(static) * (_pair_basis(w, poles, general, proper) @ c)
 
-        errors.append(_variance_errors(model, V, fitted))
-    result = _report(speeds, errors)
+            errors.append(_variance_errors(model, V, fitted))
+        result = _report(speeds, errors)
     result.update(
         poles=poles,
-        numerators=[abs(st) * _numerators(c, n_pairs, general, proper) for c, st in zip(coefs, statics)],
+        numerators=[abs(st) * _numerators(c, n_pairs, general, proper) for c, st in zip(coefs, statics)],  # (b0, b1)
         static=statics,
     )
     return result
+
+
+_PAIR_FITS: dict = {}
+
+
+def _pair_fit(model, n_pairs: int):
+    """The fitted poles and the numerators (a constant ``(n_pairs, 2)`` array or a cubic spline
+    in the speed), with the fitted speed range; kept per aircraft, runway, motion and coupling
+    (the fit reads nothing else: not the roughness, the step or the channels), so the variants
+    the methods build (flat, frozen, finer step) share one."""
+    from scipy.interpolate import CubicSpline
+
+    case = model.case
+    key = repr((case.aircraft, case.wings, case.runway, case.motion, case.duration, bool(model.frozen), n_pairs))
+    if key in _PAIR_FITS:
+        return _PAIR_FITS[key]
+    t = np.linspace(0.0, case.duration, 257)
+    V = np.abs(case.forward_speed(t))
+    top = float(np.max(V))
+    low = max(float(np.min(V)), 0.05 * top)  # the road input vanishes at standstill
+    varying = case.motion.acceleration != 0.0 and not model.frozen and top > low * (1 + 1e-9)
+    if not varying:
+        fit = fit_residual_pairs(model, [top], n_pairs, evaluate=False)
+        out = (fit["poles"], fit["numerators"][0], top, top)
+    else:
+        fit = fit_residual_pairs(model, np.linspace(low, top, 6), n_pairs, evaluate=False)
+        grid = np.linspace(low, top, 24)
+        spline = CubicSpline(grid, np.stack(pair_numerators(model, fit["poles"], grid)), axis=0)
+        out = (fit["poles"], spline, low, top)
+    if len(_PAIR_FITS) >= 32:
+        _PAIR_FITS.pop(next(iter(_PAIR_FITS)))
+    _PAIR_FITS[key] = out
+    return out
+
+
+class ResidualPairs:
+    """The truncated modes' dynamics along a run as ``n_pairs`` pole pairs (the model's
+    ``residual.k`` coordinates, docs/model.md): each ``y'' + 2 zeta omega y' + omega^2 y = F_t -
+    W``, read at the contact as ``b0(t) y + b1(t) y'``.
+
+    The poles are fitted once (:func:`fit_residual_pairs`): at the case's speed, or under moving
+    coupling with a varying speed shared by six speeds over the run's range, whose numerators
+    on 24 speeds are joined by cubic splines in the speed (frozen coupling: the runway's
+    receptance does not move, one fit at the fastest speed, constant numerators). The
+    numerators and their rates are tabulated at the case's ``dt`` like ``R`` and read by the
+    same Hermite cubic; ``static(t) = sum b0 / omega^2`` is the part of ``R`` they take over.
+    """
+
+    def __init__(self, model, n_pairs: int):
+        case = model.case
+        self.n_pairs = int(n_pairs)
+        self.dt = float(case.dt)
+        n = int(np.ceil(case.duration / self.dt - 1e-9)) + 2
+        V = np.abs(case.forward_speed(np.arange(n) * self.dt))
+        self.poles, self._numerators, self.low, self.top = _pair_fit(model, self.n_pairs)
+        self.omega = np.ascontiguousarray(self.poles[:, 0])
+        self.zeta = np.ascontiguousarray(self.poles[:, 1])
+        b, db_dV = self.numerators_at(V)
+        inside = (V > self.low) & (V < self.top)  # beyond the fitted range the numerators stay put
+        bdot = db_dV * np.where(inside, case.motion.acceleration, 0.0)[:, None, None]
+        b, bdot = np.moveaxis(b, 0, -1), np.moveaxis(bdot, 0, -1)  # (pairs, 2, n)
+        self.b0, self.b1 = np.ascontiguousarray(b[:, 0]), np.ascontiguousarray(b[:, 1])
+        self.b0dot, self.b1dot = np.ascontiguousarray(bdot[:, 0]), np.ascontiguousarray(bdot[:, 1])
+
+    def numerators_at(self, V):
+        """``(b0, b1)`` per pair at the speeds ``V`` and their speed derivative: shapes
+        ``np.shape(V) + (n_pairs, 2)``."""
+        V = np.clip(np.abs(np.asarray(V, dtype=float)), self.low, self.top)
+        if callable(self._numerators):
+            return self._numerators(V), self._numerators(V, 1)
+        b = np.broadcast_to(self._numerators, V.shape + self._numerators.shape)
+        return np.array(b), np.zeros(b.shape)
+
+    def receptance(self, omega, V, static: float) -> np.ndarray:
+        """The realisation's receptance ``D + sum (b0 + b1 s) / d(s)`` at speed ``V`` (m/N) with
+        the truncated modes' static compliance ``static`` there."""
+        b = self.numerators_at(V)[0]
+        s = 1j * np.asarray(omega, dtype=float)[..., None]
+        w, z = self.omega, self.zeta
+        D = static - np.sum(b[:, 0] / w**2)
+        return D + np.sum((b[:, 0] + b[:, 1] * s) / (s * s + 2.0 * z * w * s + w * w), axis=-1)
+
+    def at(self, t):
+        """``(b0, b0', b1, b1')`` at the times ``t``, each ``(n_pairs,) + np.shape(t)``."""
+        from .residual import residual_at
+
+        t = np.asarray(t, dtype=float)
+        flat = t.ravel()
+        out = np.empty((4, self.n_pairs, flat.size))
+        for p in range(self.n_pairs):
+            out[0, p], out[1, p] = residual_at(flat, self.dt, self.b0[p], self.b0dot[p])
+            out[2, p], out[3, p] = residual_at(flat, self.dt, self.b1[p], self.b1dot[p])
+        return tuple(o.reshape((self.n_pairs,) + t.shape) for o in out)
+
+    def static(self, t):
+        """``(sum b0 / omega^2, its rate)`` at ``t``: the pairs' share of ``R``."""
+        b0, b0d, _, _ = self.at(t)
+        w2 = (self.omega**2).reshape((-1,) + (1,) * np.ndim(t))
+        return np.sum(b0 / w2, axis=0), np.sum(b0d / w2, axis=0)

@@ -125,16 +125,20 @@ def _apply_A(MK, MC, X, out):
 
 
 @njit(cache=True, nogil=True)
-def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, MK, MC):
+def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, xv, extra, MK, MC):
     n = MK0.shape[0]
     for i in range(n):
         for k in range(n):
             MK[i, k] = MK0[i, k] + mb[i] * (kt * b[k] + ct * db[k])
             MC[i, k] = MC0[i, k] + ct * mb[i] * b[k]
+    if extra:  # residual pairs: the tyre force's velocity gradient beyond C b
+        for i in range(n):
+            for k in range(n):
+                MC[i, k] += mb[i] * xv[k]
 
 
 @njit(cache=True, nogil=True)
-def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
+def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra):
     """The composed step maps of every output interval.
 
     Parameters
@@ -145,7 +149,9 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
     n_points : number of distinct points per interval
     MK0, MC0 : ``M^-1 K_0``, ``M^-1 C_0`` (n, n), the contact-free parts
     kt, ct : (n_seg, stride, s): tyre stiffness and damping at every stage time
-    mb, b, db : (n_seg, stride, s, n): ``M^-1 b``, ``b`` and ``db/dt`` at every stage time
+    mb, b, db : (n_seg, stride, s, n): ``M^-1 d`` (the tyre force's direction), ``b`` and
+        ``db/dt`` at every stage time
+    xv, extra : (n_seg, stride, s, n) the residual pairs' velocity gradient, read if ``extra``
 
     Returns
     -------
@@ -172,7 +178,19 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db):
             T[r, r] = 1.0
         for m in range(stride - 1, -1, -1):
             for i in range(s):
-                _stage_matrices(MK0, MC0, kt[k, m, i], ct[k, m, i], mb[k, m, i], b[k, m, i], db[k, m, i], MK, MC)
+                _stage_matrices(
+                    MK0,
+                    MC0,
+                    kt[k, m, i],
+                    ct[k, m, i],
+                    mb[k, m, i],
+                    b[k, m, i],
+                    db[k, m, i],
+                    xv[k, m, i] if extra else xv[0, 0, 0],
+                    extra,
+                    MK,
+                    MC,
+                )
                 # stage state Y_i = P y + sum_l Q_l u_l
                 for r in range(N):
                     for cc in range(N):
@@ -253,12 +271,16 @@ def interval_maps(model, tab, grid, workers: int = 1):
     kt, ct = model.tyre_coefficients(stage_t)  # (n_seg, stride, s): residual flexibility varies them
     b, db = model.contact_vector(stage_t)
     mb = np.ascontiguousarray(model.tyre_input(stage_t))
+    extra = model.pairs is not None
+    xv = np.ascontiguousarray(model.tyre_velocity_extra(stage_t)) if extra else np.zeros((1, 1, 1, 1))
     A0 = model.contact_free_state_space().A
     MK0, MC0 = np.ascontiguousarray(-A0[n:, :n]), np.ascontiguousarray(-A0[n:, n:])
     cuts = np.linspace(0, n_seg, max(1, workers) + 1).astype(int)
 
     def part(a, z):
-        return segment_maps(tab.A, tab.b, dt, point, P, MK0, MC0, kt[a:z], ct[a:z], mb[a:z], b[a:z], db[a:z])
+        return segment_maps(
+            tab.A, tab.b, dt, point, P, MK0, MC0, kt[a:z], ct[a:z], mb[a:z], b[a:z], db[a:z], xv[a:z] if extra else xv, extra
+        )
 
     if workers > 1:
         with ThreadPoolExecutor(workers) as pool:

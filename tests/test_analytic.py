@@ -195,7 +195,9 @@ def test_published_error_table_against_scipy_erfc():
             assert float(line.split("|")[3]) > 1e50
 
 
-@pytest.mark.parametrize("runway", [{}, {"n_modes": 30, "residual_flexibility": True}])
+@pytest.mark.parametrize(
+    "runway", [{}, {"n_modes": 30, "residual_flexibility": True}, {"residual_flexibility": True, "residual_pairs": 3}]
+)
 def test_pem_equals_exact_on_frozen_constant_speed(runway):
     case = load_case("taxi-60", {"runway": {"coupling": "frozen", **runway}, "duration": 3.0})
     pairs = [("z1.disp", "tyre.force"), ("wingL.1.disp", "z2.acc")]
@@ -219,6 +221,7 @@ def test_pem_equals_exact_on_frozen_constant_speed(runway):
             "profile": {"modulation": {"shape": "patch", "start": 120.0, "end": 135.0, "factor": 3.0, "taper": 5.0}},
         },  # a rough patch
         {"duration": 3.0, "runway": {"n_modes": 30, "residual_flexibility": True}},
+        {"duration": 3.0, "motion": {"speed_kmh": 215.0}, "runway": {"residual_flexibility": True, "residual_pairs": 4}},
     ],
 )
 def test_pem_agrees_with_monte_carlo_where_no_closed_form_exists(over):

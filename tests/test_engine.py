@@ -501,6 +501,8 @@ def test_builtin_dt_variances_within_half_percent_of_quarter_step():
         {"runway": {"n_modes": 0}},
         {"runway": {"n_modes": 30, "residual_flexibility": True}},  # tyre coefficients vary along the run
         {"runway": {"n_modes": 0, "residual_flexibility": True}},  # a flexible runway without modal states
+        {"runway": {"residual_flexibility": True, "residual_pairs": 3}},  # pairs, numerators varying with the speed
+        {"runway": {"coupling": "frozen", "residual_flexibility": True, "residual_pairs": 2}},  # their rate weight when frozen
     ],
 )
 @pytest.mark.parametrize("method", ["rk4", "rk3"])

@@ -31,6 +31,7 @@ def _pair(case, **kw):
         ("takeoff-iso", {"duration": 2.0}, "rk3"),
         ("landing-1.2", {"duration": 2.0, "runway": {"n_modes": 30, "residual_flexibility": True}}, "rk4"),
         ("takeoff-2.0", {"duration": 2.0, "runway": {"n_modes": 0, "residual_flexibility": True}}, "rk4"),
+        ("landing-1.2", {"duration": 2.0, "runway": {"residual_flexibility": True, "residual_pairs": 3}}, "rk4"),
     ],
 )
 def test_maps_give_the_stage_kernels_solution_to_rounding(name, overrides, method):

@@ -272,7 +272,7 @@ def test_rational_residual_meets_the_variance_target_where_the_quasi_static_one_
     b1 = fit["numerators"][0][:, 1]
     assert abs(np.sum(b1)) < 1e-12 * np.max(np.abs(b1))
     assert np.all(fit["poles"][:, 1] > 0.0)  # stable pairs
-    oscillators = fit_residual_pairs(m, [V], 2, general=False)
+    oscillators = fit_residual_pairs(m, [V], 2, numerators="positive")
     assert abs(oscillators["runway.contact.disp"][0]) > 0.05
     landing = fit_residual_pairs(m, np.linspace(10.0, 215.0, 6) / 3.6, 4)
     assert np.max(np.abs(landing["runway.contact.disp"])) < 8e-3
@@ -362,3 +362,80 @@ def test_stationary_variances_against_the_frequency_domain_and_the_exact_recepta
         assert pem.var[c, -1] == pytest.approx(v, rel=2e-3), pem.channels[c]
     assert quasi[0] / exact[0] - 1 == pytest.approx(tyre, abs=0.001)
     assert quasi[1] / exact[1] - 1 == pytest.approx(contact, abs=0.003)
+
+
+def test_residual_pairs_in_the_time_domain_equal_their_rational_receptance():
+    """n_p = 0 with four residual pairs at the touchdown speed, mid-runway: pem integrates the
+    model's pairs in the time domain; the frequency domain with the pairs' own rational
+    receptance ``D + sum (b0 + b1 s) / d(s)`` must give pem's stationary variances (the
+    realisation's signs, weights and the proper numerators), and the truncated modes' exact
+    receptance must give them within the fit's error: where the quasi-static residual is 47 %
+    low on the contact deflection, the pairs are within 0.5 %."""
+    from mcsim.analytic import analytic_statistics
+
+    V = 215 / 3.6
+    case = load_case(
+        "taxi-60", {"motion": {"speed_kmh": 215.0}, "runway": {"n_modes": 0, "residual_flexibility": True, "residual_pairs": 4}}
+    )
+    m = build_model(case)
+    assert m.n_runway == 4 and m.coordinates[-4:] == ["residual.1", "residual.2", "residual.3", "residual.4"]
+    T = case.duration
+    D = m.residual_compliance(T)[0]
+    b0, _, b1, _ = m.pairs.at(T)
+    w, z = m.pairs.omega, m.pairs.zeta
+    assert abs(np.sum(b1)) < 1e-12 * np.max(np.abs(b1))  # proper: no instantaneous deflection
+    assert D + np.sum(b0 / w**2) == pytest.approx(float(full_compliance(case.runway, case.contact_position(T), V)), rel=1e-9)
+
+    def rational(om):
+        s = 1j * om[:, None]
+        return D + np.sum((b0 + b1 * s) / (s * s + 2 * z * w * s + w * w), axis=1)
+
+    pem = analytic_statistics(case, "pem", channels=["tyre.force", "runway.contact.disp"])
+    fitted = stationary_variances(m, V, rational)
+    exact = stationary_variances(m, V, lambda om: moving_harmonic_receptance(case.runway, V, om))
+    for c in range(2):
+        assert pem.var[c, -1] == pytest.approx(fitted[c], rel=3e-3), pem.channels[c]
+    assert pem.var[0, -1] / exact[0] - 1 == pytest.approx(0.0, abs=1e-3)
+    assert pem.var[1, -1] / exact[1] - 1 == pytest.approx(0.0, abs=5e-3)
+
+
+def test_residual_pairs_keep_the_bowl_and_the_dense_forms():
+    """With residual pairs on a braking landing (numerators varying with the speed): the O(n_p)
+    acceleration equals the dense ``M^-1 (F - C q' - K q)``; the static solution solves the
+    dense statics and puts each pair at its static deflection ``(F_t - W) / omega^2``; the
+    static compliance at the contact stays the truncated modes' ``R``; and without roughness
+    the mean contact deflection is the infinite beam's moving-load bowl after the start-up."""
+    case = load_case("landing-1.2", {"duration": 2.0, "runway": {"residual_flexibility": True, "residual_pairs": 3}})
+    m = build_model(case)
+    plain = build_model(load_case("landing-1.2", {"duration": 2.0, "runway": {"residual_flexibility": True}}))
+    rng = np.random.default_rng(4)
+    for t in (0.0, 0.7, 1.9):
+        q, qd = rng.normal(size=m.n) * 1e-3, rng.normal(size=m.n) * 1e-2
+        mats = m.matrices(t)
+        dense = np.linalg.solve(mats.M, m.deterministic_force(t, 2e-3, 1e-2) - mats.C @ qd - mats.K @ q)
+        np.testing.assert_allclose(m.acceleration(t, q, qd, 2e-3, 1e-2), dense, rtol=1e-9, atol=1e-9 * np.abs(dense).max())
+        assert m.truncated_compliance(t) == pytest.approx(plain.residual_compliance(t)[0], rel=1e-12)
+    q0, _ = m.initial_state()  # landing: touchdown, pairs at rest
+    assert np.all(q0[-3:] == 0.0)
+    sq = m.static_solution(0.5)
+    np.testing.assert_allclose(
+        m.elastic_stiffness(0.5) @ sq, m.deterministic_force(0.5), atol=1e-9 * np.abs(m.deterministic_force(0.5)).max()
+    )
+    tyre = m.tyre_coefficients(0.5)[0] * (m.contact_vector(0.5)[0] @ sq + m.road_depression(0.5)[0])
+    np.testing.assert_allclose(sq[-3:], (tyre - m.moving_load) / m.pairs.omega**2, rtol=1e-6)  # tyre: a difference of large terms
+    flat = load_case(
+        "taxi-60", {**SMOOTH, "duration": 3.0, "runway": {"n_modes": 30, "residual_flexibility": True, "residual_pairs": 2}}
+    )
+    r = run_ensemble(make_plan(flat, n=2, seed=1, channels=["runway.contact.disp"]), progress=False)
+    late = r.t >= 1.5
+    ref = -build_model(flat).gear_load * full_compliance(flat.runway, flat.contact_position(r.t[late]), 60 / 3.6)
+    assert np.max(np.abs(r.mean[0, late] / ref - 1.0)) < 1e-5
+
+
+def test_residual_pairs_need_residual_flexibility():
+    from mcsim.errors import CaseError
+
+    with pytest.raises(CaseError, match=r"case key 'runway.residual_pairs' = 2: accepted 0 unless runway.residual_flexibility = true"):
+        load_case("taxi-60", {"runway": {"residual_pairs": 2}})
+    with pytest.raises(CaseError, match=r"runway.residual_pairs"):
+        load_case("taxi-60", {"runway": {"residual_flexibility": True, "residual_pairs": 9}})

@@ -12,6 +12,8 @@ from mcsim.psd import psd_model
 from mcsim.rk_maps import pseudo_inputs, segment_maps, segment_points
 from mcsim.tableaus import FIXED_METHODS, RK4, RK6
 
+NO_EXTRA = np.zeros((1, 1, 1, 1))  # no residual pairs
+
 
 def test_segment_points_share_equal_stage_times():
     offs, point = segment_points(RK6.c, 16)
@@ -49,7 +51,22 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
     bs = np.array([[[bvec(t)[0] for t in row] for row in seg] for seg in st])
     dbs = np.array([[[bvec(t)[1] for t in row] for row in seg] for seg in st])
     mb = bs @ Minv.T
-    R, G = segment_maps(tab.A, tab.b, dt, point, offs.size, MK0, MC0, np.full(st.shape, kt), np.full(st.shape, ct), mb, bs, dbs)
+    R, G = segment_maps(
+        tab.A,
+        tab.b,
+        dt,
+        point,
+        offs.size,
+        MK0,
+        MC0,
+        np.full(st.shape, kt),
+        np.full(st.shape, ct),
+        mb,
+        bs,
+        dbs,
+        np.zeros((1, 1, 1, 1)),
+        False,
+    )
     y0 = rng.standard_normal(2 * n)
     y, ym = y0.copy(), y0.copy()
     for k in range(n_seg):

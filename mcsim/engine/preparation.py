@@ -113,6 +113,25 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
         residual_dt=model.residual.dt if model.residual is not None else 1.0,
         residual_R=model.residual.R if model.residual is not None else np.zeros(2),
         residual_Rdot=model.residual.Rdot if model.residual is not None else np.zeros(2),
+        **_pair_fields(model),
+    )
+
+
+def _pair_fields(model: AircraftRunwayModel) -> dict:
+    """The residual pairs' constants and numerator tables in the kernels' layout (empty arrays
+    of the right kinds without them)."""
+    P = model.pairs
+    if P is None:
+        none, table = np.zeros(0), np.zeros((0, 2))
+        return dict(pairs=0, pair_omega=none, pair_zeta=none, pair_b0=table, pair_b0dot=table, pair_b1=table, pair_b1dot=table)
+    return dict(
+        pairs=P.n_pairs,
+        pair_omega=P.omega,
+        pair_zeta=P.zeta,
+        pair_b0=P.b0,
+        pair_b0dot=P.b0dot,
+        pair_b1=P.b1,
+        pair_b1dot=P.b1dot,
     )
 
 
