@@ -1,6 +1,7 @@
 """The cost of residual flexibility (`mcsim.bench.residual_cost`) as JSON into results/: the
 engine by the path it chooses and by the stage kernel, and pem, on taxi-60 and landing-1.2 (first
-4 s) at n_p = 3 without it and at n_p = 3 and 30 with it, as ratios in the same process."""
+4 s) at n_p = 3 without it, at n_p = 3 and 30 with it, and at n_p = 3 with it and four or five
+residual pairs, as ratios in the same process."""
 
 import os
 

@@ -296,21 +296,32 @@ def np_scaling(base, modes=(3, 30, 300, 1000), n=256, duration=2.0, workers=None
     return out
 
 
-def residual_cost(cases=("taxi-60", "landing-1.2"), variants=((3, False), (3, True), (30, True)), n=1000, duration=4.0, workers=None):
-    """Cost of residual flexibility: per case and ``(n_p, residual)``, realisations per second
-    of the engine by the path it chooses and by the stage kernel, and the seconds of ``pem``
-    (default channels), all on the first ``duration`` seconds."""
+def residual_cost(
+    cases=("taxi-60", "landing-1.2"),
+    variants=((3, False), (3, True), (30, True), (3, True, 4), (3, True, 5)),
+    n=1000,
+    duration=4.0,
+    workers=None,
+):
+    """Cost of residual flexibility: per case and ``(n_p, residual[, pairs])``, realisations
+    per second of the engine by the path it chooses and by the stage kernel, and the seconds of
+    ``pem`` (default channels), all on the first ``duration`` seconds (the pairs' fit, kept per
+    case, is paid once before the timings)."""
     from .analytic.pem import pem_statistics
 
     out: dict = {}
     for name in cases:
         rows = {}
-        for n_p, residual in variants:
-            case = load_case(name, {"duration": duration, "runway": {"n_modes": n_p, "residual_flexibility": residual}})
-            pem_statistics(load_case(name, {"duration": 0.2, "runway": {"n_modes": n_p, "residual_flexibility": residual}}))
+        for n_p, residual, *more in variants:
+            pairs = more[0] if more else 0
+            runway = {"n_modes": n_p, "residual_flexibility": residual, "residual_pairs": pairs}
+            case = load_case(name, {"duration": duration, "runway": runway})
+            pem_statistics(load_case(name, {"duration": 0.2, "runway": runway}))
+            make_plan(case, n=2, seed=1)  # the pairs' fit for this motion, outside the timings
             t0 = time.perf_counter()
             pem_statistics(case)
-            rows[f"{n_p}{'+residual' if residual else ''}"] = {
+            label = f"{n_p}{'+residual' if residual else ''}{f'+{pairs} pairs' if pairs else ''}"
+            rows[label] = {
                 "path": make_plan(case, n=2, seed=1).propagation,
                 "engine_rate": _engine_rate(case, n, workers),
                 "stages_rate": _engine_rate(case, n, workers, propagation="stages"),
@@ -499,7 +510,7 @@ def residual_cost_lines(cost: dict) -> list[str]:
     for name, rows in cost.items():
         for k, r in rows.items():
             lines.append(
-                f"    {name:<12} n_p = {k:<11} engine {r['engine_rate']:7.0f}/s {r['engine_cost_ratio']:5.2f} x ({r['path']})"
+                f"    {name:<12} n_p = {k:<19} engine {r['engine_rate']:7.0f}/s {r['engine_cost_ratio']:5.2f} x ({r['path']})"
                 f"   stages {r['stages_rate']:6.0f}/s {r['stages_cost_ratio']:5.2f} x"
                 f"   pem {r['pem_s']:6.2f} s {r['pem_cost_ratio']:5.2f} x"
             )

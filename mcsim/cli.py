@@ -578,10 +578,15 @@ def converge_cmd(case, output, max_n, replications, workers):
     click.echo(f"N study: slope {res['n_study']['slope']:.3f} (expected -0.5) against {res['n_study']['reference']}")
     click.echo(f"dt study: observed order {res['dt_study']['slope']:.2f} ({res['dt_study']['method']})")
     P = res["np_study"]
-    for residual in (False, True):
-        rows = [r for r in P["rows"][:-1] if r["residual"] == residual]
+    groups = [
+        ("without residual flexibility", lambda r: not r["residual"]),
+        ("with residual flexibility", lambda r: r["residual"] and not r["pairs"]),
+    ]
+    groups += [(f"with {r['pairs']} residual pairs", lambda r, k=r["pairs"]: r["pairs"] == k) for r in P["rows"] if r["pairs"]]
+    for label, keep in groups:
+        rows = [r for r in P["rows"][:-1] if keep(r)]
         click.echo(
-            f"n_p study {'with' if residual else 'without'} residual flexibility (against n_p = {P['reference']['n_p']} with it): "
+            f"n_p study {label} (against n_p = {P['reference']['n_p']} with residual flexibility): "
             + ", ".join(
                 f"n_p {r['n_p']}: contact {100 * r['contact_mean_rel']:+.1f}% (var {100 * r['contact_var_rel']:+.1f}%) "
                 f"tyre var {100 * r['tyre_var_rel']:+.2f}%"

@@ -72,7 +72,7 @@ def test_convergence_studies():
     D = dt_study(load_case("landing-1.2", {"duration": 1.0, "motion": {"acceleration": 0.0}}), steps=(5e-4, 2.5e-4, 1.25e-4))
     assert abs(D["slope"] - 4.0) < 0.3, D
     P = np_study(load_case("taxi-60"), modes=(3, 30, 300, 1200, 3000), n=64, duration=0.5)
-    rows = {(r["n_p"], r["residual"]): r for r in P["rows"]}
+    rows = {(r["n_p"], r["residual"]): r for r in P["rows"] if not r["pairs"]}
     # the bowl under the wheel (SPEC section 3) needs of the order of a thousand modes: with the
     # paper's three the runway is almost rigid; the differences shrink monotonically
     assert abs(rows[3, False]["contact_mean_rel"]) > 0.9 and abs(rows[1200, False]["contact_mean_rel"]) < 0.15
@@ -87,6 +87,11 @@ def test_convergence_studies():
         assert abs(r["contact_mean_rel"]) < 1e-3, r
         assert abs(r["tyre_var_rel"]) < 0.01 and abs(r["tyre_var_rel"]) < abs(rows[m, False]["tyre_var_rel"]) / 4, r
         assert 0 < r["tyre_var_se"] < 0.01
+    # the residual pairs at the paper's three modes: the bowl still exact, the contact deflection's
+    # variance nearer the converged one than the quasi-static residual's
+    paired = next(r for r in P["rows"] if r["pairs"])
+    assert paired["n_p"] == 3 and abs(paired["contact_mean_rel"]) < 1e-3
+    assert abs(paired["contact_var_rel"]) < abs(rows[3, True]["contact_var_rel"])
 
 
 def test_contact_model_form_study_runs_and_reports_liftoff():

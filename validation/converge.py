@@ -102,33 +102,37 @@ def _paired(X, Y):
 
 
 def _np_runs(case, variants, *, n, duration, channels, workers, seed=7):
-    """One run per ``(n_p, residual)`` of ``variants``, all on ``seed``, trajectories kept."""
+    """One run per ``(n_p, residual[, pairs])`` of ``variants``, all on ``seed``, trajectories
+    kept (``pairs``: ``runway.residual_pairs``, default 0)."""
     import dataclasses
 
     out = []
-    for n_p, residual in variants:
-        runway = dataclasses.replace(case.runway, n_modes=n_p, residual_flexibility=residual)
+    for n_p, residual, *more in variants:
+        pairs = more[0] if more else 0
+        runway = dataclasses.replace(case.runway, n_modes=n_p, residual_flexibility=residual, residual_pairs=pairs)
         c = dataclasses.replace(case, duration=duration, runway=runway)
         out.append(run_ensemble(make_plan(c, n=n, seed=seed, channels=channels, trajectories=n), workers=workers, progress=False))
     return out
 
 
-def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, duration=2.0, workers=None) -> dict:
+def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, duration=2.0, workers=None, pairs=5) -> dict:
     """End-of-run statistics against n_p, without and with residual flexibility
     (``runway.residual_flexibility``), relative to the largest n_p with it (the truncated modes
     beyond are stiff enough to act statically).
 
     Every run shares the seed, so the realisations meet the same roughness: each variance ratio
     carries a paired standard error (``*_var_se``, from the kept trajectories), far below the
-    unpaired one.
+    unpaired one. With ``pairs`` the smallest n_p also runs with that many residual pairs
+    (``runway.residual_pairs``; rows carry ``pairs``).
     """
     chans = ["runway.contact.disp", "tyre.force", "z2.disp"]
-    variants = [(n_p, residual) for residual in (False, True) for n_p in modes]
+    variants = [(modes[0], True, pairs)] if pairs else []
+    variants += [(n_p, residual, 0) for residual in (False, True) for n_p in modes]
     runs = _np_runs(case, variants, n=n, duration=duration, channels=chans, workers=workers)
     ref = runs[-1]
     rows = []
-    for (n_p, residual), mc in zip(variants, runs):
-        row = {"n_p": n_p, "residual": residual, "contact_mean": float(mc.mean[0, -1])}
+    for (n_p, residual, n_pairs), mc in zip(variants, runs):
+        row = {"n_p": n_p, "residual": residual, "pairs": n_pairs, "contact_mean": float(mc.mean[0, -1])}
         row["contact_mean_rel"] = row["contact_mean"] / float(ref.mean[0, -1]) - 1.0
         rel, se = _paired(mc.trajectories[:, :, -1], ref.trajectories[:, :, -1])
         for c, key in enumerate(("contact", "tyre", "z2")):
@@ -142,7 +146,7 @@ def np_study(case: Case, *, modes=(3, 10, 30, 100, 300, 1000, 3000), n=200, dura
 def residual_study(
     case: Case,
     *,
-    variants=((3, False), (3, True), (30, True), (300, True), (1000, True), (3000, False)),
+    variants=((3, False), (3, True), (30, True), (300, True), (1000, True), (3000, False), (3, True, 5)),
     reference=(3000, True),
     n=200,
     duration=6.0,
@@ -152,14 +156,15 @@ def residual_study(
     """How residual flexibility converges with n_p: per variant ``(n_p, residual)``, the
     variance of ``tyre.force``, ``runway.contact.disp`` and ``z2.disp`` against ``reference``
     over the outputs from ``settle`` on (mean and largest relative difference, the paired z
-    there) and the mean contact deflection's relative difference, on common seeds."""
+    there) and the mean contact deflection's relative difference, on common seeds. A third
+    entry in a variant is its ``runway.residual_pairs``."""
     chans = ["tyre.force", "runway.contact.disp", "z2.disp"]
     runs = _np_runs(case, [reference, *variants], n=n, duration=duration, channels=chans, workers=workers)
     ref = runs[0]
     late = ref.t >= settle
     rows = []
-    for (n_p, residual), mc in zip(variants, runs[1:]):
-        row = {"n_p": n_p, "residual": residual}
+    for (n_p, residual, *more), mc in zip(variants, runs[1:]):
+        row = {"n_p": n_p, "residual": residual, "pairs": more[0] if more else 0}
         row["contact_mean_rel"] = float(np.mean(mc.mean[1, late]) / np.mean(ref.mean[1, late]) - 1.0)
         for c, name in enumerate(chans):
             rel, se = _paired(mc.trajectories[:, c, late], ref.trajectories[:, c, late])
@@ -208,7 +213,7 @@ def _plots(tmp, N, D, P, case_name: str = ""):
         ("z2_var_rel", "z2.disp variance", "C3"),
     ):
         for residual, style in ((False, "o-"), (True, "s--")):
-            rows = [r for r in P["rows"] if r["residual"] == residual and not (residual and r is P["rows"][-1])]
+            rows = [r for r in P["rows"] if r["residual"] == residual and not r["pairs"] and not (residual and r is P["rows"][-1])]
             lab = f"{label}{', residual flexibility' if residual else ''}"
             ax.loglog([r["n_p"] for r in rows], [max(abs(r[key]), 1e-16) for r in rows], style, color=colour, label=lab, ms=4)
     ax.set_title(f"{case_name}: N = {P.get('n', '')} per n_p (common seeds), duration {P.get('duration', '')} s", fontsize=9)
