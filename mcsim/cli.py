@@ -70,6 +70,7 @@ def modes_summary(model) -> dict:
             "tyre_coefficients": list(model.tyre_coefficients(0.0)),
             # what the quasi-static residual misses (mcsim.receptance), per speed
             "residual_error": _residual_error(model),
+            "residual_pairs": model.pairs.poles.tolist() if model.pairs is not None else None,  # (omega, zeta)
         },
         "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
         "eigenvalue_convention": "lambda of p' = -A p (paper's alpha = -lambda), frozen at x_ref",

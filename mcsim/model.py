@@ -27,6 +27,10 @@ moves with the aircraft.
 with the tyre (:mod:`mcsim.residual`): ``K_us``, ``C_us`` become the series pair's
 ``K_eff(t)``, ``C_eff(t)`` (:meth:`AircraftRunwayModel.tyre_coefficients`) and the road input
 gains the dip ``R W`` (:meth:`AircraftRunwayModel.road_depression`); the form above is unchanged.
+``runway.residual_pairs`` adds the truncated modes' dynamics as pole pairs, the runway block's last
+coordinates (:class:`mcsim.receptance.ResidualPairs`): driven by the tyre force with weight 1 but
+read through ``b0 y + b1 y'``, so the tyre's terms become ``d b^T`` with the force's direction
+``d`` (:meth:`AircraftRunwayModel.contact_weights`); ``R`` keeps only the quasi-static remainder.
 """
 
 from __future__ import annotations

@@ -121,18 +121,10 @@ def _pair_fields(model: AircraftRunwayModel) -> dict:
     """The residual pairs' constants and numerator tables in the kernels' layout (empty arrays
     of the right kinds without them)."""
     P = model.pairs
+    names = ("omega", "zeta", "b0", "b0dot", "b1", "b1dot")
     if P is None:
-        none, table = np.zeros(0), np.zeros((0, 2))
-        return dict(pairs=0, pair_omega=none, pair_zeta=none, pair_b0=table, pair_b0dot=table, pair_b1=table, pair_b1dot=table)
-    return dict(
-        pairs=P.n_pairs,
-        pair_omega=P.omega,
-        pair_zeta=P.zeta,
-        pair_b0=P.b0,
-        pair_b0dot=P.b0dot,
-        pair_b1=P.b1,
-        pair_b1dot=P.b1dot,
-    )
+        return {"pairs": 0} | {f"pair_{k}": np.zeros(0) if k in ("omega", "zeta") else np.zeros((0, 2)) for k in names}
+    return {"pairs": P.n_pairs} | {f"pair_{k}": getattr(P, k) for k in names}
 
 
 @dataclass(frozen=True)
