@@ -168,12 +168,13 @@ def _contact(t, km, psi, dpsi):
 
 
 @njit(cache=True, nogil=True)
-def _pair_weight(t, km, p):
-    """Residual pair ``p``'s deflection weights at ``t`` (``disp``, ``disp_vel``, ``rate``,
-    ``rate_vel`` of :meth:`mcsim.model.AircraftRunwayModel.contact_weights`)."""
-    b0, b0d = residual_at_scalar(t, km.residual_dt, km.pair_b0[p], km.pair_b0dot[p])
-    b1, b1d = residual_at_scalar(t, km.residual_dt, km.pair_b1[p], km.pair_b1dot[p])
-    w, z = km.pair_omega[p], km.pair_zeta[p]
+def _pair_weight(t, dt, b0_table, b0_rate, b1_table, b1_rate, w, z):
+    """A residual pair's deflection weights at ``t`` (``disp``, ``disp_vel``, ``rate``,
+    ``rate_vel`` of :meth:`mcsim.model.AircraftRunwayModel.contact_weights`) from its numerator
+    tables and its pole ``w``, ``z``. (Arrays and scalars, not the model tuple: passing that
+    costs more than the reads.)"""
+    b0, b0d = residual_at_scalar(t, dt, b0_table, b0_rate)
+    b1, b1d = residual_at_scalar(t, dt, b1_table, b1_rate)
     return b0, b1, b0d - b1 * w * w, b0 - 2.0 * z * w * b1 + b1d
 
 
@@ -205,7 +206,8 @@ def _road(t, km, road, h, hd):
         h[r] = hm + w00 * TR[i0, r] + w10 * TS[i0, r] + w01 * TR[i0 + 1, r] + w11 * TS[i0 + 1, r]
         hd[r] = V * (hmp + d00 * TR[i0, r] + d10 * TS[i0, r] + d01 * TR[i0 + 1, r] + d11 * TS[i0 + 1, r])
     if km.residual:  # the truncated modes' static deflection: a dip in the road under the tyre
-        _, _, _, sh, shd = _tyre_at(t, km)
+        R, Rd = residual_at_scalar(t, km.residual_dt, km.residual_R, km.residual_Rdot)
+        sh, shd = R * km.moving_load, Rd * km.moving_load
         for r in range(h.size):
             h[r] -= sh
             hd[r] -= shd
@@ -269,7 +271,9 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
             hd[r] -= pj * y[n + nv + j, r] + dj * y[nv + j, r]
     for p in range(km.pairs):
         j = nsine + p
-        d, dv, rt, rv = _pair_weight(t, km, p)
+        d, dv, rt, rv = _pair_weight(
+            t, km.residual_dt, km.pair_b0[p], km.pair_b0dot[p], km.pair_b1[p], km.pair_b1dot[p], km.pair_omega[p], km.pair_zeta[p]
+        )
         for r in range(B):
             F[r] -= d * y[nv + j, r] + dv * y[n + nv + j, r]
             hd[r] -= rv * y[n + nv + j, r] + rt * y[nv + j, r]
@@ -296,6 +300,12 @@ def record(o, t, y, dy, F, psi, km, program, Y):
     n = y.shape[0] // 2
     B = y.shape[1]
     rc = _tyre_at(t, km)[2]  # the residual compliance at this time (0 without it), once per block
+    pair_disp = np.empty(km.pairs)  # the residual pairs' deflection weights, once per block
+    pair_vel = np.empty(km.pairs)
+    for p in range(km.pairs):
+        pair_disp[p], pair_vel[p], _, _ = _pair_weight(
+            t, km.residual_dt, km.pair_b0[p], km.pair_b0dot[p], km.pair_b1[p], km.pair_b1dot[p], km.pair_omega[p], km.pair_zeta[p]
+        )
     for c in range(program.kind.size):
         kind, idx = program.kind[c], program.index[c]
         for r in range(B):
@@ -319,8 +329,7 @@ def record(o, t, y, dy, F, psi, km, program, Y):
                     v += psi[j] * y[nv + j, r]
                 for p in range(km.pairs):  # the residual pairs' b0 y + b1 y'
                     j = psi.size - km.pairs + p
-                    d, dv, _, _ = _pair_weight(t, km, p)
-                    v += d * y[nv + j, r] + dv * y[n + nv + j, r]
+                    v += pair_disp[p] * y[nv + j, r] + pair_vel[p] * y[n + nv + j, r]
                 if km.residual:  # and the truncated modes' R (F_t - W)
                     v += rc * (F[r] - km.moving_load)
             Y[o, c, r] = v
@@ -601,23 +610,22 @@ def _projection_weights(i, psi, dpsi, rinv, maps, w, gq, pw):
 def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq, n_pairs):
     """Stage ``i``'s ``psi.q`` (``Sq``), ``psi.q'`` (``Sqd``) and ``psi'.q`` (``Sdq``) per
     realisation (the last ``n_pairs`` coordinates: their deflection and rate weights)."""
-    npr = w.shape[1]
+    nsine = w.shape[1] - n_pairs
     B = y.shape[1]
     for r in range(B):
         Sq[r] = 0.0
         Sqd[r] = 0.0
         Sdq[r] = 0.0
     if frozen:
-        for j in range(npr - n_pairs):
+        for j in range(nsine):
             w0, w1, w2, w3 = w[0, j], w[1, j], w[2, j], w[3, j]
             for r in range(B):
                 qj = y[nv + j, r]
                 qdj = y[n + nv + j, r]
                 Sq[r] += w0 * qj + w1 * qdj
                 Sqd[r] += w2 * qj + w3 * qdj
-    first = npr - n_pairs if frozen else 0  # a pair's rate weight does not vanish when frozen
-    if first < npr:
-        for j in range(first, npr):
+    else:
+        for j in range(nsine):
             w0, w1, w2, w3, w4, w5 = w[0, j], w[1, j], w[2, j], w[3, j], w[4, j], w[5, j]
             for r in range(B):
                 qj = y[nv + j, r]
@@ -625,6 +633,14 @@ def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq, n_pairs):
                 Sq[r] += w0 * qj + w1 * qdj
                 Sqd[r] += w2 * qj + w3 * qdj
                 Sdq[r] += w4 * qj + w5 * qdj
+    for j in range(nsine, nsine + n_pairs):  # a pair's rate weight does not vanish when frozen
+        w0, w1, w2, w3, w4, w5 = w[0, j], w[1, j], w[2, j], w[3, j], w[4, j], w[5, j]
+        for r in range(B):
+            qj = y[nv + j, r]
+            qdj = y[n + nv + j, r]
+            Sq[r] += w0 * qj + w1 * qdj
+            Sqd[r] += w2 * qj + w3 * qdj
+            Sdq[r] += w4 * qj + w5 * qdj
     for l in range(i):
         g0, g1, g2 = gq[0, l], gq[1, l], gq[2, l]
         for r in range(B):
@@ -749,15 +765,25 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
             ti = t + c[i] * dt
             _contact(ti, km, psi[i], dpsi[i])
             for p in range(km.pairs):
-                pw[i, 0, p], pw[i, 1, p], pw[i, 2, p], pw[i, 3, p] = _pair_weight(ti, km, p)
+                pw[i, 0, p], pw[i, 1, p], pw[i, 2, p], pw[i, 3, p] = _pair_weight(
+                    ti,
+                    km.residual_dt,
+                    km.pair_b0[p],
+                    km.pair_b0dot[p],
+                    km.pair_b1[p],
+                    km.pair_b1dot[p],
+                    km.pair_omega[p],
+                    km.pair_zeta[p],
+                )
             _projection_weights(i, psi, dpsi, rinv, maps, w, gq, pw)
             _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq, km.pairs)
             _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv)
             x, V = _road(ti, km, road, h, hd)
             # the constants read directly when there is no residual: through the call the loop
             # below runs 7 % slower
-            if km.residual:
-                kus, cus, _, _, _ = _tyre_at(ti, km)
+            if km.residual:  # the table read here, not through _tyre_at(km): the call costs 6 %
+                R, Rd = residual_at_scalar(ti, km.residual_dt, km.residual_R, km.residual_Rdot)
+                kus, cus = reduced_tyre(km.tyre_stiffness, km.tyre_damping, R, Rd)
             else:
                 kus, cus = km.tyre_stiffness, km.tyre_damping
             for r in range(B):

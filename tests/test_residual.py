@@ -370,7 +370,7 @@ def test_stationary_variances_against_the_frequency_domain_and_the_exact_recepta
     assert quasi[1] / exact[1] - 1 == pytest.approx(contact, abs=0.003)
 
 
-def test_residual_pairs_in_the_time_domain_equal_their_rational_receptance():
+def test_residual_pairs_in_the_time_domain_equal_their_rational_receptance(tmp_path, capsys):
     """n_p = 0 with four residual pairs at the touchdown speed, mid-runway: pem integrates the
     model's pairs in the time domain; the frequency domain with the pairs' own rational
     receptance ``D + sum (b0 + b1 s) / d(s)`` must give pem's stationary variances (the
@@ -403,6 +403,20 @@ def test_residual_pairs_in_the_time_domain_equal_their_rational_receptance():
         assert pem.var[c, -1] == pytest.approx(fitted[c], rel=3e-3), pem.channels[c]
     assert pem.var[0, -1] / exact[0] - 1 == pytest.approx(0.0, abs=1e-3)
     assert pem.var[1, -1] / exact[1] - 1 == pytest.approx(0.0, abs=5e-3)
+    # mcsim modes names the pairs and estimates them against the exact receptance
+    from mcsim.cli import main
+
+    toml = tmp_path / "pairs.toml"
+    toml.write_text(
+        'base = "taxi-60"\n[motion]\nspeed_kmh = 215.0\n[runway]\nn_modes = 0\nresidual_flexibility = true\nresidual_pairs = 4\n'
+    )
+    with pytest.raises(SystemExit) as exit_info:
+        main(["modes", str(toml)])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert f"residual pair 1: omega {w[0]:12.6f} rad/s" in out and "it with 4 residual pairs" in out
+    est = residual_note(build_model(load_case(str(toml))))
+    assert est is None  # within 1 %: no warning
 
 
 def test_residual_pairs_keep_the_bowl_and_the_dense_forms():
