@@ -162,6 +162,19 @@ def residual_note(model) -> str | None:
     no roughness, standing still, or within it)."""
     if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
         return None
+    c = model.case
+    key = repr((c.aircraft, c.wings, c.runway, c.motion, c.duration, c.profile.psd, model.frozen))
+    if key not in _NOTES:  # a plan and pem's own plans ask for the same case
+        if len(_NOTES) >= 32:
+            _NOTES.pop(next(iter(_NOTES)))
+        _NOTES[key] = _note(model)
+    return _NOTES[key]
+
+
+_NOTES: dict = {}
+
+
+def _note(model) -> str | None:
     est = residual_error(model)
     if not est["speeds"]:
         return None
@@ -319,10 +332,15 @@ def _pair_fit(model, n_pairs: int):
     in the speed), with the fitted speed range; kept per aircraft, runway, motion and coupling
     (the fit reads nothing else: not the roughness, the step or the channels), so the variants
     the methods build (flat, frozen, finer step) share one."""
+    import dataclasses
+
     from scipy.interpolate import CubicSpline
 
     case = model.case
-    key = repr((case.aircraft, case.wings, case.runway, case.motion, case.duration, bool(model.frozen), n_pairs))
+    # the receptances are stationary (no contact point) and take no static load: x_ref and the
+    # moving weight play no part, so pem's variants share the fit
+    runway = dataclasses.replace(case.runway, x_ref=None, moving_weight=True, coupling="frozen" if model.frozen else "moving")
+    key = repr((case.aircraft, case.wings, runway, case.motion, case.duration, n_pairs))
     if key in _PAIR_FITS:
         return _PAIR_FITS[key]
     t = np.linspace(0.0, case.duration, 257)
