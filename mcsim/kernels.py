@@ -633,7 +633,9 @@ def _contact_projections(i, y, nv, n, frozen, w, gq, G, Sq, Sqd, Sdq, n_pairs):
                 Sq[r] += w0 * qj + w1 * qdj
                 Sqd[r] += w2 * qj + w3 * qdj
                 Sdq[r] += w4 * qj + w5 * qdj
-    for j in range(nsine, nsine + n_pairs):  # a pair's rate weight does not vanish when frozen
+    # the pairs by the moving loop's body, also when frozen (their rate weight does not vanish
+    # there); one loop from a variable start over both ran the paper's case 4 % slower
+    for j in range(nsine, nsine + n_pairs):
         w0, w1, w2, w3, w4, w5 = w[0, j], w[1, j], w[2, j], w[3, j], w[4, j], w[5, j]
         for r in range(B):
             qj = y[nv + j, r]
