@@ -23,7 +23,7 @@ __all__ = ["AnalyticResult", "analytic_statistics"]
 
 
 def _residual_warning(model) -> None:
-    note = residual_note(model)  # every method holds the residual quasi-static
+    note = residual_note(model)  # every method holds the same residual (quasi-static or pairs)
     if note:
         warnings.warn(note, MCSimWarning, stacklevel=3)
 

@@ -80,13 +80,10 @@ def modes_summary(model) -> dict:
 
 
 def _residual_error(model):
-    from .psd import psd_model
-    from .receptance import residual_error
+    from .receptance import residual_estimate
 
-    if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
-        return None
-    est = residual_error(model)
-    return {k: v for k, v in est.items() if k != "worst"}
+    est = residual_estimate(model)
+    return None if est is None else {k: v for k, v in est.items() if k != "worst"}
 
 
 @cli.command("modes")

@@ -252,7 +252,8 @@ class AircraftRunwayModel:
     def contact(self, t):
         """Runway mode shapes at the contact and their time derivative.
 
-        Returns ``(psi, dpsi_dt)`` of shape ``(n_runway,) + np.shape(t)``: ``psi(x_c(t))`` and
+        Returns ``(psi, dpsi_dt)`` of the sine modes, shape ``(runway.n_modes,) + np.shape(t)``
+        (the residual pairs' weights: :meth:`contact_weights`): ``psi(x_c(t))`` and
         ``V(t) psi'(x_c(t))`` for moving coupling; ``psi(x_ref)`` and zero for frozen coupling.
         """
         t = np.asarray(t, dtype=float)
@@ -573,9 +574,14 @@ class AircraftRunwayModel:
     def energy(self, t, q, qd) -> float:
         """Mechanical energy ``1/2 q'^T M q' + 1/2 q^T (K0 + K b b^T) q`` about static
         equilibrium, for a free run (no road input); with residual flexibility ``1/2 K_eff
-        delta^2`` is the energy of the tyre and the residual spring in series."""
+        delta^2`` is the energy of the tyre and the residual spring in series. Residual pairs
+        are no mechanical elements (they are read through their velocity too): no energy."""
+        if self.pairs is not None:
+            raise MCSimError(
+                "energy: not defined with runway.residual_pairs (the pairs are a fitted realisation, not springs and masses)"
+            )
         nv, r = self.n_vehicle, self.runway_slice
-        psi = self.contact_weights(t)[1]
+        psi, _ = self.contact(t)
         kin = 0.5 * qd[:nv] @ self.vehicle_mass @ qd[:nv] + 0.5 * np.sum(self.runway_mass * qd[r] ** 2)
         pot = 0.5 * q[:nv] @ self.vehicle_stiffness @ q[:nv] + 0.5 * np.sum(self.runway_stiffness * q[r] ** 2)
         delta = q[self.Z2] - psi @ q[r]

@@ -30,6 +30,7 @@ __all__ = [
     "stationary_variances",
     "quasi_static_residual_error",
     "residual_error",
+    "residual_estimate",
     "residual_note",
     "fit_residual_pairs",
     "pair_numerators",
@@ -71,14 +72,16 @@ def truncated_receptance(model, V: float, omega) -> np.ndarray:
     return moving_harmonic_receptance(sp, V_runway, omega) - retained_receptance(sp, model.runway.n_modes, V_runway, omega)
 
 
-def _tyre_response(model, V: float, omega, residual):
+def _tyre_response(model, V: float, omega, residual, gear=None):
     """The tyre force per unit road height and the runway's receptance at the tyre, with the
-    truncated modes' receptance ``residual`` (an array on ``omega``)."""
+    truncated modes' receptance ``residual`` (an array on ``omega``) and the vehicle's ``gear``
+    (computed when not given)."""
     sp = model.case.runway
     ac = model.case.aircraft
     kappa = ac.tyre_stiffness + 1j * omega * ac.tyre_damping
     runway = retained_receptance(sp, model.runway.n_modes, 0.0 if model.frozen else V, omega) + residual
-    return -kappa / (1.0 + kappa * (gear_receptance(model, omega) + runway)), runway
+    gear = gear_receptance(model, omega) if gear is None else gear
+    return -kappa / (1.0 + kappa * (gear + runway)), runway
 
 
 def _road(model, V: float, omega) -> np.ndarray:
@@ -90,17 +93,23 @@ def stationary_variances(model, V: float, residual, omega=None) -> tuple[float, 
     """``(var tyre force, var contact deflection)`` at constant speed ``V`` > 0 with the
     truncated modes' receptance ``residual(omega)`` (a callable; m/N), in N^2 and m^2."""
     omega = _frequency_grid(model, V) if omega is None else np.asarray(omega, dtype=float)
-    F, runway = _tyre_response(model, V, omega, residual(omega))
+    return _variances(model, V, omega, residual(omega), gear_receptance(model, omega))
+
+
+def _variances(model, V: float, omega, residual, gear) -> tuple[float, float]:
+    F, runway = _tyre_response(model, V, omega, residual, gear)
     weights = 2.0 * np.gradient(omega) * _road(model, V, omega)  # trapezoid-like on the uneven grid
     return float(np.sum(weights * np.abs(F) ** 2)), float(np.sum(weights * np.abs(runway * F) ** 2))
 
 
 def _variance_errors(model, V: float, approximate) -> tuple[float, float]:
     """Relative variance errors ``(tyre force, contact deflection)`` of the truncated modes'
-    receptance ``approximate`` (a callable) against their exact one, at speed ``V``."""
+    receptance ``approximate`` (a callable) against their exact one, at speed ``V`` (the
+    vehicle's receptance computed once for both)."""
     omega = _frequency_grid(model, V)
-    exact = stationary_variances(model, V, lambda w: truncated_receptance(model, V, w), omega)
-    approx = stationary_variances(model, V, approximate, omega)
+    gear = gear_receptance(model, omega)
+    exact = _variances(model, V, omega, truncated_receptance(model, V, omega), gear)
+    approx = _variances(model, V, omega, approximate(omega), gear)
     return approx[0] / exact[0] - 1.0, approx[1] / exact[1] - 1.0
 
 
@@ -135,11 +144,17 @@ def quasi_static_residual_error(model, speeds=None) -> dict:
     "runway.contact.disp": [...], "worst": {channel: (error, speed)}}``; an error of ``-0.47``
     means the model's variance is 47 % low.
     """
+    return _errors(model, speeds, lambda V, r: lambda w: np.full(np.shape(w), r))
+
+
+def _errors(model, speeds, approximation) -> dict:
+    """:func:`_report` of the receptance ``approximation(V, R(V))`` (a callable of omega) at
+    each speed (default :func:`_run_speeds`)."""
     speeds = _run_speeds(model.case) if speeds is None else [float(v) for v in speeds]
     errors = []
     for V in speeds:
         static = float(truncated_receptance(model, V, 0.0).real)  # R(V) of the truncated modes
-        errors.append(_variance_errors(model, V, lambda w, r=static: np.full(np.shape(w), r)))
+        errors.append(_variance_errors(model, V, approximation(V, static)))
     return _report(speeds, errors)
 
 
@@ -148,19 +163,22 @@ def residual_error(model, speeds=None) -> dict:
     pairs' realisation (:meth:`ResidualPairs.receptance`) against the exact receptance."""
     if model.pairs is None:
         return quasi_static_residual_error(model, speeds)
-    speeds = _run_speeds(model.case) if speeds is None else [float(v) for v in speeds]
-    errors = []
-    for V in speeds:
-        static = float(truncated_receptance(model, V, 0.0).real)
-        errors.append(_variance_errors(model, V, lambda w, V=V, r=static: model.pairs.receptance(w, V, r)))
-    return _report(speeds, errors)
+    return _errors(model, speeds, lambda V, r: lambda w: model.pairs.receptance(w, V, r))
+
+
+def residual_estimate(model) -> dict | None:
+    """:func:`residual_error` at the run's speeds, or None where there is nothing to estimate
+    (no residual flexibility, no roughness)."""
+    if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
+        return None
+    return residual_error(model)
 
 
 def residual_note(model) -> str | None:
     """The warning a run of ``model`` issues when its residual flexibility misses more than
     :data:`WARN_ABOVE` of a variance by :func:`residual_error` (None: no residual flexibility,
     no roughness, standing still, or within it)."""
-    if model.residual is None or psd_model(model.case.profile.psd).variance == 0.0:
+    if model.residual is None:
         return None
     c = model.case
     key = repr((c.aircraft, c.wings, c.runway, c.motion, c.duration, c.profile.psd, model.frozen))
@@ -175,8 +193,8 @@ _NOTES: dict = {}
 
 
 def _note(model) -> str | None:
-    est = residual_error(model)
-    if not est["speeds"]:
+    est = residual_estimate(model)
+    if est is None or not est["speeds"]:
         return None
     (tyre, _), (contact, at) = est["worst"]["tyre.force"], est["worst"]["runway.contact.disp"]
     if max(abs(tyre), abs(contact)) <= WARN_ABOVE:
@@ -273,8 +291,9 @@ def fit_residual_pairs(
     nonlinear fit of the poles, the pairs added one at a time from five starting frequencies
     about the foundation's), on ``fit_points`` frequencies weighted per log-frequency by each
     speed's tyre-force response to a unit road height (not by the road's spectrum: the pairs
-    belong to the aircraft, the runway and the speed, whatever the roughness). Returns ``{"poles": (n_pairs, 2) (omega_0, zeta),
-    "numerators": [(n_pairs, 2) (b0, b1) per speed], "static": [R(V)]}`` and, with
+    belong to the aircraft, the runway and the speed, whatever the roughness). Returns
+    ``{"poles": (n_pairs, 2) (omega_0, zeta), "numerators": [(n_pairs, 2) (b0, b1) per speed],
+    "static": [R(V)]}`` and, with
     ``evaluate``, per speed the realisation's variance errors against the exact receptance (as
     :func:`quasi_static_residual_error`, on its finer grid).
     """

@@ -459,3 +459,18 @@ def test_residual_pairs_need_residual_flexibility():
         load_case("taxi-60", {"runway": {"residual_pairs": 2}})
     with pytest.raises(CaseError, match=r"runway.residual_pairs"):
         load_case("taxi-60", {"runway": {"residual_flexibility": True, "residual_pairs": 9}})
+
+
+def test_residual_pairs_refuse_what_they_cannot_hold(monkeypatch):
+    """No energy for the pairs (they are a fitted realisation), and a fit whose pairs would take
+    more than the whole residual compliance (a negative series spring) is refused in one line."""
+    from mcsim import receptance
+    from mcsim.errors import MCSimError
+
+    case = load_case("taxi-60", {"duration": 1.0, "runway": {"residual_flexibility": True, "residual_pairs": 1}})
+    m = build_model(case)
+    with pytest.raises(MCSimError, match="energy: not defined with runway.residual_pairs"):
+        m.energy(0.0, np.zeros(m.n), np.zeros(m.n))
+    monkeypatch.setattr(receptance.ResidualPairs, "static", lambda self, t: (np.ones(np.shape(t)), np.zeros(np.shape(t))))
+    with pytest.raises(MCSimError, match=r"^runway.residual_pairs: the fitted pairs take more than the whole residual compliance"):
+        build_model(case)
