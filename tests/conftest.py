@@ -33,3 +33,17 @@ def assert_figure(path, *, min_width=400, min_height=300, min_colours=4):
     assert len(colours) >= min_colours, f"{len(colours)} colours"
     ink = np.mean(np.any(rgb < 250, axis=1))
     assert 0.01 < ink < 0.9, f"ink covers {ink:.3f} of the canvas"
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The golden comparison's largest difference, so that the margin to the tolerance is seen."""
+    import sys
+
+    golden = sys.modules.get("golden")
+    if golden is None or not golden.LARGEST:
+        return
+    label, (worst, where) = max(golden.LARGEST.items(), key=lambda kv: kv[1][0])
+    terminalreporter.write_line(
+        f"golden: {len(golden.LARGEST)} entries within {golden.RTOL:g} of their scales; largest difference "
+        f"{worst:.3g} ({label}, {where}); BLAS kernels {golden.machine()['blas']}"
+    )
