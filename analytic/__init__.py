@@ -1,4 +1,4 @@
-"""Analytical second-order statistics of the aircraft-runway model (SPEC section 7).
+"""Analytical second-order statistics of the aircraft-runway model (conventions §7).
 
 Consumes the model of :mod:`mcsim` (``mcsim.build_model``) and defines no physics of its own.
 

@@ -6,14 +6,14 @@ import warnings
 
 import numpy as np
 
-from mcsim.applicability import applicability
-from mcsim.blas import with_pinned_blas
-from mcsim.channels import default_channels
-from mcsim.config import Case, case_to_toml
-from mcsim.errors import MCSimError, MCSimWarning
-from mcsim.grid import output_grid
-from mcsim.model import build_model
-from mcsim.receptance import residual_note
+from mcsim.case.applicability import applicability
+from mcsim.case.config import Case, case_to_toml
+from mcsim.case.grid import output_grid
+from mcsim.model.channels import default_channels
+from mcsim.model.coupled import build_model
+from mcsim.model.receptance import residual_note
+from mcsim.support.blas import with_pinned_blas
+from mcsim.support.errors import MCSimError, MCSimWarning
 
 from .closed_form import METHODS, covariance, mean, variance
 from .modal import modal_system
@@ -35,13 +35,13 @@ def analytic_statistics(
     """Mean and variance of ``channels`` (default: the simulator's default channels) on the
     simulator's output grid, by the closed form ``method`` ("exact" or "published").
 
-    Raises :class:`~mcsim.errors.MCSimError` when the method does not apply to the case (moving
+    Raises :class:`~mcsim.support.errors.MCSimError` when the method does not apply to the case (moving
     coupling, varying speed, a non-Gaussian PSD, a modulated profile) or has no finite value.
     """
     import math
 
-    from mcsim.channels import parse_pairs
-    from mcsim.io import provenance
+    from mcsim.model.channels import parse_pairs
+    from mcsim.support.io import provenance
 
     if method not in METHODS + ("pem",):
         raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS + ('pem',))}")

@@ -1,4 +1,4 @@
-"""Closed-form mean and covariance at constant speed with frozen coupling (SPEC section 7).
+"""Closed-form mean and covariance at constant speed with frozen coupling (conventions §7).
 
 Random input: the Gaussian roughness felt at speed V, ``R(tau) = sigma^2 exp(-tau^2 / (2 theta^2))``
 with ``theta^2 = 2 k_r / V^2``, switched on at t = 0. Each output's transient frequency response
@@ -14,7 +14,7 @@ products, every term is one of ``R``, ``R'``, ``R''`` or the causal building blo
                    = int_0^inf e^{lambda u} R(tau - u) du
                    = sigma^2 theta sqrt(pi/2) e^{-tau^2/(2 theta^2)} w(-i (tau + lambda theta^2) / (theta sqrt 2))
 
-with the Faddeeva function ``w`` (``scipy.special.wofz``; SPEC section 7). ``method="published"``
+with the Faddeeva function ``w`` (``scipy.special.wofz``; conventions §7). ``method="published"``
 replaces it by the paper's eq. (37) factor, ``sigma^2 theta sqrt(pi/2) e^{lambda |tau|} e^{lambda^2 theta^2 / 2}``
 (``exp(k_r alpha^2 / V^2)``): the same at tau = 0 but for the factor ``erfc(alpha theta / sqrt 2)``
 the paper drops.
@@ -33,8 +33,8 @@ import numpy as np
 from numpy.polynomial import Polynomial
 from scipy.special import wofz
 
-from mcsim.config import GaussianPSD
-from mcsim.errors import MCSimError
+from mcsim.case.config import GaussianPSD
+from mcsim.support.errors import MCSimError
 
 from .modal import ModalSystem
 
@@ -262,7 +262,7 @@ def covariance(ms: ModalSystem, psd: GaussianPSD, a: int, b: int, t1, t2, method
 def variance(ms: ModalSystem, psd: GaussianPSD, t, method="exact", speed=None) -> np.ndarray:
     """Variance of every channel of ``ms`` at times ``t``: shape ``(n_ch, len(t))``.
 
-    Raises :class:`~mcsim.errors.MCSimError` where the method has no finite, real value.
+    Raises :class:`~mcsim.support.errors.MCSimError` where the method has no finite, real value.
     """
     t = np.asarray(t, dtype=float)
     out = np.empty((len(ms.channels), t.size))

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcsim.applicability import modal_reason
-from mcsim.channels import output_map
-from mcsim.errors import MCSimError
+from mcsim.case.applicability import modal_reason
+from mcsim.model.channels import output_map
+from mcsim.support.errors import MCSimError
 
 __all__ = ["ModalSystem", "modal_system"]
 
@@ -56,7 +56,7 @@ class ModalSystem:
 def modal_system(model, channels, *, variable_speed: bool = False) -> ModalSystem:
     """Decouple ``model`` (frozen coupling) and map ``channels`` to modal form.
 
-    Raises :class:`~mcsim.errors.MCSimError` for a moving coupling, and for a varying speed unless
+    Raises :class:`~mcsim.support.errors.MCSimError` for a moving coupling, and for a varying speed unless
     ``variable_speed`` (the random response's modal data do not depend on the speed; the mean's
     constant loads, lift among them, do, and are then not meaningful).
     """

@@ -1,5 +1,5 @@
-"""The pseudo-excitation method (SPEC section 7): exact second moments for any motion, the
-moving (time-varying) coupling, uniformly modulated profiles and every PSD of :mod:`mcsim.psd`.
+"""The pseudo-excitation method (conventions §7): exact second moments for any motion, the
+moving (time-varying) coupling, uniformly modulated profiles and every PSD of :mod:`mcsim.case.psd`.
 
 For each wavenumber node ``W`` the deterministic linear system is driven from rest by the
 pseudo-excitation ``e(x) exp(i W x)`` felt along ``x_c(t)`` (with its exact slope for the tyre
@@ -21,7 +21,7 @@ method at the case's step by default: some 3e-6 of the variances on taxi-60). Tw
 ways, chosen by the state size:
 
 * ``"maps"`` (up to :data:`MAPS_MAX_STATE` states): the tableau's step maps composed over each
-  output interval (:mod:`mcsim.rk_maps`) propagate every node at once by matrix products,
+  output interval (:mod:`mcsim.kernels.step_maps`) propagate every node at once by matrix products,
   and the state second moments ``sum_j w_j Re(Z_j Z_j^H)`` give all channel variances and
   covariances. Inputs are evaluated exactly at the stage times.
 * ``"runs"``: each node is two runs of the engine's kernel (cos and sin traces on a fine grid,
@@ -40,15 +40,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from mcsim.blas import with_pinned_blas
-from mcsim.channels import default_channels, output_map, parse_pairs
-from mcsim.config import Case
+from mcsim.case.config import Case
+from mcsim.case.psd import Envelope, psd_model
 from mcsim.engine import deterministic_response, integrate, make_plan, worker_inputs
-from mcsim.errors import MCSimError
-from mcsim.model import build_model
-from mcsim.psd import Envelope, psd_model
-from mcsim.rk_maps import interval_maps, pseudo_inputs
-from mcsim.tableaus import FIXED_METHODS
+from mcsim.kernels.step_maps import interval_maps, pseudo_inputs
+from mcsim.kernels.tableaus import FIXED_METHODS
+from mcsim.model.channels import default_channels, output_map, parse_pairs
+from mcsim.model.coupled import build_model
+from mcsim.support.blas import with_pinned_blas
+from mcsim.support.errors import MCSimError
 
 from .result import AnalyticResult
 
@@ -95,7 +95,7 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
     ``dt / step_divisor``; :func:`mcsim.engine.deterministic_response`). The case's PSD is set to
     zero so that the plan draws no warning about resolving a roughness it does not read.
     Returns ``(n_ch, n_t)`` on the engine's output grid."""
-    from mcsim.config import GaussianPSD
+    from mcsim.case.config import GaussianPSD
 
     flat = dataclasses.replace(
         case, profile=dataclasses.replace(case.profile, psd=GaussianPSD(A_r=0.0, k_r=1.0))
@@ -154,7 +154,7 @@ class _RunsNodes:
 
 
 class _MapsNodes:
-    """All nodes of a batch through the composed step maps (:mod:`mcsim.rk_maps`), in blocks
+    """All nodes of a batch through the composed step maps (:mod:`mcsim.kernels.step_maps`), in blocks
     of nodes on parallel threads (single-threaded BLAS each: the products are small)."""
 
     def __init__(self, model, names, tab, inputs, envelope, pairs, pairs2, coarse, workers):
@@ -288,7 +288,7 @@ def pem_statistics(
         Accept a node level when no channel's variance history changes by more than ``rtol`` of
         its peak from the previous level.
     max_nodes : int
-        Refuse (with :class:`~mcsim.errors.MCSimError`) rather than exceed this many nodes.
+        Refuse (with :class:`~mcsim.support.errors.MCSimError`) rather than exceed this many nodes.
     workers : int, optional
         Threads (default: the CPU count).
     step_divisor, integrator :
@@ -507,8 +507,8 @@ def _assemble(
     changes,
     quadrature,
 ):
-    from mcsim.config import case_to_toml
-    from mcsim.io import provenance
+    from mcsim.case.config import case_to_toml
+    from mcsim.support.io import provenance
 
     for what, arr in (("mean", mean), ("variance", var)):
         if not np.all(np.isfinite(arr)):

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mcsim.results import Statistics
+from mcsim.ensemble.results import Statistics
 
 __all__ = ["AnalyticResult"]
 

@@ -3,7 +3,7 @@
 import os
 import sys
 
-from mcsim.bench import format_table, record_results, run_bench
+from mcsim.cli.bench import format_table, record_results, run_bench
 
 if __name__ == "__main__":
     res = run_bench(memory="--no-memory" not in sys.argv, pem="--no-pem" not in sys.argv)

@@ -45,8 +45,8 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -98,7 +98,7 @@ def entries() -> dict:
     from mcsim import builtin_case_names, load_case
     from mcsim.analytic import analytic_statistics, pem_statistics
     from mcsim.engine import make_plan, run_ensemble
-    from mcsim.profiles import write_profiles
+    from mcsim.roughness.profiles import write_profiles
 
     out = {}
     for name in builtin_case_names():
@@ -488,7 +488,7 @@ def stored_numbers() -> dict:
 
 def stream_sample() -> np.ndarray:
     """Normal draws of two realisations' streams, as every Monte Carlo and profile entry draws them."""
-    from mcsim.roughness import trace_generator
+    from mcsim.roughness.sampler import trace_generator
 
     return np.stack([trace_generator(k, s).standard_normal(2048) for k, s in ((0, 3), (7, 11))])
 

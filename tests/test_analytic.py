@@ -146,7 +146,7 @@ def test_refusals(name, over, fragment):
 
 
 def test_cli_layout_matches_the_simulator(tmp_path, capsys):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     toml = tmp_path / "f.toml"
     toml.write_text('base = "taxi-40"\nduration = 2.0\n[runway]\ncoupling = "frozen"\n')
@@ -159,7 +159,7 @@ def test_cli_layout_matches_the_simulator(tmp_path, capsys):
         assert f["mean"].shape == (n_ch, n_t) and f["var"].shape == (n_ch, n_t)
         assert f.attrs["method"] == "exact" and f.attrs["schema"] == "mcsim.analytic/1"
         chans = [c.decode() for c in f["channels"][...]]
-    from mcsim.channels import default_channels
+    from mcsim.model.channels import default_channels
 
     assert chans == default_channels(build_model(load_case(str(toml))))
     bad = tmp_path / "b.h5"
@@ -293,7 +293,7 @@ def test_two_time_covariance_pem_against_exact(tmp_path):
 
 def test_cli_covariances_match_the_simulator_layout(tmp_path, capsys):
     """`mcsim analytic --cov/--cov2` write the groups `mcsim run` writes, under the same keys."""
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     toml = tmp_path / "f.toml"
     toml.write_text('base = "taxi-40"\nduration = 2.0\n[runway]\ncoupling = "frozen"\n')

@@ -4,7 +4,7 @@ import pytest
 
 from mcsim import MCSimError, load_case
 from mcsim.analytic import analytic_statistics
-from mcsim.applicability import applicability, applicable_methods
+from mcsim.case.applicability import applicability, applicable_methods
 
 FROZEN = {"runway": {"coupling": "frozen"}}
 

@@ -12,52 +12,22 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FOLDERS = {"mcsim": "mcsim", "analytic": "mcsim.analytic", "validation": "mcsim.validation"}
 
-# lowest first; a module may import its own layer and those below, never above
-LAYERS = [
-    (
-        "foundation",
-        {
-            "mcsim._version",
-            "mcsim.errors",
-            "mcsim.status",
-            "mcsim.tableaus",
-            "mcsim.kinematics",
-            "mcsim.hermite",
-            "mcsim.io",
-            "mcsim.plotting",
-            "mcsim.budget",
-        },
-    ),
-    ("case", {"mcsim.builtin_cases", "mcsim.psd", "mcsim.config", "mcsim.track", "mcsim.grid", "mcsim.applicability"}),
-    (
-        "model and roughness",
-        {
-            "mcsim.wing",
-            "mcsim.runway",
-            "mcsim.residual",
-            "mcsim.receptance",
-            "mcsim.model",
-            "mcsim.channels",
-            "mcsim.roughness",
-            "mcsim.profiles",
-            "mcsim",
-        },
-    ),
-    ("kernels and statistics", {"mcsim.kernels", "mcsim.rk_maps", "mcsim.stats", "mcsim.crossings", "mcsim.results"}),
-    ("engine and analytic", {"mcsim.engine", "mcsim.analytic"}),
-    ("validation", {"mcsim.validation"}),
-    ("CLI", {"mcsim.cli", "mcsim.bench", "mcsim.__main__"}),
-]
+# the layers are the package's folders, lowest first: a module imports its own layer and those
+# below, never above; a module outside these folders has no layer and fails the test
+LAYERS = ["support", "case", "model", "roughness", "kernels", "ensemble", "engine", "analytic", "validation", "cli"]
+FACADE = "mcsim"  # re-exports the public names; nothing inside the package imports it
+TOP_FILES = {"__init__.py", "__main__.py"}  # the only files directly in mcsim/
 
 
-def _modules():
+def _modules(root=ROOT):
+    """``{module: (path, is_package)}`` of every source file of the package's folders under ``root``."""
     out = {}
     for folder, package in FOLDERS.items():
-        for dirpath, _, files in os.walk(os.path.join(ROOT, folder)):
+        for dirpath, _, files in os.walk(os.path.join(root, folder)):
             for f in files:
                 if not f.endswith(".py"):
                     continue
-                rel = os.path.relpath(os.path.join(dirpath, f), os.path.join(ROOT, folder))
+                rel = os.path.relpath(os.path.join(dirpath, f), os.path.join(root, folder))
                 parts = [package] + rel[:-3].split(os.sep)
                 if parts[-1] == "__init__":
                     parts = parts[:-1]
@@ -81,60 +51,104 @@ def _imports(name, path, is_package, known):
             targets = [mod] + [f"{mod}.{a.name}" for a in node.names]
         else:
             continue
+        resolved = set()
         for t in targets:
             while t and t not in known:
                 t = t.rpartition(".")[0]
             if t and t != name:
-                found.add(t)
+                resolved.add(t)
+        # "from .. import kernels" imports the module mcsim.kernels, not the package above it
+        found |= {t for t in resolved if not any(u.startswith(t + ".") for u in resolved)}
     return found
 
 
-def _layer(module):
-    best = None
-    for k, (_, members) in enumerate(LAYERS):
-        for m in members:
-            if (module == m or module.startswith(m + ".")) and (best is None or len(m) > len(best[1])):
-                best = (k, m)
-    return best[0] if best else None
+def _layer(module, modules):
+    """The rank of ``module``'s layer (its folder), or None where it has none."""
+    parts = module.split(".")
+    if module == FACADE:
+        return len(LAYERS)
+    if module == "mcsim.__main__":
+        return len(LAYERS) + 1
+    if len(parts) < 2 or parts[1] not in LAYERS:
+        return None
+    folder = ".".join(parts[:2])
+    if folder not in modules or not modules[folder][1]:  # a module file directly in mcsim/, named like a layer
+        return None
+    return LAYERS.index(parts[1])
 
 
-def test_every_module_has_a_layer_and_imports_only_downwards():
-    mods = _modules()
+def check_layers(root=ROOT) -> dict:
+    """What breaks the layering under ``root``: modules without a layer, upward imports, imports
+    of the facade from inside, and import cycles."""
+    mods = _modules(root)
     graph = {m: _imports(m, p, pkg, set(mods)) for m, (p, pkg) in mods.items()}
-    unplaced = [m for m in mods if _layer(m) is None]
-    assert not unplaced, f"modules without a layer: {unplaced}"
-    upward = [
-        (m, t) for m, ts in graph.items() for t in ts if _layer(t) > _layer(m) and not (m.startswith(t + ".") or t.startswith(m + "."))
-    ]
-    assert not upward, f"upward imports: {upward}"
-    # no cycles: Tarjan-free check by depth-first search
-    state = {}
+    found = {"unplaced": sorted(m for m in mods if _layer(m, mods) is None)}
+    stray = sorted(f for f in os.listdir(os.path.join(root, "mcsim")) if f.endswith(".py") and f not in TOP_FILES)
+    found["unplaced"] += [f"mcsim/{f}" for f in stray if f"mcsim.{f[:-3]}" not in found["unplaced"]]
+    placed = {m for m in mods if _layer(m, mods) is not None}
+    found["upward"] = sorted(
+        (m, t)
+        for m in placed
+        for t in graph[m]
+        if t in placed and _layer(t, mods) > _layer(m, mods) and not (m.startswith(t + ".") or t.startswith(m + "."))
+    )
+    found["facade"] = sorted(m for m in mods if m != FACADE and FACADE in graph[m])
+    cycles = []
+    state: dict = {}
 
     def visit(m, stack):
         state[m] = 1
-        for t in graph[m]:
+        for t in sorted(graph[m]):
             if t.startswith(m + "."):  # a package's __init__ re-exporting its own modules
                 continue
             if state.get(t) == 1:
-                raise AssertionError(f"import cycle: {' -> '.join(stack + [m, t])}")
-            if state.get(t) is None:
+                cycles.append(" -> ".join(stack + [m, t]))
+            elif state.get(t) is None:
                 visit(t, stack + [m])
         state[m] = 2
 
-    for m in graph:
+    for m in sorted(graph):
         if state.get(m) is None:
             visit(m, [])
+    found["cycles"] = cycles
+    return found
 
 
-def test_the_checker_sees_an_upward_import(tmp_path):
-    """The layer check is not vacuous: a model module that imported the engine (relative or
-    absolute, at the top or inside a function) would be read as importing a higher layer."""
-    fake = tmp_path / "model.py"
-    fake.write_text("from .engine import make_plan\n\ndef f():\n    import mcsim.validation.validate\n")
-    found = _imports("mcsim.model", str(fake), False, set(_modules()))
-    assert {"mcsim.engine", "mcsim.validation.validate"} <= found
-    assert _layer("mcsim.engine") > _layer("mcsim.model")
-    assert _layer("mcsim.validation.validate") > _layer("mcsim.engine.worker")
+def test_every_module_sits_in_a_layer_folder_and_imports_only_downwards():
+    found = check_layers()
+    assert not any(found.values()), found
+
+
+def test_the_checker_sees_a_stray_module_an_upward_import_and_a_facade_import(tmp_path):
+    """The layer check is not vacuous: in a copy of the tree, a module directly in mcsim/, a
+    folder that is no layer, a model module importing the engine (relative, inside a function)
+    and one importing the facade are each reported."""
+    import shutil
+
+    for folder in FOLDERS:
+        shutil.copytree(os.path.join(ROOT, folder), tmp_path / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    assert not any(check_layers(str(tmp_path)).values())
+    (tmp_path / "mcsim" / "stray.py").write_text("x = 1\n")
+    (tmp_path / "mcsim" / "extras").mkdir()
+    (tmp_path / "mcsim" / "extras" / "__init__.py").write_text("")
+    (tmp_path / "mcsim" / "model" / "upward.py").write_text("def f():\n    from ..engine import make_plan\n")
+    (tmp_path / "mcsim" / "case" / "facade.py").write_text("from mcsim import build_model\n")
+    found = check_layers(str(tmp_path))
+    assert "mcsim.stray" in found["unplaced"] and "mcsim.extras" in found["unplaced"], found
+    assert ("mcsim.model.upward", "mcsim.engine") in found["upward"], found
+    assert found["facade"] == ["mcsim.case.facade"], found
+
+
+def test_the_layer_list_names_every_folder_and_the_architecture_document_shows_it():
+    """A layer folder without a place in the order, or a document whose layer table differs,
+    fails here."""
+    folders = sorted(
+        d for d in os.listdir(os.path.join(ROOT, "mcsim")) if os.path.isdir(os.path.join(ROOT, "mcsim", d)) and d != "__pycache__"
+    )
+    assert sorted(set(folders) | {"analytic", "validation"}) == sorted(LAYERS)
+    doc = open(os.path.join(ROOT, "docs", "architecture.md")).read()
+    rows = [line.split("|")[1].strip().strip("`").rstrip("/") for line in doc.splitlines() if line.startswith("| `")]
+    assert rows == LAYERS, rows
 
 
 _ONCE = """
@@ -204,7 +218,7 @@ def test_wheel_installs_analytic_and_validation_inside_mcsim(tmp_path):
 
 _COMPILE = """
 import os, sys, mcsim
-from mcsim.kinematics import contact_kinematics_kernel
+from mcsim.case.kinematics import contact_kinematics_kernel
 contact_kinematics_kernel(1.0, 2.0, 3.0, 4.0)
 print(os.path.dirname(mcsim.__file__))
 """

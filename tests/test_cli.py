@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from mcsim.cli import main
+from mcsim.cli.commands import main
 
 
 def run(capsys, *args):

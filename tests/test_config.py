@@ -1,4 +1,4 @@
-"""Cases: built-ins, TOML layering, round trip, and refusal of bad input (SPEC section 5)."""
+"""Cases: built-ins, TOML layering, round trip, and refusal of bad input (conventions §5)."""
 
 import math
 
@@ -30,7 +30,7 @@ def test_nine_builtin_cases_from_the_paper():
     assert ld.forward_speed(ld.duration) == pytest.approx(0.0, abs=1e-12)
     assert ld.initial.state == "touchdown" and ld.initial.sink_velocity == 1.2
     assert ld.motion.speed == pytest.approx(215 / 3.6)
-    # the paper's PSD: variance A_r sqrt(pi / k_r) = 2.830e-5 m^2 (SPEC section 4)
+    # the paper's PSD: variance A_r sqrt(pi / k_r) = 2.830e-5 m^2 (conventions §4)
     assert taxi.profile.psd.variance == pytest.approx(2.830e-5, rel=1e-3)
     # stores 0.2 rho_w A_w(0) L_w at 0.46 and 0.72 of the span
     assert [s.position for s in taxi.wing_left.stores] == [0.46, 0.72]

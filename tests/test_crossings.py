@@ -13,17 +13,17 @@ from scipy import integrate
 from scipy.stats import multivariate_normal
 
 from mcsim import load_case
-from mcsim.analytic.crossings import (
+from mcsim.analytic.rice import (
     barrier_reference,
     poisson_first_passage,
     rice_rates,
     spectral_bandwidth,
     vanmarcke_first_passage,
 )
-from mcsim.crossings import SERIES, parse_levels, proportion_interval
 from mcsim.engine import MemoryCheckpoint, make_plan, run_ensemble
-from mcsim.errors import MCSimError
-from mcsim.results import EnsembleResult
+from mcsim.ensemble.barriers import SERIES, parse_levels, proportion_interval
+from mcsim.ensemble.results import EnsembleResult
+from mcsim.support.errors import MCSimError
 
 # ------------------------------------------------------------------------------ Rice's formula
 
@@ -211,7 +211,7 @@ def test_rice_rate_agrees_with_the_ensemble_at_one_two_and_three_sd(tmp_path, na
 
 def test_the_rate_comparison_rejects_a_rate_eight_percent_off(tmp_path):
     from mcsim.analytic import pem_statistics
-    from mcsim.validation.crossings import compare_crossings
+    from mcsim.validation.rice_check import compare_crossings
 
     case = load_case("taxi-60", {"duration": 8.0})
     an = pem_statistics(case, channels=["wingL.1.disp", "wingL.1.vel"], cov_pairs=["wingL.1.disp:wingL.1.vel"])
@@ -285,7 +285,7 @@ def test_bad_barriers_are_refused(kw, match):
 
 
 def _cli(capsys, *args):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     with pytest.raises(SystemExit) as ex:
         main([str(a) for a in args])

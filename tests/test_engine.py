@@ -14,9 +14,9 @@ from reference import deterministic, random_response
 
 from mcsim import MCSimError, load_case, output_map
 from mcsim.engine import make_plan, prepare, run_ensemble
-from mcsim.results import EnsembleResult
-from mcsim.status import Status
-from mcsim.tableaus import DOPRI54, FIXED_METHODS, RK4, ButcherTableau, max_stable_step
+from mcsim.ensemble.results import EnsembleResult
+from mcsim.kernels.tableaus import DOPRI54, FIXED_METHODS, RK4, ButcherTableau, max_stable_step
+from mcsim.support.status import Status
 
 Z = 5.0
 
@@ -394,7 +394,7 @@ def test_unilateral_contact_lifts_off_and_never_pulls():
 
 
 def test_result_file_layout(tmp_path):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     out = tmp_path / "r.h5"
     with pytest.raises(SystemExit) as ex:
@@ -452,7 +452,7 @@ def test_result_file_layout(tmp_path):
     ],
 )
 def test_run_refusals(tmp_path, capsys, args, fragment):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     out = tmp_path / "r.h5"
     with pytest.raises(SystemExit) as ex:
@@ -463,7 +463,7 @@ def test_run_refusals(tmp_path, capsys, args, fragment):
 
 
 def test_unwritable_output_and_unstable_dt_leave_nothing(tmp_path, capsys):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     bad = tmp_path / "case.toml"
     bad.write_text('base = "taxi-60"\ndt = 0.01\n')
@@ -509,6 +509,8 @@ def test_builtin_dt_variances_within_half_percent_of_quarter_step():
 def test_structured_runway_recursion_equals_generic_rk(over, method):
     """The production kernel (runway advanced by its exact per-mode RK recursion) against the
     generic tableau driver: the same scheme, so equal to rounding, lift-off flags included."""
+    from reference_kernels import integrate_fixed
+
     from mcsim import kernels
     from mcsim.engine import integrate, worker_inputs
 
@@ -522,7 +524,7 @@ def test_structured_runway_recursion_equals_generic_rk(over, method):
     road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(inp.sampler.x[0]), float(inp.sampler.dx))
     tab = FIXED_METHODS[method]
     rec = kernels.Recording(Y=np.empty_like(Y1), status=np.zeros(B, np.int8), lifted=np.zeros(B, np.int8), liftoff=np.zeros_like(lo1))
-    kernels.integrate_fixed(
+    integrate_fixed(
         kernels.Tableau(tab.A, tab.b, tab.c),
         inp.model,
         road,

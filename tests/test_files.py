@@ -12,7 +12,7 @@ import pytest
 from mcsim import load_case
 from mcsim.analytic import analytic_statistics
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.profiles import write_profiles
+from mcsim.roughness.profiles import write_profiles
 
 CASE = {"duration": 0.5, "runway": {"coupling": "frozen"}}
 
@@ -118,8 +118,8 @@ def test_profiles_open_in_xarray(files):
 
 def test_labelled_files_read_back_and_verify(files):
     from mcsim.analytic import AnalyticResult
-    from mcsim.io import verify_file
-    from mcsim.results import EnsembleResult
+    from mcsim.ensemble.results import EnsembleResult
+    from mcsim.support.io import verify_file
 
     for kind in files:
         assert verify_file(files[kind]) == [], kind

@@ -127,4 +127,4 @@ def test_the_store_decodes_to_the_recorded_numbers_within_its_resolution(golden_
         back, back_attrs, scales = golden.load(f["e"])
     assert back_attrs == attrs and set(back) == set(now)
     for name, s in scales.items():
-        assert np.all(np.abs(back[name] - now[name]) <= 2.0 ** -(golden.BITS) * s * 4), name
+        assert np.all(np.abs(back[name] - now[name]) <= 2.0**-(golden.BITS) * s * 4), name

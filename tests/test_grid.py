@@ -6,8 +6,8 @@ import pytest
 
 from mcsim import load_case
 from mcsim.analytic import analytic_statistics
+from mcsim.case.grid import output_grid
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.grid import output_grid
 
 
 @pytest.mark.parametrize("output_dt", [0.01, 0.015, 0.0137, 0.1, 0.35])

@@ -8,8 +8,8 @@ import pytest
 
 from mcsim import load_case
 from mcsim.engine import MemoryCheckpoint, make_plan, run_ensemble
-from mcsim.engine.maps import MAPS_MAX_STATE, choose_propagation
-from mcsim.errors import MCSimError
+from mcsim.engine.composed import MAPS_MAX_STATE, choose_propagation
+from mcsim.support.errors import MCSimError
 
 
 def _pair(case, **kw):
@@ -145,7 +145,7 @@ def test_the_benchmarks_exact_lti_baseline_does_the_same_work():
     """The NumPy baseline of ``mcsim bench`` (exact matrix exponential per profile cell) gives the
     same variances as the engine on the same traces: it is a real propagation, not a stand-in.
     The differences are RK4's error and the last cell ending up to one cell before T."""
-    from mcsim.bench import numpy_exact_lti_rate
+    from mcsim.cli.bench import numpy_exact_lti_rate
 
     case = load_case("taxi-60", {"duration": 2.0, "runway": {"coupling": "frozen"}})
     channels = ["z1.disp", "z2.disp", "wingL.1.disp", "tyre.force"]
@@ -162,7 +162,7 @@ def test_the_benchmarks_diffrax_peer_integrates_the_same_system():
     part the peer integrates: no lift, no moving weight, a flat mean): the peer does the same work."""
     pytest.importorskip("diffrax")
     from mcsim import build_model
-    from mcsim.bench import diffrax_rk4_rate
+    from mcsim.cli.bench import diffrax_rk4_rate
 
     flat = {"aero": {"lift": False}, "runway": {"moving_weight": False}, "profile": {"mean": {"slope": 0.0, "amplitude": 0.0}}}
     case = load_case("taxi-60", {"duration": 0.5, **flat})
@@ -182,7 +182,7 @@ def test_maps_refuse_traces_on_another_grid():
     import dataclasses
 
     from mcsim.engine import integrate, worker_inputs
-    from mcsim.profiles import case_sampler
+    from mcsim.roughness.profiles import case_sampler
 
     case = load_case("taxi-60", {"duration": 0.5})
     plan = make_plan(case, n=16, seed=0)

@@ -1,4 +1,4 @@
-"""The assembled model against independent references (SPEC sections 2, 3, 5)."""
+"""The assembled model against independent references (conventions §2, §3, §5)."""
 
 import numpy as np
 import pytest
@@ -56,7 +56,7 @@ def test_static_solution_equals_dense_solve():
 
 def test_runway_bowl_matches_infinite_beam_on_winkler_foundation():
     """Static deflection under the wheel -> P beta / (2 k_f), beta = (k_f / (4 EI))^(1/4)
-    (Hetenyi), as the runway modes go to thousands (SPEC section 3)."""
+    (Hetenyi), as the runway modes go to thousands (conventions §3)."""
     over = {"runway": {"n_modes": 6000}, "aero": {"lift": False}}
     m = build_model(load_case("taxi-60", over))
     q0 = m.static_solution(0.0)
@@ -118,7 +118,7 @@ def test_eigenvalues_solve_the_quadratic_problem(taxi60):
         sigma_min = np.linalg.svd(Q, compute_uv=False)[-1]
         assert sigma_min < 1e-13 * (abs(z) ** 2 * scale[0] + abs(z) * scale[1] + scale[2])
     assert np.all(lam.real < 0)
-    # the strut mode quoted in SPEC section 7 (alpha about 424 1/s)
+    # the strut mode quoted in conventions §7 (alpha about 424 1/s)
     assert np.min(lam.real) == pytest.approx(-423.6, abs=0.5)
 
 

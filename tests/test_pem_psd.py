@@ -8,8 +8,8 @@ from scipy.integrate import quad
 
 from mcsim import build_model, load_case
 from mcsim.analytic import analytic_statistics, modal_system
+from mcsim.case.psd import psd_model
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.psd import psd_model
 
 ISO = {"profile": {"psd": {"kind": "iso8608", "road_class": "C"}}}
 

@@ -1,4 +1,4 @@
-"""Runway profiles against their PSD (SPEC section 4), with fixed seeds and thresholds of about
+"""Runway profiles against their PSD (conventions §4), with fixed seeds and thresholds of about
 five standard errors, the standard errors estimated from the spread across independent traces."""
 
 import json
@@ -12,9 +12,9 @@ from conftest import assert_figure
 from scipy import stats
 
 from mcsim import CaseError, MCSimError, load_case
-from mcsim.profiles import case_sampler, welch_psd, write_profiles
-from mcsim.psd import GaussianRoughness, TabulatedRoughness, iso8608_class_G0, iso8608_class_range, psd_model
-from mcsim.roughness import ProfileSampler, hermite_evaluate
+from mcsim.case.psd import GaussianRoughness, TabulatedRoughness, iso8608_class_G0, iso8608_class_range, psd_model
+from mcsim.roughness.profiles import case_sampler, welch_psd, write_profiles
+from mcsim.roughness.sampler import ProfileSampler, hermite_evaluate
 
 Z = 5.0  # standard errors
 
@@ -33,7 +33,7 @@ def gaussian_traces():
 
 def test_gaussian_psd_closed_forms():
     psd = GaussianRoughness(0.51e-5, 0.102)
-    assert psd.variance == pytest.approx(2.830e-5, rel=2e-4)  # SPEC section 4
+    assert psd.variance == pytest.approx(2.830e-5, rel=2e-4)  # conventions §4
     assert 2 * psd.cumulative(psd.band()) == pytest.approx(0.999 * psd.variance, rel=1e-12)
     xi = np.array([0.0, 0.3, 1.0, 2.0])
     # the closed-form correlation against the generic quadrature of the base class
@@ -286,7 +286,7 @@ def test_aliasing_grid_and_zero_length_refused():
     ],
 )
 def test_profiles_cli_refusals_leave_no_file(tmp_path, capsys, args, fragment):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     out = tmp_path / "p.h5"
     with pytest.raises(SystemExit) as ex:
@@ -302,7 +302,7 @@ def test_csv_header_gives_units_and_provenance_and_reads_back(tmp_path, layout):
     header's units, seed and case, and the columns equal to the HDF5 file to 10 digits."""
     import csv
 
-    from mcsim.profiles import read_csv_header
+    from mcsim.roughness.profiles import read_csv_header
 
     case = load_case("taxi-60")
     out = tmp_path / "p.h5"
@@ -340,7 +340,7 @@ def test_welch_psd_is_two_sided_on_every_bin_including_dc_and_nyquist(nperseg):
     """White noise of variance s2 on a grid dx has the flat two-sided PSD s2 dx / (2 pi) on
     |W| <= pi/dx: every bin of the estimate, DC and Nyquist included, within 5 standard errors
     (was: the DC bin came out at half, scipy's one-sided DC not being doubled)."""
-    from mcsim.profiles import welch_psd
+    from mcsim.roughness.profiles import welch_psd
 
     rng = np.random.default_rng(2024)
     dx, s2 = 0.25, 3.0
@@ -362,7 +362,7 @@ def test_welch_psd_is_two_sided_on_every_bin_including_dc_and_nyquist(nperseg):
     ],
 )
 def test_profile_figure_has_its_ratio_and_variance_panels_and_resolves_the_iso_low_end(tmp_path, over, modulated):
-    from mcsim.profiles import lowest_wavenumber, plot_profiles, welch_psd, welch_segment
+    from mcsim.roughness.profiles import lowest_wavenumber, plot_profiles, welch_psd, welch_segment
 
     case = load_case("taxi-60", over)
     out = tmp_path / "p.h5"
@@ -374,7 +374,7 @@ def test_profile_figure_has_its_ratio_and_variance_panels_and_resolves_the_iso_l
     if over.get("profile", {}).get("psd"):
         # ISO 8608: the segment puts the band's low edge at least four bins above zero, and the
         # first bins inside the band are no longer biased low (each within 5 standard errors)
-        from mcsim.psd import psd_model
+        from mcsim.case.psd import psd_model
 
         psd = psd_model(case.profile.psd)
         W_lo = lowest_wavenumber(psd)

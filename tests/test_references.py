@@ -12,8 +12,8 @@ import pytest
 
 from mcsim import load_case
 from mcsim.analytic import analytic_statistics
-from mcsim.cli import main
-from mcsim.errors import MCSimError
+from mcsim.cli.commands import main
+from mcsim.support.errors import MCSimError
 from mcsim.validation.references import reference_statistics
 from mcsim.validation.validate import validate
 
@@ -88,7 +88,7 @@ def test_a_reference_five_percent_off_in_variance_is_rejected_at_n_2000(tmp_path
 
 def test_interpolation_error_is_estimated_off_the_grid(pem):
     case = load_case("taxi-60", CASE)
-    from mcsim.grid import output_grid
+    from mcsim.case.grid import output_grid
 
     t = output_grid(case).t
     coarse = pem.t[::10]

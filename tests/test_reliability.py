@@ -23,12 +23,12 @@ import h5py
 import numpy as np
 import pytest
 
-import mcsim.cli
+import mcsim.cli.commands
 from mcsim import load_case
-from mcsim.cli import main
-from mcsim.config import _SECTIONS, case_keys_markdown
-from mcsim.errors import MCSimError
-from mcsim.io import verify_file
+from mcsim.case.config import _SECTIONS, case_keys_markdown
+from mcsim.cli.commands import main
+from mcsim.support.errors import MCSimError
+from mcsim.support.io import verify_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = 'base = "taxi-60"\nduration = 0.2\n'  # 320 steps: a whole run in well under a second
@@ -82,7 +82,7 @@ def refused(capsys, folder, *args, expect_code=2, fragment=None, before_case=Fal
     """Run ``mcsim args`` in-process and assert a one-line refusal that leaves ``folder`` as it was;
     ``before_case``: the case was never loaded (the refusal came before any work)."""
     if before_case:
-        monkeypatch.setattr(mcsim.cli, "load_case", lambda *a, **k: pytest.fail("the case was loaded before the refusal"))
+        monkeypatch.setattr(mcsim.cli.commands, "load_case", lambda *a, **k: pytest.fail("the case was loaded before the refusal"))
     before = snapshot(folder)
     code, _, err = cli(capsys, *args)
     assert_one_line_error(code, err, expect_code=expect_code, fragment=fragment)
@@ -167,7 +167,7 @@ def test_a_failure_late_in_a_command_removes_only_its_own_files(capsys, tmp_path
     def broken(*a, **k):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr("mcsim.profiles.plot_profiles", broken)
+    monkeypatch.setattr("mcsim.roughness.profiles.plot_profiles", broken)
     code, _, err = cli(capsys, "profiles", "taxi-60", "-n", 3, "-o", "p.h5", "--csv", "csv", "--plot", "p.png")
     assert_one_line_error(code, err, expect_code=1, fragment="the disk is full")
     assert snapshot(tmp_path) == before
@@ -261,7 +261,7 @@ def test_resume_refuses_other_libraries_or_blas_threads(tmp_path, monkeypatch):
         run_ensemble(plan, checkpoint=ckpt, resume=True, progress=False)
     monkeypatch.setattr(checkpoint, "numerical_environment", real)
     # a BLAS that could not run the pinned thread count (simulated by pinning another count)
-    monkeypatch.setattr("mcsim.blas.BLAS_THREADS", 1)
+    monkeypatch.setattr("mcsim.support.blas.BLAS_THREADS", 1)
     run_ensemble(plan, checkpoint=ckpt, stop_after_blocks=1, progress=False)
     monkeypatch.undo()
     with pytest.raises(MCSimError, match=r"blas_threads was '[^']*:1.*OPENBLAS_NUM_THREADS"):
@@ -270,7 +270,7 @@ def test_resume_refuses_other_libraries_or_blas_threads(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("command", ["run", "analytic"])
 def test_numbers_do_not_depend_on_the_blas_thread_setting(tmp_path, command):
-    """The model's linear algebra runs on a pinned BLAS thread count (mcsim.blas): the same
+    """The model's linear algebra runs on a pinned BLAS thread count (mcsim.support.blas): the same
     datasets, bit for bit, under OPENBLAS_NUM_THREADS=1 or OMP_NUM_THREADS=1 as by default."""
     (tmp_path / "c.toml").write_text('base = "taxi-60"\nduration = 1.0\n')
     args = ["run", "c.toml", "--n", "32", "-q"] if command == "run" else ["analytic", "c.toml", "--method", "pem"]
@@ -297,7 +297,7 @@ def test_a_case_pins_its_table_and_refuses_a_changed_file(tmp_path):
     case = load_case(case_file)
     digest = hashlib.sha256((tmp_path / "psd.csv").read_bytes()).hexdigest()
     assert case.profile.psd.sha256 == digest  # recorded when the case loads
-    from mcsim.config import case_to_toml, loads_case
+    from mcsim.case.config import case_to_toml, loads_case
 
     text = case_to_toml(case)
     assert loads_case(text).profile.psd.sha256 == digest
@@ -321,7 +321,7 @@ def _flip(path, dataset, at=3):
 
 def test_verify_and_readers_catch_a_flipped_byte(capsys, tmp_path, tiny):
     from mcsim.analytic import AnalyticResult
-    from mcsim.results import EnsembleResult
+    from mcsim.ensemble.results import EnsembleResult
 
     os.chdir(tmp_path)
     assert cli(capsys, "run", tiny, "--n", 16, "-o", "r.h5", "-q", "--trajectories", 2)[0] == 0
@@ -430,7 +430,7 @@ def test_a_table_whose_integral_overflows_is_refused(tmp_path):
 
 def test_all_failed_or_non_finite_runs_exit_non_zero_and_write_nothing(capsys, tmp_path, tiny, monkeypatch):
     from mcsim.engine import worker
-    from mcsim.status import STATUS_NONFINITE
+    from mcsim.support.status import STATUS_NONFINITE
 
     real = worker.integrate
 
@@ -459,11 +459,11 @@ def test_all_failed_or_non_finite_runs_exit_non_zero_and_write_nothing(capsys, t
 
 _FSIZE = """
 import resource, sys
-import mcsim.budget
+import mcsim.support.budget
 if sys.argv[2] == "unforeseen":  # as if the up-front estimate had not seen the limit coming
-    mcsim.budget.check_disk = lambda *a, **k: None
+    mcsim.support.budget.check_disk = lambda *a, **k: None
 resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), int(sys.argv[1])))
-from mcsim.cli import main
+from mcsim.cli.commands import main
 main(sys.argv[3:])
 """
 
@@ -601,7 +601,7 @@ def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
         [sys.executable, "-m", "mcsim", *map(str, args), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=600
     )
     assert proc.returncode == 0, proc.stderr
-    from mcsim.results import EnsembleResult
+    from mcsim.ensemble.results import EnsembleResult
 
     resumed = EnsembleResult.from_hdf5(str(tmp_path / "r.h5"))
     # the reference is the same command uninterrupted, in a process of the same environment (the
@@ -802,7 +802,7 @@ def test_reliability_doc_holds_the_case_key_table_and_names_its_tests():
     start = doc.index("<!-- case-keys:start -->") + len("<!-- case-keys:start -->\n")
     end = doc.index("<!-- case-keys:end -->")
     assert doc[start:end] == case_keys_markdown(), (
-        "regenerate with: python -c 'from mcsim.config import case_keys_markdown as t; print(t())'"
+        "regenerate with: python -c 'from mcsim.case.config import case_keys_markdown as t; print(t())'"
     )
     import re
 
@@ -828,7 +828,7 @@ def test_unexpected_failures_are_one_line_with_their_exit_status(capsys, monkeyp
     def broken(model):
         raise error
 
-    monkeypatch.setattr(mcsim.cli, "modes_summary", broken)
+    monkeypatch.setattr(mcsim.cli.commands, "modes_summary", broken)
     got = cli(capsys, "modes", "taxi-60")
     assert_one_line_error(got[0], got[2], expect_code=code, fragment=fragment)
     if code == 70:

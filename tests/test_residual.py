@@ -16,9 +16,9 @@ from scipy.integrate import quad
 
 from mcsim import load_case
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.model import build_model
-from mcsim.receptance import fit_residual_pairs, quasi_static_residual_error, residual_note, stationary_variances
-from mcsim.residual import (
+from mcsim.model.coupled import build_model
+from mcsim.model.receptance import fit_residual_pairs, quasi_static_residual_error, residual_note, stationary_variances
+from mcsim.model.residual import (
     full_compliance,
     infinite_beam_compliance,
     moving_harmonic_receptance,
@@ -89,7 +89,7 @@ def test_reduced_tyre_against_the_exact_series_impedance():
     keep its first order in ``tau = C_us R / (1 + K_us R)``. Frozen taxi-60 at 30 modes: tyre
     force and contact deflection per unit road height, the whole model solved both ways in the
     frequency domain; the impedance misses by ``w^2 tau C_us / ((1 + K_us R) K_us)`` (derived in
-    mcsim.residual), 1e-7 at the body modes and 1e-4 at the wheel hop."""
+    mcsim.model.residual), 1e-7 at the body modes and 1e-4 at the wheel hop."""
     case = load_case("taxi-60", {"runway": {"n_modes": 30, "coupling": "frozen", "residual_flexibility": True}})
     m = build_model(case)
     R, Rd = m.residual_compliance(0.0)
@@ -239,7 +239,7 @@ def test_quasi_static_error_estimate_warns_a_run(recwarn):
     variance about half low near touchdown (what the Monte Carlo study finds), ``make_plan``
     and pem warn with it; without roughness or without the residual there is nothing to say."""
     from mcsim.analytic import analytic_statistics
-    from mcsim.errors import MCSimWarning
+    from mcsim.support.errors import MCSimWarning
 
     case = load_case("landing-1.2", {"duration": 1.0, "runway": {"residual_flexibility": True}})
     m = build_model(case)
@@ -286,7 +286,7 @@ def test_rational_residual_meets_the_variance_target_where_the_quasi_static_one_
 
 
 def test_modes_command_reports_the_residual_compliance(tmp_path, capsys):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     case = tmp_path / "res.toml"
     case.write_text('base = "taxi-60"\n[runway]\nn_modes = 0\nresidual_flexibility = true\n')
@@ -358,7 +358,7 @@ def test_stationary_variances_against_the_frequency_domain_and_the_exact_recepta
 
     quasi = variances(np.full(omega.size, R))
     exact = variances(_moving_harmonic_receptance(case.runway, V, omega))
-    # the library's stationary response (mcsim.receptance) on its own grid, and its estimate
+    # the library's stationary response (mcsim.model.receptance) on its own grid, and its estimate
     lib = stationary_variances(m, V, lambda w: np.full(w.size, R))
     np.testing.assert_allclose(lib, quasi, rtol=2e-3)
     est = quasi_static_residual_error(m)
@@ -404,7 +404,7 @@ def test_residual_pairs_in_the_time_domain_equal_their_rational_receptance(tmp_p
     assert pem.var[0, -1] / exact[0] - 1 == pytest.approx(0.0, abs=1e-3)
     assert pem.var[1, -1] / exact[1] - 1 == pytest.approx(0.0, abs=5e-3)
     # mcsim modes names the pairs and estimates them against the exact receptance
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     toml = tmp_path / "pairs.toml"
     toml.write_text(
@@ -453,7 +453,7 @@ def test_residual_pairs_keep_the_bowl_and_the_dense_forms():
 
 
 def test_residual_pairs_need_residual_flexibility():
-    from mcsim.errors import CaseError
+    from mcsim.support.errors import CaseError
 
     with pytest.raises(CaseError, match=r"case key 'runway.residual_pairs' = 2: accepted 0 unless runway.residual_flexibility = true"):
         load_case("taxi-60", {"runway": {"residual_pairs": 2}})
@@ -464,8 +464,8 @@ def test_residual_pairs_need_residual_flexibility():
 def test_residual_pairs_refuse_what_they_cannot_hold(monkeypatch):
     """No energy for the pairs (they are a fitted realisation), and a fit whose pairs would take
     more than the whole residual compliance (a negative series spring) is refused in one line."""
-    from mcsim import receptance
-    from mcsim.errors import MCSimError
+    from mcsim.model import receptance
+    from mcsim.support.errors import MCSimError
 
     case = load_case("taxi-60", {"duration": 1.0, "runway": {"residual_flexibility": True, "residual_pairs": 1}})
     m = build_model(case)

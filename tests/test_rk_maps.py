@@ -8,9 +8,9 @@ import pytest
 from mcsim import MCSimError, load_case
 from mcsim.analytic import analytic_statistics
 from mcsim.analytic.pem import pem_statistics
-from mcsim.psd import psd_model
-from mcsim.rk_maps import pseudo_inputs, segment_maps, segment_points
-from mcsim.tableaus import FIXED_METHODS, RK4, RK6
+from mcsim.case.psd import psd_model
+from mcsim.kernels.step_maps import pseudo_inputs, segment_maps, segment_points
+from mcsim.kernels.tableaus import FIXED_METHODS, RK4, RK6
 
 NO_EXTRA = np.zeros((1, 1, 1, 1))  # no residual pairs
 
@@ -177,7 +177,7 @@ def test_non_finite_statistics_are_refused(monkeypatch):
 def test_runway_maps_equal_the_numpy_reference_step_map(method):
     """The kernel's per-mode runway recursion is the plain NumPy composition of the tableau's
     stages for z' = [[0, 1], [-k, -c]] z + [0, 1] u."""
-    from mcsim.rk_maps import runway_maps, step_map_reference
+    from mcsim.kernels.step_maps import runway_maps, step_map_reference
 
     tab = FIXED_METHODS[method]
     rk, rc, dt = np.array([4e4, 9.0, 2.5e6]), np.array([3.0, 0.1, 40.0]), 6.25e-4

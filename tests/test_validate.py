@@ -73,7 +73,7 @@ def test_convergence_studies():
     assert abs(D["slope"] - 4.0) < 0.3, D
     P = np_study(load_case("taxi-60"), modes=(3, 30, 300, 1200, 3000), n=64, duration=0.5)
     rows = {(r["n_p"], r["residual"]): r for r in P["rows"] if not r["pairs"]}
-    # the bowl under the wheel (SPEC section 3) needs of the order of a thousand modes: with the
+    # the bowl under the wheel (conventions §3) needs of the order of a thousand modes: with the
     # paper's three the runway is almost rigid; the differences shrink monotonically
     assert abs(rows[3, False]["contact_mean_rel"]) > 0.9 and abs(rows[1200, False]["contact_mean_rel"]) < 0.15
     errs = [abs(rows[m, False]["contact_mean_rel"]) for m in (3, 30, 300, 1200)]
@@ -162,7 +162,7 @@ def test_long_variable_speed_cases_validate_against_pem(tmp_path, name):
 
 
 def test_validate_command_line(tmp_path, capsys):
-    from mcsim.cli import main
+    from mcsim.cli.commands import main
 
     toml = tmp_path / "short.toml"
     toml.write_text('base = "takeoff-2.0"\nduration = 1.0\n')

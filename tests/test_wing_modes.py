@@ -1,4 +1,4 @@
-"""Wing modal analysis against independent references (SPEC section 2)."""
+"""Wing modal analysis against independent references (conventions §2)."""
 
 import dataclasses
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from mcsim import load_case, wing_modes
-from mcsim.wing import _solve, beam_fe_matrices
+from mcsim.model.wing import _solve, beam_fe_matrices
 
 P = np.polynomial.polynomial
 

@@ -21,11 +21,11 @@ import os
 import numpy as np
 
 from mcsim.analytic import analytic_statistics
-from mcsim.applicability import applicability
-from mcsim.config import Case
+from mcsim.case.applicability import applicability
+from mcsim.case.config import Case
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.errors import MCSimError, check_int
-from mcsim.io import atomic_directory, outputs
+from mcsim.support.errors import MCSimError, check_int
+from mcsim.support.io import atomic_directory, outputs
 
 __all__ = ["n_study", "dt_study", "np_study", "residual_study", "converge"]
 
@@ -69,7 +69,7 @@ def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4", channe
     import dataclasses
 
     from mcsim.analytic import mean, modal_system
-    from mcsim.model import build_model
+    from mcsim.model.coupled import build_model
 
     base = dataclasses.replace(
         case,
@@ -181,7 +181,7 @@ def residual_study(
 
 
 def _plots(tmp, N, D, P, case_name: str = ""):
-    from mcsim.plotting import pyplot, save_png
+    from mcsim.support.plotting import pyplot, save_png
 
     plt = pyplot()
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mcsim import load_case
 from mcsim.analytic import analytic_statistics
+from mcsim.case.config import load_case
 from mcsim.engine import make_plan, run_ensemble
 
 CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "wingL.root_moment", "runway.1.disp", "runway.contact.disp"]

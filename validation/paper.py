@@ -18,9 +18,9 @@ import os
 
 import numpy as np
 
-from mcsim import load_case
+from mcsim.case.config import load_case
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.io import atomic_directory, outputs
+from mcsim.support.io import atomic_directory, outputs
 
 __all__ = ["GROUPS", "COORDS", "run_cases", "check_statements", "paper"]
 
@@ -48,8 +48,8 @@ def run_cases(n=500, seed=0, analytic="all", workers=None):
 
 
 def _figure(path, group, stat, mc, an):
-    from mcsim.channels import channel_unit, product_unit
-    from mcsim.plotting import pyplot, save_png
+    from mcsim.model.channels import channel_unit, product_unit
+    from mcsim.support.plotting import pyplot, save_png
 
     plt = pyplot()
 
@@ -205,7 +205,7 @@ def paper(out_dir: str, *, n: int = 500, seed: int = 0, analytic: str = "all", w
             lines = [
                 "# The paper's section 3, checked",
                 "",
-                f"Monte Carlo, N = {n} per case (seed {seed}), the nine built-in cases as defined in SPEC "
+                f"Monte Carlo, N = {n} per case (seed {seed}), the nine built-in cases of mcsim's conventions §5 "
                 "(moving coupling, three runway modes, linear contact). Figures 2-7 beside this file.",
                 "",
                 "| section | statement | criterion | holds | evidence |",

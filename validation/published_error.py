@@ -11,8 +11,9 @@ import math
 import numpy as np
 from scipy.special import wofz
 
-from mcsim import build_model, load_case
 from mcsim.analytic import modal_system, variance
+from mcsim.case.config import load_case
+from mcsim.model.coupled import build_model
 
 CHANNELS = ["z1.disp", "z2.disp", "wingL.1.disp", "tyre.force", "runway.1.disp"]
 

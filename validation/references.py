@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mcsim.analytic import AnalyticResult
-from mcsim.errors import MCSimError
+from mcsim.support.errors import MCSimError
 
 __all__ = ["compared_times", "reference_statistics", "read_reference_csv", "ReferenceResult", "SCHEMA"]
 
@@ -93,7 +93,7 @@ def read_reference_csv(path: str, label: str) -> tuple[np.ndarray, dict]:
 def _read_hdf5(path: str, label: str) -> tuple[np.ndarray, dict]:
     import h5py
 
-    from mcsim.io import DIGEST_ATTR, check_sealed
+    from mcsim.support.io import DIGEST_ATTR, check_sealed
 
     try:
         f = h5py.File(path, "r")

@@ -32,12 +32,12 @@ import numpy as np
 from scipy.stats import norm
 
 from mcsim.analytic import analytic_statistics
-from mcsim.applicability import METHODS, applicability, applicable_methods
-from mcsim.config import Case, case_to_toml
-from mcsim.crossings import derivative_channel
+from mcsim.case.applicability import METHODS, applicability, applicable_methods
+from mcsim.case.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.errors import MCSimError, check_float
-from mcsim.io import atomic_directory, outputs
+from mcsim.ensemble.barriers import derivative_channel
+from mcsim.support.errors import MCSimError, check_float
+from mcsim.support.io import atomic_directory, outputs
 
 __all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
 
@@ -152,11 +152,11 @@ def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> di
 
 
 def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
-    from mcsim.plotting import pyplot, save_png
+    from mcsim.support.plotting import pyplot, save_png
 
     plt = pyplot()
 
-    from mcsim.channels import channel_long_name, channel_unit, product_unit
+    from mcsim.model.channels import channel_long_name, channel_unit, product_unit
 
     i = mc.channel(ch)
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
@@ -226,7 +226,7 @@ def validate(
     channels join the compared ones.
 
     ``crossings``: coordinate ``.disp``/``.vel`` channels whose level crossings and first passage
-    are compared too (:mod:`mcsim.validation.crossings`), at ``levels`` (channel units, or ``2s``
+    are compared too (:mod:`mcsim.validation.rice_check`), at ``levels`` (channel units, or ``2s``
     for twice the channel's largest standard deviation by the pseudo-excitation method), with rate
     windows of ``rate_dt`` s (default: about a twentieth of the run).
 
@@ -237,13 +237,13 @@ def validate(
         declared.folder(out_dir, "output folder")  # checked before any work
         import time
 
-        from . import crossings as xing
+        from . import rice_check as xing
 
         t0 = time.perf_counter()
         methods = applicable_methods(case)
-        from mcsim import build_model
-        from mcsim.channels import channel_names, select_channels
-        from mcsim.crossings import check_barriers, parse_levels
+        from mcsim.ensemble.barriers import check_barriers, parse_levels
+        from mcsim.model.channels import channel_names, select_channels
+        from mcsim.model.coupled import build_model
 
         model = build_model(case)
         names = channel_names(model)
@@ -329,9 +329,9 @@ def _crossing_comparisons(case, mc, analytics: dict, crossings, barriers):
     """Rice against the ensemble's rates for every method with the derivative covariances, and
     the first-passage rows (Poisson from every such method, Vanmarcke from pem's bandwidth).
     Returns ``(rate rows, first-passage rows, pem's references by barrier)``."""
-    from mcsim.analytic.crossings import barrier_reference
+    from mcsim.analytic.rice import barrier_reference
 
-    from . import crossings as xing
+    from . import rice_check as xing
 
     if not barriers:
         return [], [], {}
@@ -364,7 +364,7 @@ def _batches(n: int) -> int:
 
 def _load_references(case: Case, references, names, t_from: float = 0.0) -> dict:
     """``{label: AnalyticResult}`` of the external references on the run's output grid."""
-    from mcsim.grid import output_grid
+    from mcsim.case.grid import output_grid
 
     from .references import reference_statistics
 
@@ -390,10 +390,10 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     largest variance and mean bias relative to the channel's peak and whether it stays below one
     standard error of an ``n``-member ensemble at that peak; ``(None, [])`` for an adaptive
     method (no fixed tableau to reproduce). ``exact_variance``: the run's random part came from
-    the exact maps (:mod:`mcsim.engine.maps`), so only the mean (the stage kernel's) has a bias.
+    the exact maps (:mod:`mcsim.engine.composed`), so only the mean (the stage kernel's) has a bias.
     """
     from mcsim.analytic.pem import pem_statistics
-    from mcsim.tableaus import FIXED_METHODS
+    from mcsim.kernels.tableaus import FIXED_METHODS
 
     if method not in FIXED_METHODS:
         return None, []
@@ -481,7 +481,7 @@ def _report(case, summary, chosen, crossings=()) -> str:
             f"{'yes' if r['negligible'] else 'NO'} |"
             for r in rows
         ]
-    from .crossings import report_lines
+    from .rice_check import report_lines
 
     lines += report_lines(summary)
     if summary["notes"]:

@@ -14,8 +14,8 @@ import os
 
 import numpy as np
 
-from ..errors import MCSimError
-from ..stats import EnsembleMoments
+from ..ensemble.stats import EnsembleMoments
+from ..support.errors import MCSimError
 
 __all__ = ["CheckpointBackend", "HDF5Checkpoint", "MemoryCheckpoint", "SCHEMA"]
 
@@ -32,7 +32,7 @@ def _progress(progress: dict | None) -> dict:
 
 
 class CheckpointBackend:
-    """Keeps the state of an :class:`~mcsim.stats.EnsembleMoments` fold for one plan."""
+    """Keeps the state of an :class:`~mcsim.ensemble.stats.EnsembleMoments` fold for one plan."""
 
     def exists(self) -> bool:
         raise NotImplementedError
@@ -95,15 +95,15 @@ def plan_difference(stored_json: str, plan) -> str:
 
 def numerical_environment() -> dict:
     """What besides the plan changes a run's last bits: the library versions and the BLAS
-    thread count the model's linear algebra runs on (pinned, :mod:`mcsim.blas`; it differs only
+    thread count the model's linear algebra runs on (pinned, :mod:`mcsim.support.blas`; it differs only
     where a BLAS cannot run that many). A resume must match it."""
     import platform
 
     import numba
     import scipy
 
-    from .._version import __version__
-    from ..blas import blas_threads
+    from ..support.blas import blas_threads
+    from ..support.version import __version__
 
     return {
         "mcsim": __version__,
@@ -111,7 +111,7 @@ def numerical_environment() -> dict:
         "scipy": scipy.__version__,
         "numba": numba.__version__,
         "python": platform.python_version(),
-        "blas_threads": blas_threads(),  # as the pinned computations see it (mcsim.blas)
+        "blas_threads": blas_threads(),  # as the pinned computations see it (mcsim.support.blas)
     }
 
 
@@ -127,9 +127,9 @@ def environment_difference(stored_json: str) -> str | None:
 
 
 def _state_labels(plan) -> dict:
-    """Units and descriptions of the fold's state arrays (:class:`~mcsim.stats.EnsembleMoments`):
+    """Units and descriptions of the fold's state arrays (:class:`~mcsim.ensemble.stats.EnsembleMoments`):
     per channel along the channel axis, per pair along the pair axis."""
-    from ..channels import channel_unit, product_unit
+    from ..model.channels import channel_unit, product_unit
 
     units = [channel_unit(c) for c in plan.channels] + ["1"] * (5 * len(plan.crossings))  # crossing series: counts
     pair = lambda pairs: [product_unit(channel_unit(a), channel_unit(b)) for a, b in pairs]  # noqa: E731
@@ -186,7 +186,7 @@ class HDF5Checkpoint(CheckpointBackend):
 
     def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
 
-        from ..io import hdf5_output, label, seal
+        from ..support.io import hdf5_output, label, seal
 
         arrays, scalars = _split(acc)
         progress = _progress(progress)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import sys
 import time
 
-from .. import interrupts
-from ..errors import MCSimError, RunInterrupted
-from ..stats import CHUNK, EnsembleMoments
+from ..ensemble.stats import CHUNK, EnsembleMoments
+from ..support import interrupts
+from ..support.errors import MCSimError, RunInterrupted
 from .checkpoint import CheckpointBackend, HDF5Checkpoint
 from .executors import executor
 from .preparation import prepare, worker_inputs
@@ -58,7 +58,7 @@ def run_ensemble(
     stop_after_blocks: int | None = None,
     notify=None,
 ):
-    """Run the ensemble of ``plan`` and return its :class:`~mcsim.results.EnsembleResult`.
+    """Run the ensemble of ``plan`` and return its :class:`~mcsim.ensemble.results.EnsembleResult`.
 
     Parameters
     ----------
@@ -80,7 +80,7 @@ def run_ensemble(
         ``notify(text)`` once, after the first block, when the run is estimated to take more than
         a minute and no progress bar shows it (the CLI prints it as ``mcsim: note:``).
     """
-    from ..results import EnsembleResult
+    from ..ensemble.results import EnsembleResult
 
     backend: CheckpointBackend | None
     if checkpoint is None or isinstance(checkpoint, CheckpointBackend):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-from ..errors import MCSimError, check_int
+from ..support.errors import MCSimError, check_int
 from .worker import run_block
 
 __all__ = ["ThreadBlocks", "DaskBlocks", "executor", "MAX_WORKERS", "check_dask_address"]

@@ -9,14 +9,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..budget import check_memory
-from ..channels import default_channels, parse_pairs, select_channels
-from ..config import Case, case_to_toml
-from ..errors import MCSimError, check_float, check_int
-from ..grid import DEFAULT_OUTPUT_DT, output_grid
-from ..roughness import check_seed
-from ..stats import CHUNK
-from ..tableaus import ADAPTIVE_METHODS, FIXED_METHODS
+from ..case.config import Case, case_to_toml
+from ..case.grid import DEFAULT_OUTPUT_DT, output_grid
+from ..ensemble.stats import CHUNK
+from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
+from ..model.channels import default_channels, parse_pairs, select_channels
+from ..roughness.sampler import check_seed
+from ..support.budget import check_memory
+from ..support.errors import MCSimError, check_float, check_int
 from .preparation import model_of, prepare
 
 __all__ = ["RunPlan", "make_plan", "CONTACTS", "METHODS", "RunBudget", "run_budget"]
@@ -47,9 +47,9 @@ class RunPlan:
     atol: float = 1e-10
     max_steps: int = 2_000_000
     batches: int = 0  # independent sub-ensembles kept beside the totals (pooled tests in validate)
-    crossings: tuple = ()  # barriers ((channel, level), ...) followed at every step (mcsim.crossings)
+    crossings: tuple = ()  # barriers ((channel, level), ...) followed at every step (mcsim.ensemble.barriers)
     rate_stride: int = 1  # output intervals per crossing-rate window
-    propagation: str = "stages"  # "maps" (composed maps, linear contact) or "stages" (mcsim.engine.maps)
+    propagation: str = "stages"  # "maps" (composed maps, linear contact) or "stages" (mcsim.engine.composed)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -98,7 +98,7 @@ def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
     result += 2 * series * n_ch * plan.batches
     output = result + plan.n + series + 64.0 * n_ch + 8192.0
     if plan.propagation == "maps":  # the maps, in the driver and (shipped) in each worker process
-        from .maps import maps_bytes
+        from .composed import maps_bytes
 
         fold += 2 * maps_bytes(inp.n_state, inp.grid.n_steps // inp.grid.stride, len(plan.channels))
     steps = inp.grid.n_steps
@@ -118,9 +118,9 @@ def _check_batches(batches, n: int) -> int:
 
 
 def _check_crossings(crossings, rate_dt, method: str, model, grid) -> dict:
-    """The plan's ``crossings`` and ``rate_stride``, validated (:mod:`mcsim.crossings`)."""
-    from ..channels import channel_names
-    from ..crossings import check_barriers
+    """The plan's ``crossings`` and ``rate_stride``, validated (:mod:`mcsim.ensemble.barriers`)."""
+    from ..ensemble.barriers import check_barriers
+    from ..model.channels import channel_names
 
     barriers = check_barriers(crossings, channel_names(model)) if crossings else ()
     if barriers and method not in FIXED_METHODS:
@@ -166,11 +166,11 @@ def make_plan(
     :func:`mcsim.engine.preparation` run here, before any work.
 
     ``crossings``: barriers ``(channel, level)`` whose level crossings and first passage are
-    counted at every integration step (:mod:`mcsim.crossings`; fixed-step methods), with rate
+    counted at every integration step (:mod:`mcsim.ensemble.barriers`; fixed-step methods), with rate
     windows of ``rate_dt`` seconds (a whole number of output intervals; default one).
 
     ``propagation``: "auto" takes the composed maps wherever they apply (linear contact, a
-    fixed-step method, no barriers, at most :data:`~mcsim.engine.maps.MAPS_MAX_STATE` states),
+    fixed-step method, no barriers, at most :data:`~mcsim.engine.composed.MAPS_MAX_STATE` states),
     else the stage kernel; "stages" forces the stage kernel; "maps" refuses a run they cannot do.
     """
     n = check_int("n", n, 2, " (variances need two realisations)", hi=MAX_REALISATIONS)
@@ -190,7 +190,7 @@ def make_plan(
     output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
     for name, v in (("rtol", rtol), ("atol", atol)):
         check_float(name, v, lo=1e-15, hi=1.0)
-    from .maps import PROPAGATIONS, choose_propagation
+    from .composed import PROPAGATIONS, choose_propagation
 
     if propagation not in PROPAGATIONS:
         raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")

@@ -16,21 +16,21 @@ from typing import Any
 
 import numpy as np
 
-from ..blas import with_pinned_blas
-from ..channels import output_map
-from ..config import loads_case
-from ..crossings import CrossingProgram, crossing_program
-from ..errors import MCSimError, MCSimWarning
-from ..grid import OutputGrid, output_grid
+from ..case.config import loads_case
+from ..case.grid import OutputGrid, output_grid
+from ..ensemble.barriers import CrossingProgram, crossing_program
 from ..kernels import EnsembleMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayMaps, Tableau, integrate_fixed_structured
-from ..model import AircraftRunwayModel, build_model, frozen_variant
-from ..profiles import case_sampler
-from ..receptance import residual_note
-from ..rk_maps import runway_maps
-from ..tableaus import FIXED_METHODS, max_stable_step
+from ..kernels.step_maps import runway_maps
+from ..kernels.tableaus import FIXED_METHODS, max_stable_step
+from ..model.channels import output_map
+from ..model.coupled import AircraftRunwayModel, build_model, frozen_variant
+from ..model.receptance import residual_note
+from ..roughness.profiles import case_sampler
+from ..support.blas import with_pinned_blas
+from ..support.errors import MCSimError, MCSimWarning
 
 __all__ = [
-    "MCSimWarning",  # defined in mcsim.errors, re-exported for earlier imports
+    "MCSimWarning",  # defined in mcsim.support.errors, re-exported for earlier imports
     "WorkerInputs",
     "Prepared",
     "deterministic_response",
@@ -143,7 +143,7 @@ class WorkerInputs:
     runway_maps: RunwayMaps | None  # fixed-step methods only
     first_step: float  # the adaptive stepper's first step: the case's dt
     crossings: CrossingProgram  # the barriers the kernel follows (none: an empty program)
-    maps: EnsembleMaps | None = None  # propagation = "maps" (mcsim.engine.maps)
+    maps: EnsembleMaps | None = None  # propagation = "maps" (mcsim.engine.composed)
 
     @property
     def t(self) -> np.ndarray:
@@ -156,7 +156,7 @@ class WorkerInputs:
     @property
     def n_series(self) -> int:
         """Channels plus the crossing series the kernel writes after them."""
-        from ..crossings import N_SERIES
+        from ..ensemble.barriers import N_SERIES
 
         return self.program.kind.size + N_SERIES * self.crossings.row.size
 
@@ -237,7 +237,7 @@ def _prepared(plan) -> Prepared:
     cross = crossing_program(model, plan.crossings, len(names), plan.rate_stride)
     ensemble = None
     if plan.propagation == "maps":
-        from .maps import ensemble_maps
+        from .composed import ensemble_maps
 
         tab = FIXED_METHODS[plan.method]
         mean, tyre = _deterministic_response(model, km, tab, grid, sampler, q0, qd0, maps, names)

@@ -1,5 +1,5 @@
 """The block worker: draw a block's runway traces, integrate them in one kernel call, reduce
-them to the moments of their canonical chunks (:mod:`mcsim.stats`)."""
+them to the moments of their canonical chunks (:mod:`mcsim.ensemble.stats`)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kernels
-from ..stats import CHUNK, chunk_moments
-from ..status import STATUS_NONFINITE, STATUS_OK
-from ..tableaus import ADAPTIVE_METHODS, FIXED_METHODS
+from ..ensemble.stats import CHUNK, chunk_moments
+from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
+from ..support.status import STATUS_NONFINITE, STATUS_OK
 from .preparation import WorkerInputs, worker_inputs
 
 __all__ = ["BlockResult", "integrate", "run_block"]

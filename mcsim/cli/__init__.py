@@ -1,0 +1,5 @@
+"""The command line: ``mcsim <command>`` (:mod:`.commands`) and ``mcsim bench`` (:mod:`.bench`)."""
+
+from .commands import cli, main
+
+__all__ = ["cli", "main"]

@@ -1,0 +1,190 @@
+"""Online ensemble statistics whose memory does not grow with the number of realisations.
+
+Realisations are grouped in canonical *chunks* of ``CHUNK`` consecutive indices. Each chunk's
+moments are computed with two passes over its (at most ``CHUNK``) realisations, and chunks are
+folded into the running total strictly in index order with Chan's pairwise rule. The grouping
+and the order depend only on the realisation indices, so the statistics are bitwise identical
+whatever the block size (a whole number of chunks), thread count, worker count or resume point.
+
+Stored per output time and channel: count, mean and the sum of squared deviations ``M2``;
+optionally the co-moments of chosen channel pairs at equal times, and of chosen pairs at all
+pairs of times of a coarse grid (the two-time covariance ``K(t1, t2)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
+
+__all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
+
+CHUNK = 16
+
+
+@dataclass
+class ChunkMoments:
+    """Moments of one chunk (or of a fold of chunks)."""
+
+    count: int
+    mean: np.ndarray  # (n_out, n_ch)
+    m2: np.ndarray  # (n_out, n_ch)
+    co: np.ndarray  # (n_pairs, n_out): sum (x_a - mean_a)(x_b - mean_b)
+    co2: np.ndarray  # (n_pairs2, n_c, n_c): at coarse times t_i (a) and t_j (b)
+    liftoff: np.ndarray  # (n_out,) realisations in lift-off at each output
+    lifted: int  # realisations that lifted off at some time
+
+
+def chunk_moments(
+    Y: np.ndarray,
+    a: int,
+    b: int,
+    ok: np.ndarray,
+    liftoff: np.ndarray,
+    lifted: np.ndarray,
+    pairs: np.ndarray,
+    pairs2: np.ndarray,
+    coarse: np.ndarray,
+) -> ChunkMoments:
+    """Two-pass moments of the successful realisations ``a..b-1`` of a block's outputs.
+
+    ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``pairs`` and ``pairs2`` are
+    ``(k, 2)`` channel-index pairs, ``coarse`` output indices of the two-time grid.
+    """
+    from ..kernels import chunk_moments_kernel
+
+    n_out, n_ch = Y.shape[:2]
+    mean = np.empty((n_out, n_ch))
+    m2 = np.empty((n_out, n_ch))
+    co = np.empty((len(pairs), n_out))
+    co2 = np.empty((len(pairs2), len(coarse), len(coarse)))
+    okb = ok.astype(np.bool_)
+    c = chunk_moments_kernel(Y, a, b, okb, pairs, pairs2, coarse, mean, m2, co, co2)
+    sel = okb[a:b]
+    return ChunkMoments(
+        count=int(c),
+        mean=mean,
+        m2=m2,
+        co=co,
+        co2=co2,
+        liftoff=liftoff[:, a:b][:, sel].sum(axis=1).astype(np.int64),
+        lifted=int(lifted[a:b][sel].sum()),
+    )
+
+
+def _merge(mean: np.ndarray, m2: np.ndarray, na: int, ch: ChunkMoments):
+    """Chan's pairwise rule in place: ``(mean, m2)`` of ``na`` realisations merged with chunk
+    ``ch``; returns ``(delta, w)`` for the co-moments (computed before ``mean`` moves)."""
+    nb = ch.count
+    n = na + nb
+    delta = ch.mean - mean
+    w = na * nb / n
+    m2 += ch.m2 + delta * delta * w
+    mean += delta * (nb / n)
+    return delta, w
+
+
+@dataclass
+class EnsembleMoments:
+    """The running fold of chunk moments, plus what is kept per realisation (status) and the
+    first trajectories."""
+
+    n_out: int
+    n_ch: int
+    pairs: np.ndarray
+    pairs2: np.ndarray
+    coarse: np.ndarray
+    n_total: int
+    n_trajectories: int = 0
+    n_batches: int = 0  # independent sub-ensembles: chunk c folds into batch c mod n_batches
+    count: int = 0
+    chunks_done: int = 0
+    mean: np.ndarray = field(init=False)
+    m2: np.ndarray = field(init=False)
+    co: np.ndarray = field(init=False)
+    co2: np.ndarray = field(init=False)
+    liftoff: np.ndarray = field(init=False)
+    lifted: int = 0
+    status: np.ndarray = field(init=False)
+    trajectories: np.ndarray = field(init=False)
+    batch_count: np.ndarray = field(init=False)  # (K,)
+    batch_mean: np.ndarray = field(init=False)  # (K, n_out, n_ch)
+    batch_m2: np.ndarray = field(init=False)  # (K, n_out, n_ch)
+
+    def __post_init__(self):
+        self.mean = np.zeros((self.n_out, self.n_ch))
+        self.m2 = np.zeros((self.n_out, self.n_ch))
+        self.co = np.zeros((len(self.pairs), self.n_out))
+        self.co2 = np.zeros((len(self.pairs2), len(self.coarse), len(self.coarse)))
+        self.liftoff = np.zeros(self.n_out, dtype=np.int64)
+        self.status = np.full(self.n_total, -1, dtype=np.int8)  # -1: not yet run
+        self.trajectories = np.full((self.n_trajectories, self.n_ch, self.n_out), np.nan)
+        self.batch_count = np.zeros(self.n_batches, dtype=np.int64)
+        self.batch_mean = np.zeros((self.n_batches, self.n_out, self.n_ch))
+        self.batch_m2 = np.zeros((self.n_batches, self.n_out, self.n_ch))
+
+    def fold(self, ch: ChunkMoments) -> None:
+        """Chan's rule: merge the next chunk (in index order) into the total, and into its batch
+        (chunk c -> batch c mod K) by the same rule."""
+        if self.n_batches and ch.count:
+            k = self.chunks_done % self.n_batches
+            _merge(self.batch_mean[k], self.batch_m2[k], int(self.batch_count[k]), ch)
+            self.batch_count[k] += ch.count
+        self.chunks_done += 1
+        self.lifted += ch.lifted
+        self.liftoff += ch.liftoff
+        if ch.count == 0:
+            return
+        delta, w = _merge(self.mean, self.m2, self.count, ch)
+        if len(self.pairs):
+            da = delta[:, self.pairs[:, 0]].T
+            db = delta[:, self.pairs[:, 1]].T
+            self.co += ch.co + da * db * w
+        if len(self.pairs2):
+            dc = delta[self.coarse]
+            for k, (a, b) in enumerate(self.pairs2):
+                self.co2[k] += ch.co2[k] + np.outer(dc[:, a], dc[:, b]) * w
+        self.count += ch.count
+
+    # -- derived ----------------------------------------------------------------------------
+
+    @property
+    def var(self) -> np.ndarray:
+        """Unbiased sample variance ``M2 / (n - 1)`` (n_out, n_ch)."""
+        return self.m2 / (self.count - 1) if self.count > 1 else np.full_like(self.m2, np.nan)
+
+    @property
+    def batch_var(self) -> np.ndarray:
+        """Unbiased variance of each batch, (K, n_out, n_ch) (NaN where a batch has < 2 members)."""
+        denom = (self.batch_count - 1).astype(float)[:, None, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(denom > 0, self.batch_m2 / np.where(denom > 0, denom, 1.0), np.nan)
+
+    @property
+    def cov(self) -> np.ndarray:
+        return self.co / (self.count - 1) if self.count > 1 else np.full_like(self.co, np.nan)
+
+    @property
+    def cov2(self) -> np.ndarray:
+        return self.co2 / (self.count - 1) if self.count > 1 else np.full_like(self.co2, np.nan)
+
+    # -- checkpoint state -------------------------------------------------------------------
+
+    ARRAYS = ("mean", "m2", "co", "co2", "liftoff", "status", "trajectories", "batch_count", "batch_mean", "batch_m2")
+    SCALARS = ("count", "chunks_done", "lifted")
+
+    def state(self) -> dict:
+        out = {k: getattr(self, k) for k in self.ARRAYS}
+        out.update({k: int(getattr(self, k)) for k in self.SCALARS})
+        return out
+
+    def load_state(self, state: dict) -> None:
+        for k in self.ARRAYS:
+            arr = np.asarray(state[k])
+            if arr.shape != getattr(self, k).shape:
+                raise ValueError(f"checkpoint array {k} has shape {arr.shape}, expected {getattr(self, k).shape}")
+            setattr(self, k, arr.astype(getattr(self, k).dtype, copy=True))
+        for k in self.SCALARS:
+            setattr(self, k, int(state[k]))

@@ -1,0 +1,38 @@
+"""Numba kernels: pure array functions (no I/O, no random draws; ``fastmath`` off so that NaN
+checks survive; ``cache=True``), one family per module, with the Runge-Kutta methods they step
+by as data.
+
+* :mod:`.inputs` - the named tuples the kernels take and fill;
+* :mod:`.rhs` - the model's pieces at one time, the block right-hand side and the channel record;
+* :mod:`.structured` - the production fixed-step driver (the runway by its exact recursion);
+* :mod:`.adaptive` - embedded pairs, one realisation at a time;
+* :mod:`.composed` - linear contact by one composed map per output interval;
+* :mod:`.barriers` - level crossings counted at every step;
+* :mod:`.moments` - the non-finite check and a chunk's moments;
+* :mod:`.tableaus` - Runge-Kutta methods as Butcher tableaus;
+* :mod:`.step_maps` - the linear algebra of a Runge-Kutta step (runway recursion, interval maps).
+"""
+
+from .adaptive import integrate_adaptive
+from .composed import integrate_maps
+from .inputs import EnsembleMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayMaps, Tableau
+from .moments import chunk_moments_kernel, nonfinite_realisations
+from .rhs import record, rhs_block
+from .structured import integrate_fixed_structured
+
+__all__ = [
+    "KernelModel",
+    "RoadTraces",
+    "Tableau",
+    "OutputProgram",
+    "Recording",
+    "RunwayMaps",
+    "EnsembleMaps",
+    "rhs_block",
+    "record",
+    "integrate_fixed_structured",
+    "integrate_adaptive",
+    "integrate_maps",
+    "nonfinite_realisations",
+    "chunk_moments_kernel",
+]

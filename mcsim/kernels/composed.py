@@ -1,0 +1,89 @@
+"""The map driver: linear contact, one composed map per output interval (:mod:`mcsim.engine.composed`)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["integrate_maps"]
+
+
+@njit(cache=True, nogil=True)
+def _window(TR, TS, first, width, d):
+    """The trace values of one interval's window into ``d`` (2 width, B)."""
+    nx = TR.shape[0]
+    B = TR.shape[1]
+    for j in range(width):
+        g = min(first + j, nx - 1)  # beyond the trace the weights are zero
+        for r in range(B):
+            d[j, r] = TR[g, r]
+            d[width + j, r] = TS[g, r]
+
+
+@njit(cache=True, nogil=True)
+def _map_row(out, o, c, S, p, d, maps):
+    """Output row ``c`` at ``t_o`` from the state ``S[p]`` and the window ``d`` into ``out`` (B,)."""
+    base = maps.mean[o, c]
+    B = out.size
+    for r in range(B):
+        out[r] = base
+    for kk in range(maps.ncols[c]):
+        w = maps.C[o, c, kk]
+        j = maps.cols[c, kk]
+        for r in range(B):
+            out[r] += w * S[p, j, r]
+    for q in range(d.shape[0]):
+        w = maps.D[o, c, q]
+        if w != 0.0:
+            for r in range(B):
+                out[r] += w * d[q, r]
+
+
+@njit(cache=True, nogil=True)
+def _map_outputs(o, S, p, d, maps, gear_load, F, rec):
+    """Outputs at ``t_o``: the channels into ``rec.Y[o]``, the linear tyre force (the last row)
+    into ``F`` and its lift-off flags."""
+    n_ch = maps.ncols.size - 1
+    for c in range(n_ch):
+        _map_row(rec.Y[o, c], o, c, S, p, d, maps)
+    _map_row(F, o, n_ch, S, p, d, maps)
+    for r in range(F.size):
+        if F[r] > gear_load:
+            rec.liftoff[o, r] = 1
+            rec.lifted[r] = 1
+
+
+@njit(cache=True, nogil=True)
+def integrate_maps(maps, road, gear_load, rec):
+    """The block's outputs by the composed maps: per interval one ``N x N`` and one
+    ``N x 2 width`` product per realisation, in a fixed order (results do not depend on the
+    block size). Lift-off is checked at the output times."""
+    R, M = maps.R, maps.M
+    n_seg, N = R.shape[0], R.shape[1]
+    n_in = M.shape[2]
+    width = n_in // 2
+    TR, TS = road.height, road.slope
+    B = TR.shape[1]
+    S = np.zeros((2, N, B))  # the state before and after an interval (one array: no aliasing doubt)
+    d = np.empty((n_in, B))
+    F = np.empty(B)
+    _window(TR, TS, maps.first[0], width, d)
+    _map_outputs(0, S, 0, d, maps, gear_load, F, rec)
+    for k in range(n_seg):
+        _window(TR, TS, maps.first[k + 1], width, d)
+        src = k % 2
+        dst = 1 - src
+        for i in range(N):
+            for r in range(B):
+                S[dst, i, r] = 0.0
+            for j in range(N):
+                w = R[k, i, j]
+                if w != 0.0:
+                    for r in range(B):
+                        S[dst, i, r] += w * S[src, j, r]
+            for q in range(n_in):
+                w = M[k, i, q]
+                if w != 0.0:
+                    for r in range(B):
+                        S[dst, i, r] += w * d[q, r]
+        _map_outputs(k + 1, S, dst, d, maps, gear_load, F, rec)

@@ -1,0 +1,319 @@
+"""The linear algebra of explicit Runge-Kutta steps, in one place.
+
+An explicit Runge-Kutta step of a linear system is a linear map of the state and of the inputs at
+the stage times. Two specialisations are built from that fact, both tested against the plain
+NumPy composition :func:`step_map_reference`:
+
+* :func:`runway_maps` - per-stage maps of each runway mode (a 2 x 2 oscillator driven by the tyre
+  force), which the Monte Carlo kernel uses to advance thousands of modes in O(n_p);
+* :func:`segment_maps` - step maps of the dense input-linear model composed over each output
+  interval, which the pseudo-excitation method applies to all wavenumber nodes at once.
+
+Runge-Kutta step maps of the input-linear model, for propagating many inputs at once.
+
+An explicit Runge-Kutta step applied to a linear system ``y' = A(t) y + beta(t) u(t)`` is a
+linear map of the state and of the input values at the stage times:
+
+    y_{m+1} = R_m y_m + sum_i g_{m,i} u(t_m + c_i dt).
+
+The pseudo-excitation method integrates the same system for thousands of inputs that differ only
+in ``u`` (one per wavenumber node). Composing the step maps over each output interval once,
+
+    y(t_{k+1}) = R_k y(t_k) + sum_p G_k[:, p] u(tau_p),
+
+turns every node's integration into two matrix products per output interval, evaluated for all
+nodes together by BLAS. Nothing is approximated beyond the tableau itself: the result is the
+tableau's solution, to rounding, whatever the number of inputs.
+
+State ``y = [q; q']`` (length ``N = 2 n``) with ``q'' = -M^-1 (C(t) q' + K(t) q) + M^-1 b(t) u``,
+``K(t) = K_0 + K_us b b^T + C_us b db^T``, ``C(t) = C_0 + C_us b b^T`` (the rank-one tyre
+contact, :meth:`mcsim.model.coupled.AircraftRunwayModel.matrices`), and ``u = K_us h + C_us h'``.
+
+Kernels are pure array functions (``cache=True``, ``fastmath`` off).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["step_map_reference", "runway_maps", "segment_points", "segment_maps", "interval_maps", "pseudo_inputs"]
+
+
+def step_map_reference(tab, A_of_t, beta_of_t, t0: float, dt: float):
+    """One Runge-Kutta step of ``y' = A(t) y + beta(t) u`` as a map, by plain NumPy: returns
+    ``(R, g)`` with ``y_1 = R y_0 + sum_i g[:, i] u(t0 + c_i dt)``.
+
+    Stage ``i``'s state is ``Y_i = P_i y_0 + sum_l Q_il u_l`` and its derivative
+    ``k_i = A(t_i) Y_i + beta(t_i) u_i``; the step is ``y_0 + dt sum_i b_i k_i``. The reference
+    every specialisation in this module is tested against.
+    """
+    s = tab.stages
+    times = t0 + tab.c * dt
+    N = np.asarray(A_of_t(times[0])).shape[0]
+    kY = np.zeros((s, N, N))  # k_i = kY_i y_0 + sum_l kU[i, l] u_l
+    kU = np.zeros((s, s, N))
+    for i in range(s):
+        P = np.eye(N) + dt * np.einsum("j,jab->ab", tab.A[i, :i], kY[:i])
+        Q = dt * np.einsum("j,jla->la", tab.A[i, :i], kU[:i]) if i else np.zeros((s, N))
+        Ai = np.asarray(A_of_t(times[i]))
+        kY[i] = Ai @ P
+        kU[i] = Q @ Ai.T
+        kU[i, i] += np.asarray(beta_of_t(times[i]))
+    R = np.eye(N) + dt * np.einsum("i,iab->ab", tab.b, kY)
+    g = dt * np.einsum("i,ila->al", tab.b, kU)
+    return R, g
+
+
+def runway_maps(tab, dt: float, rk: np.ndarray, rc: np.ndarray):
+    """The tableau applied to each runway mode ``z' = A_j z + e u`` (``A_j = [[0, 1], [-k_j, -c_j]]``,
+    ``e = [0, 1]``): stage states ``z_i = M_i z_n + sum_{l<i} W_il u_l`` and the step
+    ``z_{n+1} = P z_n + sum_i Q_i u_i``. Returns ``(M (s,np,2,2), W (s,s,np,2), P (np,2,2), Q (s,np,2))``.
+    """
+    s, n_p = tab.stages, rk.size
+    Aj = np.zeros((n_p, 2, 2))
+    Aj[:, 0, 1] = 1.0
+    Aj[:, 1, 0] = -rk
+    Aj[:, 1, 1] = -rc
+    e = np.array([0.0, 1.0])
+    M = np.zeros((s, n_p, 2, 2))
+    W = np.zeros((s, s, n_p, 2))
+    kM = np.zeros((s, n_p, 2, 2))  # stage derivative k_i = kM_i z_n + sum_l kW_il u_l + e u_i
+    kW = np.zeros((s, s, n_p, 2))
+    eye = np.broadcast_to(np.eye(2), (n_p, 2, 2))
+    for i in range(s):
+        M[i] = eye + dt * np.einsum("l,ljab->jab", tab.A[i, :i], kM[:i]) if i else eye
+        for l in range(i):
+            W[i, l] = dt * (np.einsum("m,mjb->jb", tab.A[i, l + 1 : i], kW[l + 1 : i, l]) + tab.A[i, l] * e)
+        kM[i] = Aj @ M[i]
+        for l in range(i):
+            kW[i, l] = np.einsum("jab,jb->ja", Aj, W[i, l])
+    P = eye + dt * np.einsum("i,ijab->jab", tab.b, kM)
+    Q = np.zeros((s, n_p, 2))
+    for l in range(s):
+        Q[l] = dt * (np.einsum("i,ijb->jb", tab.b[l + 1 :], kW[l + 1 :, l]) + tab.b[l] * e)
+    return M, W, P, Q
+
+
+def segment_points(c: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct input times of one output interval of ``stride`` steps, in steps from its
+    start (sorted, both ends included), and the point each ``(step, stage)`` reads.
+
+    Stages with equal times share a point (Butcher's RK6 has 7 stages but 4 new times per step;
+    a step's ``c = 1`` is the next step's ``c = 0``)."""
+    c = np.asarray(c, dtype=float)
+    when = np.arange(stride)[:, None] + c[None, :]
+    key = np.round(when * 2**20).astype(np.int64)  # equal times, whatever their last bits
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return when.ravel()[first], inverse.reshape(stride, c.size).astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _apply_A(MK, MC, X, out):
+    """``out = A X`` for ``A = [[0, I], [-MK, -MC]]`` and ``X`` of shape ``(2n, cols)``."""
+    n = MK.shape[0]
+    cols = X.shape[1]
+    for i in range(n):
+        for j in range(cols):
+            out[i, j] = X[n + i, j]
+    for i in range(n):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(n):
+                acc -= MK[i, k] * X[k, j] + MC[i, k] * X[n + k, j]
+            out[n + i, j] = acc
+
+
+@njit(cache=True, nogil=True)
+def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, xv, extra, MK, MC):
+    n = MK0.shape[0]
+    for i in range(n):
+        for k in range(n):
+            MK[i, k] = MK0[i, k] + mb[i] * (kt * b[k] + ct * db[k])
+            MC[i, k] = MC0[i, k] + ct * mb[i] * b[k]
+    if extra:  # residual pairs: the tyre force's velocity gradient beyond C b
+        for i in range(n):
+            for k in range(n):
+                MC[i, k] += mb[i] * xv[k]
+
+
+@njit(cache=True, nogil=True)
+def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra):
+    """The composed step maps of every output interval.
+
+    Parameters
+    ----------
+    A, bw : tableau matrix (s, s) and weights (s,)
+    dt : step (s)
+    point : (stride, s) int, the interval point each stage reads (:func:`segment_points`)
+    n_points : number of distinct points per interval
+    MK0, MC0 : ``M^-1 K_0``, ``M^-1 C_0`` (n, n), the contact-free parts
+    kt, ct : (n_seg, stride, s): tyre stiffness and damping at every stage time
+    mb, b, db : (n_seg, stride, s, n): ``M^-1 d`` (the tyre force's direction), ``b`` and
+        ``db/dt`` at every stage time
+    xv, extra : (n_seg, stride, s, n) the residual pairs' velocity gradient, read if ``extra``
+
+    Returns
+    -------
+    R : (n_seg, 2n, 2n), G : (n_seg, 2n, n_points) with
+    ``y(t_{k+1}) = R[k] y(t_k) + G[k] @ u(points of interval k)``.
+    """
+    n_seg, stride, s, n = mb.shape
+    N = 2 * n
+    R = np.zeros((n_seg, N, N))
+    G = np.zeros((n_seg, N, n_points))
+    MK = np.empty((n, n))
+    MC = np.empty((n, n))
+    KY = np.zeros((s, N, N))  # stage derivative maps of the state (rewritten every stage)
+    KU = np.zeros((s, s, N))  # ... of the stage inputs: KU[i, l]
+    P = np.empty((N, N))
+    Q = np.empty((N, 1))
+    Qo = np.empty((N, 1))
+    T = np.empty((N, N))  # maps from the end of step m to the interval's end
+    T2 = np.empty((N, N))
+    Rm = np.empty((N, N))
+    for k in range(n_seg):
+        T[:, :] = 0.0
+        for r in range(N):
+            T[r, r] = 1.0
+        for m in range(stride - 1, -1, -1):
+            for i in range(s):
+                _stage_matrices(
+                    MK0,
+                    MC0,
+                    kt[k, m, i],
+                    ct[k, m, i],
+                    mb[k, m, i],
+                    b[k, m, i],
+                    db[k, m, i],
+                    xv[k, m, i] if extra else xv[0, 0, 0],
+                    extra,
+                    MK,
+                    MC,
+                )
+                # stage state Y_i = P y + sum_l Q_l u_l
+                for r in range(N):
+                    for cc in range(N):
+                        P[r, cc] = 1.0 if r == cc else 0.0
+                for j in range(i):
+                    a = dt * A[i, j]
+                    if a != 0.0:
+                        for r in range(N):
+                            for cc in range(N):
+                                P[r, cc] += a * KY[j, r, cc]
+                _apply_A(MK, MC, P, KY[i])
+                for l in range(i):
+                    for r in range(N):
+                        acc = 0.0
+                        for j in range(l, i):
+                            acc += dt * A[i, j] * KU[j, l, r]
+                        Q[r, 0] = acc
+                    _apply_A(MK, MC, Q, Qo)
+                    for r in range(N):
+                        KU[i, l, r] = Qo[r, 0]
+                for r in range(N):
+                    KU[i, i, r] = 0.0
+                for r in range(n):
+                    KU[i, i, n + r] = mb[k, m, i, r]
+                for l in range(i + 1, s):
+                    for r in range(N):
+                        KU[i, l, r] = 0.0
+            # the step: R_m = I + dt sum_i b_i KY_i ; g_l = dt sum_i b_i KU[i, l]
+            for r in range(N):
+                for cc in range(N):
+                    acc = 1.0 if r == cc else 0.0
+                    for i in range(s):
+                        acc += dt * bw[i] * KY[i, r, cc]
+                    Rm[r, cc] = acc
+            for l in range(s):
+                p = point[m, l]
+                for r in range(N):
+                    acc = 0.0
+                    for i in range(l, s):
+                        acc += dt * bw[i] * KU[i, l, r]
+                    Q[r, 0] = acc
+                for r in range(N):
+                    acc = 0.0
+                    for j in range(N):
+                        acc += T[r, j] * Q[j, 0]
+                    G[k, r, p] += acc
+            for r in range(N):
+                for cc in range(N):
+                    acc = 0.0
+                    for j in range(N):
+                        acc += T[r, j] * Rm[j, cc]
+                    T2[r, cc] = acc
+            T[:, :] = T2
+        R[k] = T
+    return R, G
+
+
+def interval_maps(model, tab, grid, workers: int = 1):
+    """The composed step maps of ``model``'s input-linear system over every output interval of
+    ``grid`` with the tableau ``tab``: ``y(t_{k+1}) = R[k] y(t_k) + G[k] @ u(point_t[k])``.
+
+    Returns ``(R (n_seg, 2n, 2n), G (n_seg, 2n, P), point_t (n_seg, P))``: the inputs
+    ``u = K h + C h'`` (:meth:`~mcsim.model.coupled.AircraftRunwayModel.tyre_coefficients` at the same
+    times) are read at the ``P`` distinct stage times of each interval
+    (:func:`segment_points`). Intervals are split across ``workers`` threads (the kernel releases
+    the GIL; each interval's maps are computed alone, so the split does not change them).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    n = model.n
+    dt, stride, n_steps = grid.dt, grid.stride, grid.n_steps
+    n_seg = n_steps // stride
+    offs, point = segment_points(tab.c, stride)
+    P = offs.size
+    start = np.arange(n_seg) * stride
+    stage_t = (start[:, None, None] + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
+    point_t = (start[:, None] + offs[None, :]) * dt
+    kt, ct = model.tyre_coefficients(stage_t)  # (n_seg, stride, s): residual flexibility varies them
+    b, db = model.contact_vector(stage_t)
+    mb = np.ascontiguousarray(model.tyre_input(stage_t))
+    extra = model.pairs is not None
+    xv = np.ascontiguousarray(model.tyre_velocity_extra(stage_t)) if extra else np.zeros((1, 1, 1, 1))
+    A0 = model.contact_free_state_space().A
+    MK0, MC0 = np.ascontiguousarray(-A0[n:, :n]), np.ascontiguousarray(-A0[n:, n:])
+    cuts = np.linspace(0, n_seg, max(1, workers) + 1).astype(int)
+
+    def part(a, z):
+        return segment_maps(
+            tab.A, tab.b, dt, point, P, MK0, MC0, kt[a:z], ct[a:z], mb[a:z], b[a:z], db[a:z], xv[a:z] if extra else xv, extra
+        )
+
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            parts = list(pool.map(part, cuts[:-1], cuts[1:]))
+    else:
+        parts = [part(0, n_seg)]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), point_t
+
+
+@njit(cache=True, nogil=True)
+def pseudo_inputs(x, groups, root, out):
+    """Rows ``2p`` and ``2p + 1`` of ``out`` (2P, J) complex: ``r_j exp(i W_j x_p)`` and
+    ``i W_j r_j exp(i W_j x_p)`` for weights ``r_j`` and nodes ``W_j`` given as consecutive
+    uniform groups, ``groups[g] = (W0, dW, count)``: ``W0 + m dW``, ``m < count``.
+
+    Each run of 64 nodes starts from a direct ``exp`` and multiplies it by the powers
+    ``exp(i m dW x_p)``, ``m < 64`` (independent products, so they vectorise; error some 64 ulp)."""
+    run = 64
+    powers = np.empty(run, dtype=np.complex128)
+    for p in range(x.size):
+        xp = x[p]
+        col = 0
+        for g in range(groups.shape[0]):
+            W0, dW, count = groups[g, 0], groups[g, 1], int(groups[g, 2])
+            step = np.exp(1j * dW * xp)
+            powers[0] = 1.0
+            for m in range(1, run):
+                powers[m] = powers[m - 1] * step
+            for m0 in range(0, count, run):
+                base = np.exp(1j * (W0 + m0 * dW) * xp)
+                for m in range(min(run, count - m0)):
+                    j = col + m0 + m
+                    v = root[j] * (base * powers[m])
+                    out[2 * p, j] = v
+                    out[2 * p + 1, j] = (1j * (W0 + (m0 + m) * dW)) * v
+            col += count
