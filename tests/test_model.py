@@ -266,3 +266,31 @@ def test_channel_map_covers_every_coordinate(taxi60):
     delta = q[1] - psi @ q[8:] - 0.01
     delta_dot = qd[1] - psi @ qd[8:] - dpsi @ q[8:] - 0.3
     assert y[names.index("tyre.force")] == pytest.approx(taxi60.tyre_stiffness * delta + taxi60.tyre_damping * delta_dot, rel=1e-12)
+
+
+def test_the_model_is_immutable_once_built_and_its_frozen_variant_is_built_from_the_frozen_case():
+    """No method changes a built model; frozen_variant equals building the frozen case itself
+    (its residual table truncated at the case's sine modes, its pairs refitted), and leaves the
+    moving model as it was."""
+    import dataclasses
+
+    from mcsim.model.coupled import frozen_variant
+
+    case = load_case("taxi-60", {"duration": 1.0, "runway": {"residual_flexibility": True, "residual_pairs": 2}})
+    model = build_model(case)
+    R, pairs = model.residual.R.copy(), model.pairs
+    with pytest.raises(AttributeError, match="immutable"):
+        model.n = 3
+    with pytest.raises(AttributeError, match="immutable"):
+        model.residual = None
+    frozen = frozen_variant(model)
+    runway = dataclasses.replace(case.runway, coupling="frozen", x_ref=model.x_ref)
+    direct = build_model(dataclasses.replace(case, runway=runway))
+    assert frozen.frozen and frozen.coordinates == direct.coordinates == model.coordinates
+    np.testing.assert_array_equal(frozen.residual.R, direct.residual.R)
+    np.testing.assert_array_equal(frozen.pairs.poles, direct.pairs.poles)
+    np.testing.assert_array_equal(frozen.matrices(0.0).K, direct.matrices(0.0).K)
+    np.testing.assert_array_equal(frozen.frozen_eigenvalues(), direct.frozen_eigenvalues())
+    assert model.pairs is pairs and np.array_equal(model.residual.R, R) and not model.frozen
+    w = model.contact_weights(0.3)
+    assert w.drive.shape == w.disp.shape == (model.n_runway,) and np.all(w.drive[-2:] == 1.0)

@@ -35,6 +35,7 @@ read through ``b0 y + b1 y'``, so the tyre's terms become ``d b^T`` with the for
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -50,7 +51,7 @@ from .residual import ResidualCompliance, reduced_tyre
 from .runway import RunwayModes, runway_modes
 from .wing import WingModes, wing_modes
 
-__all__ = ["AircraftRunwayModel", "build_model", "Matrices", "StateSpace", "StructuredForm"]
+__all__ = ["AircraftRunwayModel", "build_model", "frozen_variant", "ContactWeights", "Matrices", "StateSpace", "StructuredForm"]
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,19 @@ class StructuredForm(NamedTuple):
     wavenumber: np.ndarray  # i pi / L_p: psi_i(x) = sin(wavenumber_i x)
 
 
+class ContactWeights(NamedTuple):
+    """How each runway-block coordinate meets the tyre at a time, each ``(n_runway,) +
+    np.shape(t)`` (:meth:`AircraftRunwayModel.contact_weights`): the coordinate is driven by
+    ``drive (F_t - W)``; the runway's deflection under the tyre is ``sum disp q + disp_vel q'``
+    and its rate ``sum rate q + rate_vel q'``."""
+
+    drive: np.ndarray
+    disp: np.ndarray
+    disp_vel: np.ndarray
+    rate: np.ndarray
+    rate_vel: np.ndarray
+
+
 class AircraftRunwayModel:
     """The physical model of one case: modes, structured matrices, loads and initial state.
 
@@ -139,11 +153,16 @@ class AircraftRunwayModel:
     Z1 = 0
     Z2 = 1
 
-    def __init__(self, case: Case):
+    def __init__(self, case: Case, *, modes: tuple | None = None, truncated: ResidualCompliance | None = None):
+        """Assemble the model of ``case``. ``modes`` = ``(wing_modes, runway_modes)`` and
+        ``truncated`` (the truncated runway modes' whole compliance table) reuse what an equal
+        aircraft and runway already computed (:func:`frozen_variant`, the pairs' base model)."""
         self.case = case
         ac = case.aircraft
-        self.wing_modes: dict[str, WingModes] = {side: wing_modes(w) for side, w in case.wings}
-        self.runway: RunwayModes = runway_modes(case.runway)
+        if modes is None:
+            modes = ({side: wing_modes(w) for side, w in case.wings}, runway_modes(case.runway))
+        self.wing_modes: dict[str, WingModes] = modes[0]
+        self.runway: RunwayModes = modes[1]
         self.mean_profile = MeanProfile(case.profile.mean)
         self.frozen = case.runway.coupling == "frozen"
         # frozen coupling at constant speed: one system matrix for the whole run
@@ -158,10 +177,7 @@ class AircraftRunwayModel:
             self.coordinates += [f"{side}.{k + 1}" for k in range(wm.n_modes)]
             start += wm.n_modes
         self.n_vehicle = start
-        self.n_runway = self.runway.n_modes
-        self.n = self.n_vehicle + self.n_runway
-        self.runway_slice = slice(self.n_vehicle, self.n)
-        self.coordinates += [f"runway.{k + 1}" for k in range(self.n_runway)]
+        self.coordinates += [f"runway.{k + 1}" for k in range(self.runway.n_modes)]
 
         nv = self.n_vehicle
         Mv = np.zeros((nv, nv))
@@ -195,9 +211,6 @@ class AircraftRunwayModel:
         self.vehicle_damping = Cv
         self.vehicle_stiffness = Kv
         self.lift_vector = lift
-        self.runway_mass = self.runway.modal_mass
-        self.runway_damping = self.runway.modal_damping
-        self.runway_stiffness = self.runway.modal_stiffness
         self.tyre_stiffness = ac.tyre_stiffness
         self.tyre_damping = ac.tyre_damping
         self.wing_mass = wing_mass
@@ -205,40 +218,42 @@ class AircraftRunwayModel:
         self.gear_load = (ac.sprung_mass + wing_mass + ac.unsprung_mass) * g
         self.strut_load = (ac.sprung_mass + wing_mass) * g
         self.moving_load = self.gear_load if case.runway.moving_weight else 0.0
-        self.n_pairs = 0
-        self.pairs: ResidualPairs | None = None
-        self.residual = self._residual()
-        if case.runway.residual_pairs:
-            self._install_pairs()
-
-    def _install_pairs(self) -> None:
-        """Append the residual's pole pairs to the runway block (unit mass, ``2 zeta omega``,
-        ``omega^2``: driven by ``F_t - W``) and hand their static share of ``R`` over to them:
-        the table becomes the quasi-static remainder ``D = R - sum b0 / omega^2``."""
-        pairs = ResidualPairs(self, self.case.runway.residual_pairs)
-        first = self.n_pairs == 0
-        self.pairs, self.n_pairs = pairs, pairs.n_pairs
-        assert self.residual is not None
-        t = np.arange(self.residual.R.size) * self.residual.dt
-        share, share_rate = pairs.static(t)
-        self.residual.R = np.ascontiguousarray(self.residual.R - share)
-        self.residual.Rdot = np.ascontiguousarray(self.residual.Rdot - share_rate)
-        if np.any(1.0 + self.tyre_stiffness * self.residual.R <= 0.0):
-            raise MCSimError("runway.residual_pairs: the fitted pairs take more than the whole residual compliance; take fewer pairs")
+        # the runway block: the sine modes, then the residual pairs (fitted on this model
+        # without them), which take their static share of the truncated modes' compliance
         k = self.runway.n_modes
-        self.runway_mass = np.concatenate([self.runway.modal_mass, np.ones(self.n_pairs)])
-        self.runway_damping = np.concatenate([self.runway.modal_damping, 2.0 * pairs.zeta * pairs.omega])
-        self.runway_stiffness = np.concatenate([self.runway.modal_stiffness, pairs.omega**2])
-        if first:
-            self.n_runway = k + self.n_pairs
-            self.n = self.n_vehicle + self.n_runway
-            self.runway_slice = slice(self.n_vehicle, self.n)
-            self.coordinates += [f"residual.{i + 1}" for i in range(self.n_pairs)]
+        if truncated is None and case.runway.residual_flexibility:
+            truncated = ResidualCompliance(case, k, self.frozen, self.x_ref)
+        self.pairs: ResidualPairs | None = None
+        if case.runway.residual_pairs:
+            assert truncated is not None  # the case refuses pairs without residual flexibility
+            without = dataclasses.replace(case, runway=dataclasses.replace(case.runway, residual_pairs=0))
+            self.pairs = ResidualPairs(AircraftRunwayModel(without, modes=modes, truncated=truncated), case.runway.residual_pairs)
+            truncated = truncated.minus(*self.pairs.static(truncated.times))
+            if np.any(1.0 + self.tyre_stiffness * truncated.R <= 0.0):
+                raise MCSimError(
+                    "runway.residual_pairs: the fitted pairs take more than the whole residual compliance; take fewer pairs"
+                )
+        self.residual: ResidualCompliance | None = truncated
+        self.n_pairs = 0 if self.pairs is None else self.pairs.n_pairs
+        self.runway_mass = self.runway.modal_mass
+        self.runway_damping = self.runway.modal_damping
+        self.runway_stiffness = self.runway.modal_stiffness
+        if self.pairs is not None:  # unit mass, 2 zeta omega, omega^2: driven by F_t - W
+            self.runway_mass = np.concatenate([self.runway.modal_mass, np.ones(self.n_pairs)])
+            self.runway_damping = np.concatenate([self.runway.modal_damping, 2.0 * self.pairs.zeta * self.pairs.omega])
+            self.runway_stiffness = np.concatenate([self.runway.modal_stiffness, self.pairs.omega**2])
+        self.n_runway = k + self.n_pairs
+        self.n = self.n_vehicle + self.n_runway
+        self.runway_slice = slice(self.n_vehicle, self.n)
+        self.coordinates += [f"residual.{i + 1}" for i in range(self.n_pairs)]
+        self._built = True
 
-    def _residual(self) -> ResidualCompliance | None:
-        if not self.case.runway.residual_flexibility:
-            return None
-        return ResidualCompliance(self.case, self.n_runway, self.frozen, self.x_ref)
+    def __setattr__(self, name, value):
+        if getattr(self, "_built", False):
+            raise AttributeError(
+                f"AircraftRunwayModel.{name}: the model is immutable once built; build another (build_model, frozen_variant)"
+            )
+        object.__setattr__(self, name, value)
 
     # ---------------------------------------------------------------------------------------
     # time-dependent pieces
@@ -263,22 +278,19 @@ class AircraftRunwayModel:
         x = self.case.contact_position(t)
         return self.runway.shape(x), self.runway.slope(x) * self.case.forward_speed(t)
 
-    def contact_weights(self, t):
-        """How each runway-block coordinate meets the tyre: ``(drive, disp, disp_vel, rate,
-        rate_vel)``, each ``(n_runway,) + np.shape(t)``. The coordinate is driven by ``drive
-        (F_t - W)``; the runway's deflection under the tyre is ``sum disp q + disp_vel q'`` and
-        its rate ``sum rate q + rate_vel q'``. A sine mode: ``psi``, ``psi``, 0, ``dpsi/dt``,
-        ``psi``. A residual pair (``b0 y + b1 y'`` read, ``y''`` replaced by its equation; the
+    def contact_weights(self, t) -> ContactWeights:
+        """How each runway-block coordinate meets the tyre (:class:`ContactWeights`). A sine
+        mode: ``psi``, ``psi``, 0, ``dpsi/dt``, ``psi``. A residual pair (``b0 y + b1 y'`` read, ``y''`` replaced by its equation; the
         ``b1`` sum to zero): 1, ``b0``, ``b1``, ``b0' - b1 omega^2``, ``b0 - 2 zeta omega b1 +
         b1'``."""
         psi, dpsi = self.contact(t)
         if self.pairs is None:
-            return psi, psi, np.zeros_like(psi), dpsi, psi
+            return ContactWeights(psi, psi, np.zeros_like(psi), dpsi, psi)
         b0, b0d, b1, b1d = self.pairs.at(t)
         w = self.pairs.omega.reshape((-1,) + (1,) * np.ndim(t))
         z = self.pairs.zeta.reshape(w.shape)
         ones = np.ones_like(b0)
-        return (
+        return ContactWeights(
             np.concatenate([psi, ones]),
             np.concatenate([psi, b0]),
             np.concatenate([np.zeros_like(psi), b1]),
@@ -341,7 +353,8 @@ class AircraftRunwayModel:
         if self.pairs is None:
             psi, dpsi = self.contact(t)
         else:
-            _, psi, _, dpsi, _ = self.contact_weights(t)
+            w = self.contact_weights(t)
+            psi, dpsi = w.disp, w.rate
         b[..., self.runway_slice] = -np.moveaxis(psi, 0, -1)
         db[..., self.runway_slice] = -np.moveaxis(dpsi, 0, -1)
         return b, db
@@ -351,7 +364,7 @@ class AircraftRunwayModel:
         sine modes; a residual pair is driven with weight 1."""
         if self.pairs is None:
             return self.contact_vector(t)[0]
-        drive = self.contact_weights(t)[0]
+        drive = self.contact_weights(t).drive
         d = np.zeros(np.shape(t) + (self.n,))
         d[..., self.Z2] = 1.0
         d[..., self.runway_slice] = -np.moveaxis(drive, 0, -1)
@@ -363,7 +376,8 @@ class AircraftRunwayModel:
         out = np.zeros(np.shape(t) + (self.n,))
         if self.pairs is None:
             return out
-        _, disp, disp_vel, _, rate_vel = self.contact_weights(t)
+        w = self.contact_weights(t)
+        disp, disp_vel, rate_vel = w.disp, w.disp_vel, w.rate_vel
         kt, ct = self.tyre_coefficients(t)
         kt, ct = np.asarray(kt)[..., None], np.asarray(ct)[..., None]
         out[..., self.runway_slice] = ct * np.moveaxis(disp - rate_vel, 0, -1) - kt * np.moveaxis(disp_vel, 0, -1)
@@ -493,7 +507,7 @@ class AircraftRunwayModel:
         -------
         qdd : array shaped like ``q``
         """
-        drive, disp, disp_vel, rate, rate_vel = self.contact_weights(t)
+        drive, disp, disp_vel, rate, rate_vel = self.contact_weights(t)  # every field, in order
         nv, r = self.n_vehicle, self.runway_slice
         qv, qr = q[:nv], q[r]
         qdv, qdr = qd[:nv], qd[r]
@@ -527,7 +541,8 @@ class AircraftRunwayModel:
         F = self.deterministic_force(t, h, 0.0)
         # the runway block is driven along u and deflects the tyre along v: the same shapes for
         # sine modes, not for residual pairs (contact_weights)
-        u, v = self.contact_weights(t)[:2]
+        w = self.contact_weights(t)
+        u, v = w.drive, w.disp
         kus = self.tyre_coefficients(t)[0]
         nv, r = self.n_vehicle, self.runway_slice
         k = self.runway_stiffness
@@ -597,20 +612,13 @@ class AircraftRunwayModel:
         return lam[np.lexsort((lam.real, lam.imag))]
 
 
+@with_pinned_blas
 def frozen_variant(model: AircraftRunwayModel) -> AircraftRunwayModel:
-    """The same model with ``coupling = "frozen"`` at its ``x_ref`` (modes are reused)."""
-    import copy
-    import dataclasses
-
+    """The same model with ``coupling = "frozen"`` at its ``x_ref``, built from the replaced case
+    (the modal analyses are reused; residual pairs are refitted, since the frozen runway's
+    receptance does not move)."""
     runway = dataclasses.replace(model.case.runway, coupling="frozen", x_ref=model.x_ref)
-    frozen = copy.copy(model)
-    frozen.case = dataclasses.replace(model.case, runway=runway)
-    frozen.frozen = True
-    frozen.time_invariant = frozen.case.motion.acceleration == 0.0
-    frozen.residual = frozen._residual()
-    if model.pairs is not None:  # refitted: the frozen runway's receptance does not move
-        frozen._install_pairs()
-    return frozen
+    return AircraftRunwayModel(dataclasses.replace(model.case, runway=runway), modes=(model.wing_modes, model.runway))
 
 
 @with_pinned_blas

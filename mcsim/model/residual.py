@@ -297,6 +297,20 @@ class ResidualCompliance:
         self.R = np.ascontiguousarray(self.R, dtype=float)
         self.Rdot = np.ascontiguousarray(self.Rdot, dtype=float)
 
+    @property
+    def times(self) -> np.ndarray:
+        """The table's times ``m dt``."""
+        return np.arange(self.R.size) * self.dt
+
+    def minus(self, R, Rdot) -> ResidualCompliance:
+        """A new table of this one less ``R``, ``Rdot`` on the same times (the compliance the
+        residual pairs leave to the quasi-static remainder)."""
+        out = object.__new__(ResidualCompliance)
+        out.dt = self.dt
+        out.R = np.ascontiguousarray(self.R - R)
+        out.Rdot = np.ascontiguousarray(self.Rdot - Rdot)
+        return out
+
     def at(self, t):
         """``(R, dR/dt)`` at the times ``t`` (any shape)."""
         t = np.asarray(t, dtype=float)
