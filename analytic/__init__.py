@@ -14,7 +14,7 @@ Consumes the model of :mod:`mcsim` (``mcsim.build_model``) and defines no physic
 """
 
 from .api import analytic_statistics
-from .closed_form import METHODS, causal_block, covariance, mean, phi, variance
+from .closed_form import CLOSED_FORMS, causal_block, covariance, mean, phi, variance
 from .modal import ModalSystem, modal_system
 from .pem import pem_statistics
 from .result import AnalyticResult
@@ -22,7 +22,7 @@ from .result import AnalyticResult
 __all__ = [
     "AnalyticResult",
     "analytic_statistics",
-    "METHODS",
+    "CLOSED_FORMS",
     "causal_block",
     "covariance",
     "mean",

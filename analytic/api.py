@@ -15,7 +15,7 @@ from mcsim.model.receptance import residual_note
 from mcsim.support.blas import with_pinned_blas
 from mcsim.support.errors import MCSimError, MCSimWarning
 
-from .closed_form import METHODS, covariance, mean, variance
+from .closed_form import CLOSED_FORMS, covariance, mean, variance
 from .modal import modal_system
 from .result import AnalyticResult
 
@@ -43,8 +43,8 @@ def analytic_statistics(
     from mcsim.model.channels import parse_pairs
     from mcsim.support.io import provenance
 
-    if method not in METHODS + ("pem",):
-        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS + ('pem',))}")
+    if method not in CLOSED_FORMS + ("pem",):
+        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(CLOSED_FORMS + ('pem',))}")
     grid = output_grid(case, output_dt)  # also checks output_dt
     if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
         raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")

@@ -38,9 +38,9 @@ from mcsim.support.errors import MCSimError
 
 from .modal import ModalSystem
 
-__all__ = ["phi", "causal_block", "covariance", "variance", "mean", "METHODS"]
+__all__ = ["phi", "causal_block", "covariance", "variance", "mean", "CLOSED_FORMS"]
 
-METHODS = ("exact", "published")
+CLOSED_FORMS = ("exact", "published")
 
 
 # ------------------------------------------------------------------------------------------
@@ -182,8 +182,8 @@ def covariance(ms: ModalSystem, psd: GaussianPSD, a: int, b: int, t1, t2, method
     ``speed`` (an array like ``t1``, for ``t1 = t2``) applies the paper's local-speed mapping
     (eq. 3): at each time the constant-speed formula with ``theta = sqrt(2 k_r) / V(t)``.
     """
-    if method not in METHODS:
-        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS)}")
+    if method not in CLOSED_FORMS:
+        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(CLOSED_FORMS)}")
     if not isinstance(psd, GaussianPSD):
         raise MCSimError(f"the closed forms need the Gaussian PSD; profile.psd.kind = {psd.kind!r}")
     t1 = np.asarray(t1, dtype=float)

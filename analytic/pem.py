@@ -52,10 +52,10 @@ from mcsim.support.errors import MCSimError
 
 from .result import AnalyticResult
 
-__all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX_STATE", "PROPAGATIONS"]
+__all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX_STATE", "NODE_PROPAGATIONS"]
 
 MAPS_MAX_STATE = 160  # beyond, the dense maps cost more than O(n_p) runs
-PROPAGATIONS = ("auto", "maps", "runs")
+NODE_PROPAGATIONS = ("auto", "maps", "runs")
 _NODE_BLOCK = 1024  # nodes propagated together by "maps" (memory ~ 40 kB per node)
 
 
@@ -115,12 +115,12 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
 class _RunsNodes:
     """Each node as two runs (cos, sin) of the engine's kernel."""
 
-    def __init__(self, lin_case, names, dt, integrator, output_dt, sampler, envelope, W_max, workers, pairs, pairs2, coarse):
+    def __init__(self, lin_case, names, dt, integrator, output_dt, sampler, envelope, W_max, workers, cov_rows, cov2_rows, coarse):
         self.args = (lin_case, names, dt, integrator, output_dt)
         self.sampler = sampler
         self.dx = min(self.sampler.dx, math.pi / (8.0 * W_max))
         self.envelope, self.workers = envelope, workers
-        self.pairs, self.pairs2, self.coarse = pairs, pairs2, coarse
+        self.cov_rows, self.cov2_rows, self.coarse = cov_rows, cov2_rows, coarse
 
     def __call__(self, W, w):
         lin_case, names, dt, integrator, output_dt = self.args
@@ -132,32 +132,32 @@ class _RunsNodes:
         inp = dataclasses.replace(inp, sampler=exc, q0=np.zeros_like(inp.q0), qd0=np.zeros_like(inp.qd0))
         n_real = 2 * len(W)
         blocks = [np.arange(a, min(n_real, a + plan.block)) for a in range(0, n_real, plan.block)]
-        pairs, pairs2, coarse = self.pairs, self.pairs2, self.coarse
+        cov_rows, cov2_rows, coarse = self.cov_rows, self.cov2_rows, self.coarse
 
         def reduce(idx):  # memory: one block per thread whatever the node count
             Y = integrate(plan, idx, inp)[0]
             c, s = Y[:, :, 0::2], Y[:, :, 1::2]  # blocks hold whole (cos, sin) pairs
             wb = w[idx[0] // 2 : idx[0] // 2 + c.shape[2]]
             power = np.einsum("ocj,j->co", c * c + s * s, wb)
-            cross = np.array([np.einsum("oj,j->o", c[:, a] * c[:, b] + s[:, a] * s[:, b], wb) for a, b in pairs])
+            cross = np.array([np.einsum("oj,j->o", c[:, a] * c[:, b] + s[:, a] * s[:, b], wb) for a, b in cov_rows])
             two = np.array(
                 [
                     np.einsum("ij,kj,j->ik", c[coarse, a], c[coarse, b], wb) + np.einsum("ij,kj,j->ik", s[coarse, a], s[coarse, b], wb)
-                    for a, b in pairs2
+                    for a, b in cov2_rows
                 ]
             )
-            return power, cross.reshape(len(pairs), Y.shape[0]), two.reshape(len(pairs2), coarse.size, coarse.size)
+            return power, cross.reshape(len(cov_rows), Y.shape[0]), two.reshape(len(cov2_rows), coarse.size, coarse.size)
 
         with ThreadPoolExecutor(max_workers=self.workers) as pool:
             parts = list(pool.map(reduce, blocks))
         return tuple(np.sum([p[i] for p in parts], axis=0) for i in range(3))  # fixed order
 
 
-class _MapsNodes:
+class _ComposedNodes:
     """All nodes of a batch through the composed step maps (:mod:`mcsim.kernels.step_maps`), in blocks
     of nodes on parallel threads (single-threaded BLAS each: the products are small)."""
 
-    def __init__(self, model, names, tab, inputs, envelope, pairs, pairs2, coarse, workers):
+    def __init__(self, model, names, tab, inputs, envelope, cov_rows, cov2_rows, coarse, workers):
         case = model.case
         N = 2 * model.n
         dt, stride, n_steps = inputs.grid.dt, inputs.grid.stride, inputs.grid.n_steps
@@ -186,8 +186,8 @@ class _MapsNodes:
             L[k, :, N] = rows.D * e_o[k] + rows.E * V_o[k] * de_o[k]
             L[k, :, N + 1] = rows.E * V_o[k] * e_o[k]
         self.L, self.N, self.P = L, N, P
-        self.pairs, self.pairs2, self.coarse, self.workers = pairs, pairs2, coarse, workers
-        self.sel = sorted({c for p in pairs2 for c in p})
+        self.cov_rows, self.cov2_rows, self.coarse, self.workers = cov_rows, cov2_rows, coarse, workers
+        self.sel = sorted({c for p in cov2_rows for c in p})
 
     def _block(self, groups, root, S, two):
         """Add the second moments ``sum_j Re(Z_j Z_j^H)`` at every output time to ``S``, and the
@@ -215,7 +215,7 @@ class _MapsNodes:
             else:
                 pseudo_inputs(self.x_end, groups, root, dst[N : N + 2])
             record(k + 1, dst[: N + 2])
-        for q, (a, b) in enumerate(self.pairs2):
+        for q, (a, b) in enumerate(self.cov2_rows):
             two[q] += Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T
 
     def __call__(self, groups, w):
@@ -240,7 +240,7 @@ class _MapsNodes:
 
         def share(r):  # thread r takes blocks r, r + workers, ... in order: deterministic sums
             S = np.zeros((self.L.shape[0], self.N + 2, self.N + 2))
-            two = np.zeros((len(self.pairs2), n_c, n_c))
+            two = np.zeros((len(self.cov2_rows), n_c, n_c))
             for j0 in starts[r :: self.workers]:
                 j1 = min(count, j0 + size)
                 self._block(part(j0, j1), root[j0:j1], S, two)
@@ -251,8 +251,8 @@ class _MapsNodes:
         S = np.sum([p[0] for p in parts], axis=0)
         two = np.sum([p[1] for p in parts], axis=0)
         var = np.einsum("kca,kab,kcb->ck", self.L, S, self.L, optimize=True)
-        cross = np.array([np.einsum("ka,kab,kb->k", self.L[:, a], S, self.L[:, b]) for a, b in self.pairs])
-        return var, cross.reshape(len(self.pairs), S.shape[0]), two
+        cross = np.array([np.einsum("ka,kab,kb->k", self.L[:, a], S, self.L[:, b]) for a, b in self.cov_rows])
+        return var, cross.reshape(len(self.cov_rows), S.shape[0]), two
 
 
 @with_pinned_blas
@@ -310,27 +310,12 @@ def pem_statistics(
         tableau, the propagation, the quadrature and its change at each level.
     """
     workers = workers or os.cpu_count() or 1
-    if isinstance(spectral_order, bool) or spectral_order not in range(5):
-        raise MCSimError(f"spectral_order = {spectral_order!r}: accepted an integer in 0..4")
-    if first_level is not None and (int(first_level) != first_level or first_level < 1):
-        raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
-    if propagation not in PROPAGATIONS:
-        raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")
-    if integrator not in FIXED_METHODS:
-        raise MCSimError(f"integrator = {integrator!r}: accepted one of {', '.join(FIXED_METHODS)}")
+    _check_options(spectral_order, first_level, propagation, integrator)
     model = build_model(case)
     names = list(channels) if channels else default_channels(model)
     dt = case.dt / step_divisor
     mean = deterministic_mean(case, names, output_dt=output_dt, step_divisor=step_divisor, integrator=integrator)
-    # the random part: input-linear model (no loads, flat mean) from rest
-    lin_case = dataclasses.replace(
-        case,
-        aero=dataclasses.replace(case.aero, lift=False),
-        runway=dataclasses.replace(case.runway, moving_weight=False, x_ref=model.x_ref),
-        profile=dataclasses.replace(
-            case.profile, mean=dataclasses.replace(case.profile.mean, slope=0.0, amplitude=0.0, polynomial=())
-        ),
-    )
+    lin_case = random_part(case, model.x_ref)
     psd = psd_model(case.profile.psd)
     if case.profile.psd.kind == "gaussian":
         W_max = psd.band(1.0 - 1e-10)  # the tail beyond carries 1e-10 of the variance
@@ -342,21 +327,22 @@ def pem_statistics(
     base_inputs = worker_inputs(base_plan)
     envelope = Envelope(case.profile.modulation)
 
-    pairs = parse_pairs(cov_pairs, names, "covariance")
-    pairs2 = parse_pairs(cov2_pairs, names, "two-time covariance")
-    pair_idx = [(names.index(a), names.index(b)) for a, b in pairs]
-    pair2_idx = [(names.index(a), names.index(b)) for a, b in pairs2]
-    t_out = base_inputs.t
-    coarse = base_inputs.grid.coarse(cov2_dt) if pairs2 else np.zeros(0, dtype=np.int64)
+    cov_pairs = parse_pairs(cov_pairs, names, "covariance")
+    cov2_pairs = parse_pairs(cov2_pairs, names, "two-time covariance")
+    cov_rows = [(names.index(a), names.index(b)) for a, b in cov_pairs]
+    cov2_rows = [(names.index(a), names.index(b)) for a, b in cov2_pairs]
+    coarse = base_inputs.grid.coarse(cov2_dt) if cov2_pairs else np.zeros(0, dtype=np.int64)
 
     lin_model = build_model(lin_case)
     if propagation == "auto":
         propagation = "maps" if 2 * lin_model.n <= MAPS_MAX_STATE else "runs"
     if propagation == "maps":
-        nodes = _MapsNodes(lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope, pair_idx, pair2_idx, coarse, workers)
+        nodes = _ComposedNodes(
+            lin_model, names, FIXED_METHODS[integrator], base_inputs, envelope, cov_rows, cov2_rows, coarse, workers
+        )
     else:
         nodes = _RunsNodes(
-            lin_case, names, dt, integrator, output_dt, base_inputs.sampler, envelope, W_max, workers, pair_idx, pair2_idx, coarse
+            lin_case, names, dt, integrator, output_dt, base_inputs.sampler, envelope, W_max, workers, cov_rows, cov2_rows, coarse
         )
 
     def batch(groups, w):
@@ -367,14 +353,13 @@ def pem_statistics(
         return nodes(groups, w) if propagation == "maps" else nodes(W, w)
 
     x_lo, x_hi = case.contact_range()
-    travelled = x_hi - x_lo
     common = dict(
         case=case,
         names=names,
-        t_out=t_out,
+        t_out=base_inputs.t,
         mean=mean,
-        pairs=pairs,
-        pairs2=pairs2,
+        cov_pairs=cov_pairs,
+        cov2_pairs=cov2_pairs,
         coarse=coarse,
         W_max=W_max,
         rtol=rtol,
@@ -384,7 +369,39 @@ def pem_statistics(
         spectral_order=spectral_order,
     )
     if case.profile.psd.kind != "gaussian":
-        return _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **common)
+        return _gauss_legendre_levels(batch, psd, x_hi - x_lo, max_nodes, first_level, **common)
+    return _trapezoid_levels(batch, psd, x_hi - x_lo, max_nodes, first_level, **common)
+
+
+def _check_options(spectral_order, first_level, propagation, integrator) -> None:
+    if isinstance(spectral_order, bool) or spectral_order not in range(5):
+        raise MCSimError(f"spectral_order = {spectral_order!r}: accepted an integer in 0..4")
+    if first_level is not None and (int(first_level) != first_level or first_level < 1):
+        raise MCSimError(f"first_level = {first_level!r}: accepted an integer >= 1")
+    if propagation not in NODE_PROPAGATIONS:
+        raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(NODE_PROPAGATIONS)}")
+    if integrator not in FIXED_METHODS:
+        raise MCSimError(f"integrator = {integrator!r}: accepted one of {', '.join(FIXED_METHODS)}")
+
+
+def random_part(case: Case, x_ref: float) -> Case:
+    """The input-linear part of ``case`` the nodes are propagated through: no loads, a flat mean
+    profile, from rest (the mean is the deterministic run of the case itself)."""
+    return dataclasses.replace(
+        case,
+        aero=dataclasses.replace(case.aero, lift=False),
+        runway=dataclasses.replace(case.runway, moving_weight=False, x_ref=x_ref),
+        profile=dataclasses.replace(
+            case.profile, mean=dataclasses.replace(case.profile.mean, slope=0.0, amplitude=0.0, polynomial=())
+        ),
+    )
+
+
+def _trapezoid_levels(batch, psd, travelled: float, max_nodes: int, first_level, **common):
+    """A Gaussian PSD by the trapezoid rule on ``[0, W_max]``, halving the spacing until no
+    variance history changes by more than ``rtol`` of its peak; a refinement integrates only the
+    new nodes."""
+    W_max, rtol = common["W_max"], common["rtol"]
     # first level at the spacing the travelled stretch needs (module docstring)
     reach = psd.correlation_reach(1e-16)
     level = max(64, int(math.ceil(W_max * (travelled + reach) / (2.0 * math.pi))))
@@ -398,7 +415,7 @@ def pem_statistics(
     dW = W_max / level
     wts = np.ones(level + 1)
     wts[0] = wts[-1] = 0.5
-    # weight-1 sums (ends halved); times 2 dW below. A refinement integrates only the new nodes.
+    # weight-1 sums (ends halved); times 2 dW below
     sums = batch([(0.0, dW, level + 1)], wts)
     total_nodes = level + 1
     var = 2.0 * dW * sums[0]
@@ -417,8 +434,8 @@ def pem_statistics(
         var = new
         if changes[-1] <= rtol:
             break
-    cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(pairs)}
-    cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(pairs2)}
+    cov = {f"{a}|{b}": 2.0 * dW * sums[1][k] for k, (a, b) in enumerate(common["cov_pairs"])}
+    cov2 = {f"{a}|{b}": 2.0 * dW * sums[2][k] for k, (a, b) in enumerate(common["cov2_pairs"])}
     return _assemble(var=var, cov=cov, cov2=cov2, nodes=total_nodes, changes=changes, quadrature="trapezoid", **common)
 
 
@@ -471,9 +488,9 @@ def _gauss_legendre_levels(batch, psd, travelled, max_nodes, first_level, **comm
             if changes[-1] <= rtol:
                 break
         prev, level = var, level + 1
-    pairs, pairs2 = common["pairs"], common["pairs2"]
-    cov = {f"{a}|{b}": 2.0 * sums[1][k] for k, (a, b) in enumerate(pairs)}
-    cov2 = {f"{a}|{b}": 2.0 * sums[2][k] for k, (a, b) in enumerate(pairs2)}
+    cov_pairs, cov2_pairs = common["cov_pairs"], common["cov2_pairs"]
+    cov = {f"{a}|{b}": 2.0 * sums[1][k] for k, (a, b) in enumerate(cov_pairs)}
+    cov2 = {f"{a}|{b}": 2.0 * sums[2][k] for k, (a, b) in enumerate(cov2_pairs)}
     return _assemble(
         var=var,
         cov=cov,
@@ -491,8 +508,8 @@ def _assemble(
     names,
     t_out,
     mean,
-    pairs,
-    pairs2,
+    cov_pairs,
+    cov2_pairs,
     coarse,
     W_max,
     rtol,
@@ -535,5 +552,5 @@ def _assemble(
         **provenance(),
     }
     return AnalyticResult(
-        t=t, channels=names, mean=mean, var=var, cov=cov, cov2=cov2, cov2_t=t[coarse] if pairs2 else None, attrs=attrs
+        t=t, channels=names, mean=mean, var=var, cov=cov, cov2=cov2, cov2_t=t[coarse] if cov2_pairs else None, attrs=attrs
     )

@@ -244,3 +244,54 @@ def test_kernel_cache_goes_to_the_user_cache_not_the_package(tmp_path):
         if f.endswith((".nbi", ".nbc")) and os.path.getmtime(os.path.join(d, f)) >= start
     ]
     assert not beside, beside
+
+
+def test_a_changed_kernel_source_gets_a_fresh_cache_folder(tmp_path):
+    """Numba's cache index pickles the named tuples a kernel takes: an index of renamed ones
+    fails to unpickle (it does not recompile), so every version of the kernel sources caches in
+    its own folder; a change elsewhere keeps the folder (and the compiled kernels)."""
+    import shutil
+
+    from mcsim.support.kernel_cache import kernel_source_digest
+
+    copy = tmp_path / "mcsim"
+    shutil.copytree(os.path.join(ROOT, "mcsim"), copy, ignore=shutil.ignore_patterns("__pycache__"))
+    digest = kernel_source_digest(str(copy))
+    assert digest == kernel_source_digest()
+    commands = copy / "cli" / "commands.py"
+    commands.write_text(commands.read_text() + "\n# a change that compiles no kernel\n")
+    assert kernel_source_digest(str(copy)) == digest
+    inputs = copy / "kernels" / "inputs.py"
+    inputs.write_text(inputs.read_text().replace("class RoadTraces(NamedTuple)", "class Traces(NamedTuple)"))
+    assert kernel_source_digest(str(copy)) != digest
+
+
+@pytest.mark.parametrize("setting", ["a regular file", "a read-only folder"])
+def test_an_unusable_cache_setting_never_puts_the_cache_into_the_package(tmp_path, setting):
+    """NUMBA_CACHE_DIR naming a regular file (or a folder that cannot be written): Numba would
+    fall back to the package's __pycache__; the cache goes to the temporary folder instead."""
+    import time
+
+    target = tmp_path / "cache"
+    if setting == "a regular file":
+        target.write_text("not a folder")
+    else:
+        target.mkdir()
+        target.chmod(0o500)
+        if os.access(target, os.W_OK):  # root writes anywhere: the case cannot be made here
+            pytest.skip("a read-only folder is writable by this user")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(target), TMPDIR=str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    start = time.time() - 1.0
+    out = subprocess.run([sys.executable, "-c", _COMPILE], cwd="/", env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    package = out.stdout.strip()
+    beside = [
+        os.path.join(d, f)
+        for d, _, fs in os.walk(package)
+        for f in fs
+        if f.endswith((".nbi", ".nbc")) and os.path.getmtime(os.path.join(d, f)) >= start
+    ]
+    assert not beside, beside
+    cached = [f for _, _, fs in os.walk(tmp_path / "tmp") for f in fs]
+    assert any(f.startswith("kinematics.contact_kinematics") for f in cached), cached

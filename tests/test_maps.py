@@ -8,7 +8,7 @@ import pytest
 
 from mcsim import load_case
 from mcsim.engine import MemoryCheckpoint, make_plan, run_ensemble
-from mcsim.engine.composed import MAPS_MAX_STATE, choose_propagation
+from mcsim.engine.composed_maps import MAPS_MAX_STATE, choose_propagation
 from mcsim.support.errors import MCSimError
 
 
@@ -187,7 +187,7 @@ def test_maps_refuse_traces_on_another_grid():
     case = load_case("taxi-60", {"duration": 0.5})
     plan = make_plan(case, n=16, seed=0)
     inp = worker_inputs(plan)
-    assert inp.maps is not None
+    assert inp.composed is not None
     x = inp.sampler.x
     other = case_sampler(case, x_start=float(x[0]), x_end=float(x[-1]) + 5.0)  # a longer grid
     with pytest.raises(ValueError, match="another trace grid"):

@@ -278,7 +278,7 @@ def test_the_model_is_immutable_once_built_and_its_frozen_variant_is_built_from_
 
     case = load_case("taxi-60", {"duration": 1.0, "runway": {"residual_flexibility": True, "residual_pairs": 2}})
     model = build_model(case)
-    R, pairs = model.residual.R.copy(), model.pairs
+    R, pairs = model.residual.R.copy(), model.residual_pairs
     with pytest.raises(AttributeError, match="immutable"):
         model.n = 3
     with pytest.raises(AttributeError, match="immutable"):
@@ -288,9 +288,9 @@ def test_the_model_is_immutable_once_built_and_its_frozen_variant_is_built_from_
     direct = build_model(dataclasses.replace(case, runway=runway))
     assert frozen.frozen and frozen.coordinates == direct.coordinates == model.coordinates
     np.testing.assert_array_equal(frozen.residual.R, direct.residual.R)
-    np.testing.assert_array_equal(frozen.pairs.poles, direct.pairs.poles)
+    np.testing.assert_array_equal(frozen.residual_pairs.poles, direct.residual_pairs.poles)
     np.testing.assert_array_equal(frozen.matrices(0.0).K, direct.matrices(0.0).K)
     np.testing.assert_array_equal(frozen.frozen_eigenvalues(), direct.frozen_eigenvalues())
-    assert model.pairs is pairs and np.array_equal(model.residual.R, R) and not model.frozen
+    assert model.residual_pairs is pairs and np.array_equal(model.residual.R, R) and not model.frozen
     w = model.contact_weights(0.3)
     assert w.drive.shape == w.disp.shape == (model.n_runway,) and np.all(w.drive[-2:] == 1.0)

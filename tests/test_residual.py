@@ -387,8 +387,8 @@ def test_residual_pairs_in_the_time_domain_equal_their_rational_receptance(tmp_p
     assert m.n_runway == 4 and m.coordinates[-4:] == ["residual.1", "residual.2", "residual.3", "residual.4"]
     T = case.duration
     D = m.residual_compliance(T)[0]
-    b0, _, b1, _ = m.pairs.at(T)
-    w, z = m.pairs.omega, m.pairs.zeta
+    b0, _, b1, _ = m.residual_pairs.at(T)
+    w, z = m.residual_pairs.omega, m.residual_pairs.zeta
     assert abs(np.sum(b1)) < 1e-12 * np.max(np.abs(b1))  # proper: no instantaneous deflection
     assert D + np.sum(b0 / w**2) == pytest.approx(float(full_compliance(case.runway, case.contact_position(T), V)), rel=1e-9)
 
@@ -442,7 +442,9 @@ def test_residual_pairs_keep_the_bowl_and_the_dense_forms():
         m.elastic_stiffness(0.5) @ sq, m.deterministic_force(0.5), atol=1e-9 * np.abs(m.deterministic_force(0.5)).max()
     )
     tyre = m.tyre_coefficients(0.5)[0] * (m.contact_vector(0.5)[0] @ sq + m.road_depression(0.5)[0])
-    np.testing.assert_allclose(sq[-3:], (tyre - m.moving_load) / m.pairs.omega**2, rtol=1e-6)  # tyre: a difference of large terms
+    np.testing.assert_allclose(
+        sq[-3:], (tyre - m.moving_load) / m.residual_pairs.omega**2, rtol=1e-6
+    )  # tyre: a difference of large terms
     flat = load_case(
         "taxi-60", {**SMOOTH, "duration": 3.0, "runway": {"n_modes": 30, "residual_flexibility": True, "residual_pairs": 2}}
     )

@@ -27,17 +27,23 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 
 import numpy as np
 from scipy.stats import norm
 
 from mcsim.analytic import analytic_statistics
-from mcsim.case.applicability import METHODS, applicability, applicable_methods
+from mcsim.case.applicability import ANALYTIC_METHODS, applicability, applicable_methods
 from mcsim.case.config import Case, case_to_toml
 from mcsim.engine import make_plan, run_ensemble
-from mcsim.ensemble.barriers import derivative_channel
+from mcsim.ensemble.barriers import check_barriers, derivative_channel, parse_levels
+from mcsim.model.channels import channel_names, select_channels
+from mcsim.model.coupled import build_model
 from mcsim.support.errors import MCSimError, check_float
 from mcsim.support.io import atomic_directory, outputs
+
+from . import rice_check
+from .references import compared_times
 
 __all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
 
@@ -61,8 +67,6 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
     ``bias``: ``(mean, var)`` arrays of the engine's discretisation bias on ``mc``'s channels;
     only times ``t >= t_from`` are compared."""
     N = mc.n_realizations
-    from .references import compared_times
-
     window = compared_times(mc.t, t_from)
     n_pooled = 2 * len(mc.channels)
     threshold = norm.isf(FAMILY_ALPHA / (2 * n_compared))
@@ -235,47 +239,12 @@ def validate(
     """
     with outputs() as declared:
         declared.folder(out_dir, "output folder")  # checked before any work
-        import time
-
-        from . import rice_check as xing
-
         t0 = time.perf_counter()
-        methods = applicable_methods(case)
-        from mcsim.ensemble.barriers import check_barriers, parse_levels
-        from mcsim.model.channels import channel_names, select_channels
-        from mcsim.model.coupled import build_model
-
         model = build_model(case)
-        names = channel_names(model)
-        if channels:
-            chosen = select_channels(model, channels)
-        else:  # the default set, less what the case lacks (a rigid wing, a rigid runway)
-            chosen = [c for c in DEFAULT_CHANNELS if c in names]
         compare_from = check_float("compare_from", compare_from, lo=0.0, hi=case.duration, hi_open=True, unit="s, before the end")
-        external = _load_references(case, references, names, compare_from)  # refused, if at all, before the run
-        for ref in external.values():
-            chosen += [c for c in ref.channels if c not in chosen]
-        crossings = select_channels(model, crossings) if crossings else []
-        if crossings:
-            parse_levels(levels)  # refused before any work
-            check_barriers([(c, 1.0) for c in crossings], names)
-            chosen += [c for c in xing.barrier_channels(crossings, names) if c not in chosen]
-        pairs = [(c, derivative_channel(c)) for c in crossings]
-        analytics = {}
-        notes = [f"{m}: {applicability(case, m)}" for m in METHODS if m not in methods]
-        for m in methods:
-            try:
-                analytics[m] = analytic_statistics(case, m, channels=chosen, cov_pairs=pairs)
-            except MCSimError as exc:
-                notes.append(f"{m}: {exc}")
-        barriers: list = []
-        if crossings:
-            if "pem" not in analytics:
-                raise MCSimError(f"crossings: the pseudo-excitation method does not apply to {case.name}, so no Rice reference")
-            pem = analytics["pem"]
-            barriers = xing.resolve_barriers(crossings, levels, lambda c: math.sqrt(float(np.max(pem.var[pem.channel(c)]))))
-            if rate_dt is None:
-                rate_dt = xing.rate_window(case, pem.t[1] - pem.t[0])
+        chosen, external, crossings = _compared_channels(case, model, channels, references, crossings, levels, compare_from)
+        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings])
+        barriers, rate_dt = _barriers(case, analytics, crossings, levels, rate_dt)
         plan = make_plan(case, n=n, seed=seed, channels=chosen, batches=_batches(n), crossings=barriers, rate_dt=rate_dt)
         mc = run_ensemble(plan, workers=workers, progress=progress)
         analytics.update(external)
@@ -285,10 +254,7 @@ def validate(
             notes.append(
                 f"integrator: the engine's {plan.method} bias is not measured (it needs a fixed-step method); the comparisons carry it"
             )
-        from .references import compared_times
-
-        n_times = int(np.sum(compared_times(mc.t, compare_from)))
-        n_compared = 2 * len(chosen) * n_times
+        n_compared = 2 * len(chosen) * int(np.sum(compared_times(mc.t, compare_from)))
         results = []
         for m, an in analytics.items():
             results += compare(mc, an, m, n_compared, bias, compare_from)
@@ -309,20 +275,69 @@ def validate(
             "notes": notes,
             "wall_time": None,
         }
-        with atomic_directory(out_dir) as tmp:
-            for ch in chosen:
-                _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias, compare_from)
-            for ch in crossings:
-                png = os.path.join(tmp, f"crossings_{ch.replace('.', '_')}.png")
-                xing.crossing_figure(png, ch, mc.crossings, crossing_refs, "pem")
-            summary["wall_time"] = time.perf_counter() - t0
-            with open(os.path.join(tmp, "summary.json"), "w") as fh:
-                json.dump(summary, fh, indent=2)
-            with open(os.path.join(tmp, "report.md"), "w") as fh:
-                fh.write(_report(case, summary, chosen, crossings))
-            with open(os.path.join(tmp, "case.toml"), "w") as fh:
-                fh.write(case_to_toml(case))
+        _write_folder(out_dir, case, summary, chosen, crossings, mc, analytics, bias, crossing_refs, t0)
         return summary
+
+
+def _compared_channels(case, model, channels, references, crossings, levels, compare_from):
+    """``(channels compared, external references by label, barrier channels)``: the asked or
+    default channels, those the references name and those the barriers need (their
+    derivatives), every one refused before any work if it cannot be compared."""
+    names = channel_names(model)
+    if channels:
+        chosen = select_channels(model, channels)
+    else:  # the default set, less what the case lacks (a rigid wing, a rigid runway)
+        chosen = [c for c in DEFAULT_CHANNELS if c in names]
+    external = _load_references(case, references, names, compare_from)
+    for ref in external.values():
+        chosen += [c for c in ref.channels if c not in chosen]
+    crossings = select_channels(model, crossings) if crossings else []
+    if crossings:
+        parse_levels(levels)
+        check_barriers([(c, 1.0) for c in crossings], names)
+        chosen += [c for c in rice_check.barrier_channels(crossings, names) if c not in chosen]
+    return chosen, external, crossings
+
+
+def _analytic_statistics(case, chosen, cov_pairs) -> tuple[dict, list]:
+    """Every analytical method that applies, by name, and the notes on those that do not."""
+    methods = applicable_methods(case)
+    notes = [f"{m}: {applicability(case, m)}" for m in ANALYTIC_METHODS if m not in methods]
+    analytics = {}
+    for m in methods:
+        try:
+            analytics[m] = analytic_statistics(case, m, channels=chosen, cov_pairs=cov_pairs)
+        except MCSimError as exc:
+            notes.append(f"{m}: {exc}")
+    return analytics, notes
+
+
+def _barriers(case, analytics, crossings, levels, rate_dt):
+    """``(barriers, rate window)``: levels in standard deviations are pem's."""
+    if not crossings:
+        return [], rate_dt
+    if "pem" not in analytics:
+        raise MCSimError(f"crossings: the pseudo-excitation method does not apply to {case.name}, so no Rice reference")
+    pem = analytics["pem"]
+    barriers = rice_check.resolve_barriers(crossings, levels, lambda c: math.sqrt(float(np.max(pem.var[pem.channel(c)]))))
+    return barriers, rice_check.rate_window(case, pem.t[1] - pem.t[0]) if rate_dt is None else rate_dt
+
+
+def _write_folder(out_dir, case, summary, chosen, crossings, mc, analytics, bias, crossing_refs, t0) -> None:
+    """The figures, ``summary.json``, ``report.md`` and ``case.toml``, as one folder."""
+    with atomic_directory(out_dir) as tmp:
+        for ch in chosen:
+            _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias, summary["compared_from"])
+        for ch in crossings:
+            png = os.path.join(tmp, f"crossings_{ch.replace('.', '_')}.png")
+            rice_check.crossing_figure(png, ch, mc.crossings, crossing_refs, "pem")
+        summary["wall_time"] = time.perf_counter() - t0
+        with open(os.path.join(tmp, "summary.json"), "w") as fh:
+            json.dump(summary, fh, indent=2)
+        with open(os.path.join(tmp, "report.md"), "w") as fh:
+            fh.write(_report(case, summary, chosen, crossings))
+        with open(os.path.join(tmp, "case.toml"), "w") as fh:
+            fh.write(case_to_toml(case))
 
 
 def _crossing_comparisons(case, mc, analytics: dict, crossings, barriers):
@@ -331,11 +346,9 @@ def _crossing_comparisons(case, mc, analytics: dict, crossings, barriers):
     Returns ``(rate rows, first-passage rows, pem's references by barrier)``."""
     from mcsim.analytic.rice import barrier_reference
 
-    from . import rice_check as xing
-
     if not barriers:
         return [], [], {}
-    q = xing.bandwidths(case, crossings, analytics["pem"])
+    q = rice_check.bandwidths(case, crossings, analytics["pem"])
     rate_rows, passage_rows, pem_refs = [], [], {}
     for m, an in analytics.items():
         refs = {}
@@ -346,8 +359,8 @@ def _crossing_comparisons(case, mc, analytics: dict, crossings, barriers):
                 break  # this method does not give the derivative covariance (an external reference)
         if len(refs) != len(barriers):
             continue
-        rate_rows += xing.compare_crossings(mc.crossings, refs, m, FAMILY_ALPHA)
-        passage_rows += xing.first_passage_rows(mc.crossings, refs, m)
+        rate_rows += rice_check.compare_crossings(mc.crossings, refs, m, FAMILY_ALPHA)
+        passage_rows += rice_check.first_passage_rows(mc.crossings, refs, m)
         if m == "pem":
             pem_refs = refs
     return rate_rows, passage_rows, pem_refs
@@ -375,7 +388,7 @@ def _load_references(case: Case, references, names, t_from: float = 0.0) -> dict
     for label, source in references:
         if not isinstance(label, str) or not label.strip():
             raise MCSimError(f"reference label {label!r}: accepted a non-empty name")
-        if label in METHODS or label in out:
+        if label in ANALYTIC_METHODS or label in out:
             raise MCSimError(
                 f"reference label '{label}' is already taken (by a built-in method or another reference); accepted distinct labels"
             )
@@ -390,7 +403,7 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     largest variance and mean bias relative to the channel's peak and whether it stays below one
     standard error of an ``n``-member ensemble at that peak; ``(None, [])`` for an adaptive
     method (no fixed tableau to reproduce). ``exact_variance``: the run's random part came from
-    the exact maps (:mod:`mcsim.engine.composed`), so only the mean (the stage kernel's) has a bias.
+    the exact maps (:mod:`mcsim.engine.composed_maps`), so only the mean (the stage kernel's) has a bias.
     """
     from mcsim.analytic.pem import pem_statistics
     from mcsim.kernels.tableaus import FIXED_METHODS
@@ -481,9 +494,8 @@ def _report(case, summary, chosen, crossings=()) -> str:
             f"{'yes' if r['negligible'] else 'NO'} |"
             for r in rows
         ]
-    from .rice_check import report_lines
 
-    lines += report_lines(summary)
+    lines += rice_check.report_lines(summary)
     if summary["notes"]:
         lines += ["", "Not evaluated:", ""] + [f"- {n}" for n in summary["notes"]]
     figures = [f"{c.replace('.', '_')}.png" for c in chosen] + [f"crossings_{c.replace('.', '_')}.png" for c in crossings]

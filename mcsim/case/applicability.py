@@ -7,9 +7,9 @@ in one line, naming the case key to change.
 
 from __future__ import annotations
 
-__all__ = ["METHODS", "applicability", "applicable_methods", "modal_reason"]
+__all__ = ["ANALYTIC_METHODS", "applicability", "applicable_methods", "modal_reason"]
 
-METHODS = ("exact", "published", "pem")
+ANALYTIC_METHODS = ("exact", "published", "pem")
 
 
 def _frozen(case):
@@ -71,7 +71,7 @@ _REQUIRES = {
 def applicability(case, method: str) -> str | None:
     """``None`` if ``method`` applies to ``case``; otherwise why not, in one line."""
     if method not in _REQUIRES:
-        raise ValueError(f"method = {method!r}: accepted one of {', '.join(METHODS)}")
+        raise ValueError(f"method = {method!r}: accepted one of {', '.join(ANALYTIC_METHODS)}")
     for need in _REQUIRES[method]:
         reason = need(case)
         if reason:
@@ -80,8 +80,8 @@ def applicability(case, method: str) -> str | None:
 
 
 def applicable_methods(case) -> list[str]:
-    """The analytical methods whose assumptions the case meets, in :data:`METHODS` order."""
-    return [m for m in METHODS if applicability(case, m) is None]
+    """The analytical methods whose assumptions the case meets, in :data:`ANALYTIC_METHODS` order."""
+    return [m for m in ANALYTIC_METHODS if applicability(case, m) is None]
 
 
 def modal_reason(case, *, variable_speed: bool = False) -> str | None:

@@ -8,7 +8,7 @@
   block (the structured NumPy right-hand side of :class:`~mcsim.model.coupled.AircraftRunwayModel`).
 * **(d) diffrax** (where installed: the ``peers`` extra): JAX, ``jax.vmap`` over a block of 256,
   a fixed-step classical RK4 at the case's step (:func:`diffrax_rk4_rate`).
-* **paths**: the composed maps (:mod:`mcsim.engine.composed`) against the stage kernel on every
+* **paths**: the composed maps (:mod:`mcsim.engine.composed_maps`) against the stage kernel on every
   built-in case and on frozen taxi-60, realisations per second in the same process, steady state
   and with the maps' one-off preparation.
 * **(c) NumPy exact LTI**: frozen taxi-60 propagated cell by cell by the exact matrix exponential

@@ -70,7 +70,7 @@ def modes_summary(model) -> dict:
             "tyre_coefficients": list(model.tyre_coefficients(0.0)),
             # what the quasi-static residual misses (mcsim.model.receptance), per speed
             "residual_error": _residual_error(model),
-            "residual_pairs": model.pairs.poles.tolist() if model.pairs is not None else None,  # (omega, zeta)
+            "residual_pairs": model.residual_pairs.poles.tolist() if model.residual_pairs is not None else None,  # (omega, zeta)
         },
         "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
         "eigenvalue_convention": "lambda of p' = -A p (paper's alpha = -lambda), frozen at x_ref",
@@ -116,12 +116,12 @@ def modes_cmd(case, as_json):
             f"  residual flexibility at t = 0: R = {R:.6g} m/N of the truncated modes ({1e3 * R * model.gear_load:.4f} mm under "
             f"W_g); the tyre in series: K {k:.6g} N/m, C {c:.6g} N s/m"
         )
-        if model.pairs is not None:
-            for i, (w, z) in enumerate(model.pairs.poles):
+        if model.residual_pairs is not None:
+            for i, (w, z) in enumerate(model.residual_pairs.poles):
                 click.echo(f"  residual pair {i + 1}: omega {w:12.6f} rad/s  zeta {z:8.5f}")
         est = data["runway"]["residual_error"]
         if est is not None:
-            form = "its quasi-static form" if model.pairs is None else f"it with {model.n_pairs} residual pairs"
+            form = "its quasi-static form" if model.residual_pairs is None else f"it with {model.n_pairs} residual pairs"
             click.echo(
                 f"  {form} against the truncated modes' moving receptance (stationary "
                 "frequency domain), variance error of tyre.force, runway.contact.disp:"
@@ -330,11 +330,12 @@ def run_cmd(
 ):
     """Monte Carlo ensemble of CASE: statistics of every channel, in HDF5."""
     import os
+    import time
 
     from ..engine import make_plan, run_budget, run_ensemble
     from ..engine.executors import check_dask_address
     from ..support.budget import check_disk
-    from ..support.errors import OutputError, RunFailure, check_float
+    from ..support.errors import RunFailure, check_float
     from ..support.io import Outputs
 
     checkpoint_every = check_float("checkpoint-every", checkpoint_every, lo=0.0, hi=1e6, unit="s")
@@ -350,8 +351,6 @@ def run_cmd(
             raise MCSimError(f"an unfinished run left '{ckpt}': add --resume to continue it, or delete it")
         if resume and not os.path.exists(ckpt):
             raise MCSimError(f"--resume: no checkpoint '{ckpt}' to continue from; accepted without --resume to start afresh")
-        import time
-
         prep_start = time.perf_counter()
         with _warnings_as_lines():
             the_case = load_case(case)
@@ -374,8 +373,7 @@ def run_cmd(
                 rate_dt=rate_dt,
                 propagation=propagation,
             )
-        budget = run_budget(plan, workers)
-        check_disk("output file", output, budget.output)
+        check_disk("output file", output, run_budget(plan, workers).output)
         preparation = time.perf_counter() - prep_start  # the model, guards and, for maps, the maps
         result = run_ensemble(
             plan,
@@ -392,15 +390,7 @@ def run_cmd(
             if os.path.exists(ckpt):
                 os.remove(ckpt)  # the run is finished, not unfinished: nothing to resume
             raise RunFailure(f"{problem}; no result was written")
-        try:
-            result.to_hdf5(output)
-            if plot:
-                shown = [
-                    c for c in ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp") if c in result.channels
-                ] or result.channels[:4]
-                result.plot(shown, plot)
-        except OutputError as exc:  # nothing computed is lost: the last checkpoint says how far it got
-            raise OutputError(f"{exc}{_checkpoint_hint(ckpt, plan.n, argv=None)}") from None
+        _write_run(result, output, plot, ckpt, plan.n)
         out.after_commit(lambda: os.path.exists(ckpt) and os.remove(ckpt))
     for status, count in result.failures().items():
         click.echo(f"mcsim: warning: {count} of {plan.n} realisations failed: {status.message}", err=True)
@@ -411,6 +401,21 @@ def run_cmd(
         f"{len(plan.channels)} channels x "
         f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}% -> {output}"
     )
+
+
+_PLOTTED = ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp")
+
+
+def _write_run(result, output: str, plot: str | None, ckpt: str, n: int) -> None:
+    """The result file and its figure; a failed write says what the checkpoint keeps."""
+    from ..support.errors import OutputError
+
+    try:
+        result.to_hdf5(output)
+        if plot:
+            result.plot([c for c in _PLOTTED if c in result.channels] or result.channels[:4], plot)
+    except OutputError as exc:  # nothing computed is lost: the last checkpoint says how far it got
+        raise OutputError(f"{exc}{_checkpoint_hint(ckpt, n, argv=None)}") from None
 
 
 @cli.command("analytic")

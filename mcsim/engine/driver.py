@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 import time
 
+from ..ensemble.results import EnsembleResult
 from ..ensemble.stats import CHUNK, EnsembleMoments
 from ..support import interrupts
 from ..support.errors import MCSimError, RunInterrupted
@@ -80,25 +81,9 @@ def run_ensemble(
         ``notify(text)`` once, after the first block, when the run is estimated to take more than
         a minute and no progress bar shows it (the CLI prints it as ``mcsim: note:``).
     """
-    from ..ensemble.results import EnsembleResult
-
-    backend: CheckpointBackend | None
-    if checkpoint is None or isinstance(checkpoint, CheckpointBackend):
-        backend = checkpoint
-    else:
-        backend = HDF5Checkpoint(checkpoint)  # a path
+    backend = checkpoint if checkpoint is None or isinstance(checkpoint, CheckpointBackend) else HDF5Checkpoint(checkpoint)
     prep = prepare(plan, warn=False)
-    n_ch = prep.inputs.n_series  # the channels, then any crossing series
-    acc = EnsembleMoments(
-        n_out=prep.inputs.t.size,
-        n_ch=n_ch,
-        pairs=prep.inputs.pairs,
-        pairs2=prep.inputs.pairs2,
-        coarse=prep.inputs.coarse,
-        n_total=plan.n,
-        n_trajectories=plan.trajectories,
-        n_batches=plan.batches,
-    )
+    acc = _moments(plan, prep)
     earlier = {"steps_total": 0, "wall_time": 0.0}  # work of the runs this one resumes
     if resume:
         if backend is None or not backend.exists():
@@ -107,81 +92,118 @@ def run_ensemble(
     chunks_per_block = plan.block // CHUNK
     if acc.chunks_done % chunks_per_block and acc.chunks_done != -(-plan.n // CHUNK):
         raise MCSimError(f"{backend.describe() if backend else 'checkpoint'} is not at a block boundary; delete it to start afresh")
-    first = acc.chunks_done // chunks_per_block
-    blocks = list(range(first, plan.n_blocks))
     progress = sys.stderr.isatty() if progress is None else progress
-    bar = _Progress(plan.n, progress)
-    bar.update(min(plan.n, first * plan.block))
-    t0 = time.perf_counter()
-    last_ckpt = time.perf_counter()
-    done_blocks = 0
-    next_block = first
-    steps_total = 0
-
-    def progress_so_far() -> dict:
-        return {"steps_total": earlier["steps_total"] + steps_total, "wall_time": earlier["wall_time"] + time.perf_counter() - t0}
-
-    def fold(res: BlockResult):
-        nonlocal steps_total
-        for ch in res.chunks:
-            acc.fold(ch)
-        idx = plan.block_indices(res.block)
-        acc.status[idx] = res.status
-        keep = idx[idx < plan.trajectories]
-        if len(keep):
-            acc.trajectories[keep] = res.trajectories
-        steps_total += int(res.steps.sum())
-        bar.update(len(idx))
-
-    runner = None
-    interrupted = False
-    consistent = True
-
-    def stop_now(signal_name: str | None):
-        where = None
-        if backend is not None and consistent:
-            backend.write(plan, acc, progress_so_far())
-            where = backend.describe()
-        done = min(plan.n, acc.chunks_done * CHUNK) if where else 0
-        return RunInterrupted(done=done, total=plan.n, checkpoint=where, signal_name=signal_name or "SIGINT")
-
+    run = _Run(plan, acc, backend, earlier, _Progress(plan.n, progress))
     try:
         with interrupts.cooperative():
-            runner = executor(plan, worker_inputs(plan), workers=workers, dask=dask)
+            finished = run.blocks(
+                first=acc.chunks_done // chunks_per_block,
+                runner=executor(plan, worker_inputs(plan), workers=workers, dask=dask),
+                checkpoint_every=checkpoint_every,
+                stop_after_blocks=stop_after_blocks,
+                notify=None if progress else notify,
+            )
+    except KeyboardInterrupt as exc:  # a library caller's Ctrl-C, or a second signal
+        raise run.interrupted(getattr(exc, "signal_name", "SIGINT")) from None
+    finally:
+        run.bar.close()
+    if not finished:
+        return None
+    total = run.so_far()
+    return EnsembleResult.from_moments(plan, prep, acc, wall_time=total["wall_time"], steps=int(total["steps_total"]))
+
+
+def _moments(plan, prep) -> EnsembleMoments:
+    """The empty fold of ``plan``'s statistics: the channels, then any crossing series."""
+    return EnsembleMoments(
+        n_out=prep.inputs.t.size,
+        n_ch=prep.inputs.n_series,
+        cov_rows=prep.inputs.cov_rows,
+        cov2_rows=prep.inputs.cov2_rows,
+        coarse=prep.inputs.coarse,
+        n_total=plan.n,
+        n_trajectories=plan.trajectories,
+        n_batches=plan.batches,
+    )
+
+
+class _Run:
+    """One run's fold of block results, strictly in block order, with its checkpoints."""
+
+    def __init__(self, plan, acc: EnsembleMoments, backend: CheckpointBackend | None, earlier: dict, bar: _Progress):
+        self.plan, self.acc, self.backend, self.earlier, self.bar = plan, acc, backend, earlier, bar
+        self.t0 = time.perf_counter()
+        self.steps_total = 0
+        self.consistent = True  # a fold interrupted half-way must not be checkpointed
+        bar.update(min(plan.n, (acc.chunks_done // (plan.block // CHUNK)) * plan.block))
+
+    def so_far(self) -> dict:
+        return {
+            "steps_total": self.earlier["steps_total"] + self.steps_total,
+            "wall_time": self.earlier["wall_time"] + time.perf_counter() - self.t0,
+        }
+
+    def fold(self, res: BlockResult) -> None:
+        self.consistent = False
+        for ch in res.chunks:
+            self.acc.fold(ch)
+        idx = self.plan.block_indices(res.block)
+        self.acc.status[idx] = res.status
+        keep = idx[idx < self.plan.trajectories]
+        if len(keep):
+            self.acc.trajectories[keep] = res.trajectories
+        self.steps_total += int(res.steps.sum())
+        self.bar.update(len(idx))
+        self.consistent = True
+
+    def checkpoint(self) -> None:
+        if self.backend is not None:
+            self.backend.write(self.plan, self.acc, self.so_far())
+
+    def interrupted(self, signal_name: str | None) -> RunInterrupted:
+        """Checkpoint what is folded (when consistent) and say how far the run got."""
+        where = None
+        if self.backend is not None and self.consistent:
+            self.checkpoint()
+            where = self.backend.describe()
+        done = min(self.plan.n, self.acc.chunks_done * CHUNK) if where else 0
+        return RunInterrupted(done=done, total=self.plan.n, checkpoint=where, signal_name=signal_name or "SIGINT")
+
+    def blocks(self, *, first: int, runner, checkpoint_every: float, stop_after_blocks, notify) -> bool:
+        """Run blocks ``first..`` on ``runner`` and fold them in order; False when stopped early
+        (``stop_after_blocks``), with a checkpoint."""
+        plan = self.plan
+        blocks = list(range(first, plan.n_blocks))
+        last_ckpt = time.perf_counter()
+        done_blocks, next_block = 0, first
+        try:
             # a bounded window of blocks in flight; results fold strictly in block order
             futures = {b: runner.submit(b) for b in blocks[: runner.window]}
             upcoming = iter(blocks[runner.window :])
             while next_block < plan.n_blocks:
-                res = futures.pop(next_block).result()
-                consistent = False  # a fold interrupted half-way must not be checkpointed
-                fold(res)
-                consistent = True
+                self.fold(futures.pop(next_block).result())
                 next_block += 1
                 done_blocks += 1
-                if done_blocks == 1 and notify is not None and not progress:
-                    elapsed = time.perf_counter() - t0
-                    left = elapsed * (plan.n_blocks - next_block) / max(1, runner.window // 2)  # window = 2 x workers
-                    if left > 60.0:
-                        notify(f"about {_duration(left)} to go ({plan.n_blocks - next_block} blocks; the first took {elapsed:.3g} s)")
+                if done_blocks == 1 and notify is not None:
+                    self._estimate(notify, next_block, runner.window)
                 if interrupts.requested() and next_block < plan.n_blocks:
-                    raise stop_now(interrupts.requested())
+                    raise self.interrupted(interrupts.requested())
                 b = next(upcoming, None)
                 if b is not None:
                     futures[b] = runner.submit(b)
                 stop = stop_after_blocks is not None and done_blocks >= stop_after_blocks and next_block < plan.n_blocks
-                if backend is not None and (stop or time.perf_counter() - last_ckpt > checkpoint_every):
-                    backend.write(plan, acc, progress_so_far())
+                if stop or time.perf_counter() - last_ckpt > checkpoint_every:
+                    self.checkpoint()
                     last_ckpt = time.perf_counter()
                 if stop:
-                    interrupted = True
-                    break
-    except KeyboardInterrupt as exc:  # a library caller's Ctrl-C, or a second signal
-        raise stop_now(getattr(exc, "signal_name", "SIGINT")) from None
-    finally:
-        bar.close()
-        if runner is not None:
+                    return False
+        finally:
             runner.close()
-    if interrupted:
-        return None
-    total = progress_so_far()
-    return EnsembleResult.from_moments(plan, prep, acc, wall_time=total["wall_time"], steps=int(total["steps_total"]))
+        return True
+
+    def _estimate(self, notify, next_block: int, window: int) -> None:
+        """Once, after the first block: the time to go, when it is more than a minute."""
+        elapsed = time.perf_counter() - self.t0
+        left = elapsed * (self.plan.n_blocks - next_block) / max(1, window // 2)  # window = 2 x workers
+        if left > 60.0:
+            notify(f"about {_duration(left)} to go ({self.plan.n_blocks - next_block} blocks; the first took {elapsed:.3g} s)")

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -19,12 +20,12 @@ from ..support.budget import check_memory
 from ..support.errors import MCSimError, check_float, check_int
 from .preparation import model_of, prepare
 
-__all__ = ["RunPlan", "make_plan", "CONTACTS", "METHODS", "RunBudget", "run_budget"]
+__all__ = ["RunPlan", "make_plan", "CONTACTS", "RK_METHODS", "RunBudget", "run_budget"]
 
 CONTACTS = ("linear", "unilateral")
 MAX_REALISATIONS = 10**10  # beyond any ensemble study; the status array alone would be 10 GB
 MAX_BLOCK = 2**16
-METHODS = tuple(FIXED_METHODS) + tuple(ADAPTIVE_METHODS)
+RK_METHODS = tuple(FIXED_METHODS) + tuple(ADAPTIVE_METHODS)
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class RunPlan:
     batches: int = 0  # independent sub-ensembles kept beside the totals (pooled tests in validate)
     crossings: tuple = ()  # barriers ((channel, level), ...) followed at every step (mcsim.ensemble.barriers)
     rate_stride: int = 1  # output intervals per crossing-rate window
-    propagation: str = "stages"  # "maps" (composed maps, linear contact) or "stages" (mcsim.engine.composed)
+    propagation: str = "stages"  # "maps" (composed maps, linear contact) or "stages" (mcsim.engine.composed_maps)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -98,7 +99,7 @@ def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
     result += 2 * series * n_ch * plan.batches
     output = result + plan.n + series + 64.0 * n_ch + 8192.0
     if plan.propagation == "maps":  # the maps, in the driver and (shipped) in each worker process
-        from .composed import maps_bytes
+        from .composed_maps import maps_bytes
 
         fold += 2 * maps_bytes(inp.n_state, inp.grid.n_steps // inp.grid.stride, len(plan.channels))
     steps = inp.grid.n_steps
@@ -137,29 +138,19 @@ def _check_crossings(crossings, rate_dt, method: str, model, grid) -> dict:
     return {"crossings": barriers, "rate_stride": stride}
 
 
-def make_plan(
-    case: Case,
-    *,
-    n: int,
-    seed: int,
-    block: int = 64,
-    method: str = "rk4",
-    contact: str = "linear",
-    channels=None,
-    output_dt: float | None = None,
-    cov_pairs=(),
-    cov2_pairs=(),
-    cov2_dt: float = 0.0,
-    trajectories: int = 0,
-    rtol: float = 1e-7,
-    atol: float = 1e-10,
-    max_steps: int = 2_000_000,
-    batches: int = 0,
-    crossings=(),
-    rate_dt: float | None = None,
-    propagation: str = "auto",
-) -> RunPlan:
+# what a caller asks of make_plan besides the case, n and seed: RunPlan's own fields (their
+# defaults are RunPlan's, but for these, which the plan holds resolved) and the rate window
+_ASKED = {"channels": None, "output_dt": None, "crossings": (), "propagation": "auto"}
+_SETTINGS = frozenset(f.name for f in dataclasses.fields(RunPlan)) - {"case_toml", "n", "seed", "rate_stride"}
+
+
+def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **settings) -> RunPlan:
     """Validate a run's settings and resolve its defaults into a :class:`RunPlan`.
+
+    ``settings`` are :class:`RunPlan`'s fields (``block``, ``method``, ``contact``, ``channels``,
+    ``output_dt``, ``cov_pairs``, ``cov2_pairs``, ``cov2_dt``, ``trajectories``, ``rtol``,
+    ``atol``, ``max_steps``, ``batches``, ``crossings``, ``propagation``) with its defaults;
+    another name is a ``TypeError`` as for any keyword.
 
     ``channels`` may hold exact names or shell patterns (``wingL.*``); ``block`` is rounded up
     to a whole number of ``CHUNK`` realisations. The stability guard and the warnings of
@@ -170,15 +161,23 @@ def make_plan(
     windows of ``rate_dt`` seconds (a whole number of output intervals; default one).
 
     ``propagation``: "auto" takes the composed maps wherever they apply (linear contact, a
-    fixed-step method, no barriers, at most :data:`~mcsim.engine.composed.MAPS_MAX_STATE` states),
+    fixed-step method, no barriers, at most :data:`~mcsim.engine.composed_maps.MAPS_MAX_STATE` states),
     else the stage kernel; "stages" forces the stage kernel; "maps" refuses a run they cannot do.
     """
+    unknown = sorted(set(settings) - _SETTINGS)
+    if unknown:
+        raise TypeError(f"make_plan() got unexpected settings {unknown}; accepted {sorted(_SETTINGS)}")
+    asked: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(RunPlan) if f.name in _SETTINGS} | _ASKED | settings
+    block, method, contact, channels = asked["block"], asked["method"], asked["contact"], asked["channels"]
+    output_dt, cov_pairs, cov2_pairs, cov2_dt = asked["output_dt"], asked["cov_pairs"], asked["cov2_pairs"], asked["cov2_dt"]
+    trajectories, rtol, atol, max_steps = asked["trajectories"], asked["rtol"], asked["atol"], asked["max_steps"]
+    batches, crossings, propagation = asked["batches"], asked["crossings"], asked["propagation"]
     n = check_int("n", n, 2, " (variances need two realisations)", hi=MAX_REALISATIONS)
     seed = check_seed(seed)
     block = check_int("block", block, 1, hi=MAX_BLOCK)
     block = -(-block // CHUNK) * CHUNK
-    if method not in METHODS:
-        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(METHODS)}")
+    if method not in RK_METHODS:
+        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(RK_METHODS)}")
     if contact not in CONTACTS:
         raise MCSimError(f"contact = {contact!r}: accepted one of {', '.join(CONTACTS)}")
     trajectories = check_int("trajectories", trajectories, 0)
@@ -190,7 +189,7 @@ def make_plan(
     output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
     for name, v in (("rtol", rtol), ("atol", atol)):
         check_float(name, v, lo=1e-15, hi=1.0)
-    from .composed import PROPAGATIONS, choose_propagation
+    from .composed_maps import PROPAGATIONS, choose_propagation
 
     if propagation not in PROPAGATIONS:
         raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")

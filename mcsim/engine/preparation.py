@@ -19,8 +19,17 @@ import numpy as np
 from ..case.config import loads_case
 from ..case.grid import OutputGrid, output_grid
 from ..ensemble.barriers import CrossingProgram, crossing_program
-from ..kernels import EnsembleMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayMaps, Tableau, integrate_fixed_structured
-from ..kernels.step_maps import runway_maps
+from ..kernels import (
+    ComposedMaps,
+    KernelModel,
+    OutputProgram,
+    Recording,
+    RoadTraces,
+    RunwayRecursion,
+    Tableau,
+    integrate_fixed_structured,
+)
+from ..kernels.step_maps import runway_recursion
 from ..kernels.tableaus import FIXED_METHODS, max_stable_step
 from ..model.channels import output_map
 from ..model.coupled import AircraftRunwayModel, build_model, frozen_variant
@@ -109,7 +118,7 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
         mean_amplitude=float(case.profile.mean.amplitude),
         mean_wavenumber=float(mp.wavenumber),
         mean_origin=float(mp.height(m.a0)),
-        residual=model.residual is not None,
+        residual_flexibility=model.residual is not None,
         residual_dt=model.residual.dt if model.residual is not None else 1.0,
         residual_R=model.residual.R if model.residual is not None else np.zeros(2),
         residual_Rdot=model.residual.Rdot if model.residual is not None else np.zeros(2),
@@ -120,11 +129,11 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
 def _pair_fields(model: AircraftRunwayModel) -> dict:
     """The residual pairs' constants and numerator tables in the kernels' layout (empty arrays
     of the right kinds without them)."""
-    P = model.pairs
+    P = model.residual_pairs
     names = ("omega", "zeta", "b0", "b0dot", "b1", "b1dot")
     if P is None:
-        return {"pairs": 0} | {f"pair_{k}": np.zeros(0) if k in ("omega", "zeta") else np.zeros((0, 2)) for k in names}
-    return {"pairs": P.n_pairs} | {f"pair_{k}": getattr(P, k) for k in names}
+        return {"n_pairs": 0} | {f"pair_{k}": np.zeros(0) if k in ("omega", "zeta") else np.zeros((0, 2)) for k in names}
+    return {"n_pairs": P.n_pairs} | {f"pair_{k}": getattr(P, k) for k in names}
 
 
 @dataclass(frozen=True)
@@ -137,13 +146,13 @@ class WorkerInputs:
     grid: OutputGrid
     q0: np.ndarray
     qd0: np.ndarray
-    pairs: np.ndarray
-    pairs2: np.ndarray
+    cov_rows: np.ndarray  # (k, 2) channel rows of the equal-time covariances
+    cov2_rows: np.ndarray  # and of the two-time ones
     coarse: np.ndarray
-    runway_maps: RunwayMaps | None  # fixed-step methods only
+    runway_recursion: RunwayRecursion | None  # fixed-step methods only
     first_step: float  # the adaptive stepper's first step: the case's dt
     crossings: CrossingProgram  # the barriers the kernel follows (none: an empty program)
-    maps: EnsembleMaps | None = None  # propagation = "maps" (mcsim.engine.composed)
+    composed: ComposedMaps | None = None  # propagation = "maps" (mcsim.engine.composed_maps)
 
     @property
     def t(self) -> np.ndarray:
@@ -225,23 +234,23 @@ def _prepared(plan) -> Prepared:
     q0, qd0 = model.initial_state()
     names = list(plan.channels)
 
-    def index_pairs(pairs):
+    def rows(pairs):
         return np.array([[names.index(a), names.index(b)] for a, b in pairs], dtype=np.int64).reshape(-1, 2)
 
     coarse = grid.coarse(plan.cov2_dt) if plan.cov2_pairs else np.zeros(0, dtype=np.int64)
     km = kernel_model(model, plan.contact)
-    maps = None
+    recursion = None
     if plan.method in FIXED_METHODS:
-        maps = RunwayMaps(*runway_maps(FIXED_METHODS[plan.method], dt, km.runway_stiffness, km.runway_damping))
+        recursion = RunwayRecursion(*runway_recursion(FIXED_METHODS[plan.method], dt, km.runway_stiffness, km.runway_damping))
     program = OutputProgram(*output_map(model, 0.0, names).program(model.n_vehicle))
     cross = crossing_program(model, plan.crossings, len(names), plan.rate_stride)
     ensemble = None
     if plan.propagation == "maps":
-        from .composed import ensemble_maps
+        from .composed_maps import composed_maps
 
         tab = FIXED_METHODS[plan.method]
-        mean, tyre = _deterministic_response(model, km, tab, grid, sampler, q0, qd0, maps, names)
-        ensemble = ensemble_maps(model, names, tab, grid, sampler, mean, tyre, workers=os.cpu_count() or 1)
+        mean, tyre = _deterministic_response(model, km, tab, grid, sampler, q0, qd0, recursion, names)
+        ensemble = composed_maps(model, names, tab, grid, sampler, mean, tyre, workers=os.cpu_count() or 1)
     inputs = WorkerInputs(
         model=km,
         program=program,
@@ -249,13 +258,13 @@ def _prepared(plan) -> Prepared:
         grid=grid,
         q0=q0,
         qd0=qd0,
-        pairs=index_pairs(plan.cov_pairs),
-        pairs2=index_pairs(plan.cov2_pairs),
+        cov_rows=rows(plan.cov_pairs),
+        cov2_rows=rows(plan.cov2_pairs),
         coarse=coarse,
-        runway_maps=maps,
+        runway_recursion=recursion,
         first_step=case.dt,
         crossings=cross,
-        maps=ensemble,
+        composed=ensemble,
     )
     return Prepared(model=model, inputs=inputs, warnings=notes)
 
@@ -287,7 +296,7 @@ def deterministic_response(plan) -> np.ndarray:
     if plan.method not in FIXED_METHODS:
         raise MCSimError(f"method = {plan.method!r}: the deterministic response takes a fixed-step method")
     return _deterministic_response(
-        prep.model, inp.model, FIXED_METHODS[plan.method], inp.grid, inp.sampler, inp.q0, inp.qd0, inp.runway_maps, plan.channels
+        prep.model, inp.model, FIXED_METHODS[plan.method], inp.grid, inp.sampler, inp.q0, inp.qd0, inp.runway_recursion, plan.channels
     )[0]
 
 

@@ -51,10 +51,10 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
         Y=Y, status=np.zeros(B, dtype=np.int8), lifted=np.zeros(B, dtype=np.int8), liftoff=np.zeros((n_out, B), dtype=np.int8)
     )
     grid = prep.grid
-    if prep.maps is not None:
-        if not np.array_equal(prep.maps.trace_grid, [road.x0, road.dx, float(road.height.shape[0])]):
+    if prep.composed is not None:
+        if not np.array_equal(prep.composed.trace_grid, [road.x0, road.dx, float(road.height.shape[0])]):
             raise ValueError("the composed maps were built for another trace grid (use propagation='stages' with other traces)")
-        kernels.integrate_maps(prep.maps, road, prep.model.gear_load, rec)
+        kernels.integrate_composed(prep.composed, road, prep.model.gear_load, rec)
         steps = np.full(B, grid.n_steps, dtype=np.int64)
     elif plan.method in FIXED_METHODS:
         tab = FIXED_METHODS[plan.method]
@@ -67,7 +67,7 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
             grid.dt,
             grid.n_steps,
             grid.stride,
-            prep.runway_maps,
+            prep.runway_recursion,
             prep.program,
             rec,
             prep.crossings,
@@ -109,7 +109,7 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     ok = status == STATUS_OK
     chunks = []
     for a in range(0, len(idx), CHUNK):
-        chunks.append(chunk_moments(Y, a, min(a + CHUNK, len(idx)), ok, liftoff, lifted, prep.pairs, prep.pairs2, prep.coarse))
+        chunks.append(chunk_moments(Y, a, min(a + CHUNK, len(idx)), ok, liftoff, lifted, prep.cov_rows, prep.cov2_rows, prep.coarse))
     keep = idx < plan.trajectories
     traj = np.ascontiguousarray(np.transpose(Y[:, :, keep], (2, 1, 0)))
     return BlockResult(block=b, chunks=chunks, status=status, trajectories=traj, steps=steps)

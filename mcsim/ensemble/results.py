@@ -415,6 +415,6 @@ def _crossing_statistics(plan, acc, t, dt: float, attrs: dict) -> CrossingStatis
 
 
 def _map_kind(model) -> str:
-    """How the composed maps of a run were made (:mod:`mcsim.engine.composed`): exact where the
+    """How the composed maps of a run were made (:mod:`mcsim.engine.composed_maps`): exact where the
     system is time-invariant, the tableau's step maps otherwise."""
     return "exact" if model.time_invariant else "tableau"

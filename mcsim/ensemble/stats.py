@@ -7,8 +7,8 @@ and the order depend only on the realisation indices, so the statistics are bitw
 whatever the block size (a whole number of chunks), thread count, worker count or resume point.
 
 Stored per output time and channel: count, mean and the sum of squared deviations ``M2``;
-optionally the co-moments of chosen channel pairs at equal times, and of chosen pairs at all
-pairs of times of a coarse grid (the two-time covariance ``K(t1, t2)``).
+optionally the co-moments of chosen channel cov_rows at equal times, and of chosen cov_rows at all
+cov_rows of times of a coarse grid (the two-time covariance ``K(t1, t2)``).
 """
 
 from __future__ import annotations
@@ -44,24 +44,24 @@ def chunk_moments(
     ok: np.ndarray,
     liftoff: np.ndarray,
     lifted: np.ndarray,
-    pairs: np.ndarray,
-    pairs2: np.ndarray,
+    cov_rows: np.ndarray,
+    cov2_rows: np.ndarray,
     coarse: np.ndarray,
 ) -> ChunkMoments:
     """Two-pass moments of the successful realisations ``a..b-1`` of a block's outputs.
 
-    ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``pairs`` and ``pairs2`` are
-    ``(k, 2)`` channel-index pairs, ``coarse`` output indices of the two-time grid.
+    ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``cov_rows`` and ``cov2_rows`` are
+    ``(k, 2)`` channel-index cov_rows, ``coarse`` output indices of the two-time grid.
     """
     from ..kernels import chunk_moments_kernel
 
     n_out, n_ch = Y.shape[:2]
     mean = np.empty((n_out, n_ch))
     m2 = np.empty((n_out, n_ch))
-    co = np.empty((len(pairs), n_out))
-    co2 = np.empty((len(pairs2), len(coarse), len(coarse)))
+    co = np.empty((len(cov_rows), n_out))
+    co2 = np.empty((len(cov2_rows), len(coarse), len(coarse)))
     okb = ok.astype(np.bool_)
-    c = chunk_moments_kernel(Y, a, b, okb, pairs, pairs2, coarse, mean, m2, co, co2)
+    c = chunk_moments_kernel(Y, a, b, okb, cov_rows, cov2_rows, coarse, mean, m2, co, co2)
     sel = okb[a:b]
     return ChunkMoments(
         count=int(c),
@@ -93,8 +93,8 @@ class EnsembleMoments:
 
     n_out: int
     n_ch: int
-    pairs: np.ndarray
-    pairs2: np.ndarray
+    cov_rows: np.ndarray  # (k, 2) channel rows of the equal-time covariances
+    cov2_rows: np.ndarray  # and of the two-time ones
     coarse: np.ndarray
     n_total: int
     n_trajectories: int = 0
@@ -116,8 +116,8 @@ class EnsembleMoments:
     def __post_init__(self):
         self.mean = np.zeros((self.n_out, self.n_ch))
         self.m2 = np.zeros((self.n_out, self.n_ch))
-        self.co = np.zeros((len(self.pairs), self.n_out))
-        self.co2 = np.zeros((len(self.pairs2), len(self.coarse), len(self.coarse)))
+        self.co = np.zeros((len(self.cov_rows), self.n_out))
+        self.co2 = np.zeros((len(self.cov2_rows), len(self.coarse), len(self.coarse)))
         self.liftoff = np.zeros(self.n_out, dtype=np.int64)
         self.status = np.full(self.n_total, -1, dtype=np.int8)  # -1: not yet run
         self.trajectories = np.full((self.n_trajectories, self.n_ch, self.n_out), np.nan)
@@ -138,13 +138,13 @@ class EnsembleMoments:
         if ch.count == 0:
             return
         delta, w = _merge(self.mean, self.m2, self.count, ch)
-        if len(self.pairs):
-            da = delta[:, self.pairs[:, 0]].T
-            db = delta[:, self.pairs[:, 1]].T
+        if len(self.cov_rows):
+            da = delta[:, self.cov_rows[:, 0]].T
+            db = delta[:, self.cov_rows[:, 1]].T
             self.co += ch.co + da * db * w
-        if len(self.pairs2):
+        if len(self.cov2_rows):
             dc = delta[self.coarse]
-            for k, (a, b) in enumerate(self.pairs2):
+            for k, (a, b) in enumerate(self.cov2_rows):
                 self.co2[k] += ch.co2[k] + np.outer(dc[:, a], dc[:, b]) * w
         self.count += ch.count
 

@@ -14,8 +14,8 @@ by as data.
 """
 
 from .adaptive import integrate_adaptive
-from .composed import integrate_maps
-from .inputs import EnsembleMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayMaps, Tableau
+from .composed import integrate_composed
+from .inputs import ComposedMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayRecursion, Tableau
 from .moments import chunk_moments_kernel, nonfinite_realisations
 from .rhs import record, rhs_block
 from .structured import integrate_fixed_structured
@@ -26,13 +26,13 @@ __all__ = [
     "Tableau",
     "OutputProgram",
     "Recording",
-    "RunwayMaps",
-    "EnsembleMaps",
+    "RunwayRecursion",
+    "ComposedMaps",
     "rhs_block",
     "record",
     "integrate_fixed_structured",
     "integrate_adaptive",
-    "integrate_maps",
+    "integrate_composed",
     "nonfinite_realisations",
     "chunk_moments_kernel",
 ]

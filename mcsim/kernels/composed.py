@@ -1,11 +1,11 @@
-"""The map driver: linear contact, one composed map per output interval (:mod:`mcsim.engine.composed`)."""
+"""The map driver: linear contact, one composed map per output interval (:mod:`mcsim.engine.composed_maps`)."""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-__all__ = ["integrate_maps"]
+__all__ = ["integrate_composed"]
 
 
 @njit(cache=True, nogil=True)
@@ -54,7 +54,7 @@ def _map_outputs(o, S, p, d, maps, gear_load, F, rec):
 
 
 @njit(cache=True, nogil=True)
-def integrate_maps(maps, road, gear_load, rec):
+def integrate_composed(maps, road, gear_load, rec):
     """The block's outputs by the composed maps: per interval one ``N x N`` and one
     ``N x 2 width`` product per realisation, in a fixed order (results do not depend on the
     block size). Lift-off is checked at the output times."""

@@ -7,8 +7,8 @@
 * :class:`Tableau` - a Butcher tableau (:mod:`mcsim.kernels.tableaus`);
 * :class:`OutputProgram` - what to record per channel (:meth:`mcsim.model.channels.OutputMap.program`);
 * :class:`Recording` - the output arrays the drivers fill;
-* :class:`RunwayMaps` - the tableau applied to each runway mode;
-* :class:`EnsembleMaps` - the composed maps of a linear run.
+* :class:`RunwayRecursion` - the tableau applied to each runway mode;
+* :class:`ComposedMaps` - the composed maps of a linear run.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "RunwayMaps", "EnsembleMaps"]
+__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "RunwayRecursion", "ComposedMaps"]
 
 
 class KernelModel(NamedTuple):
@@ -48,11 +48,11 @@ class KernelModel(NamedTuple):
     mean_amplitude: float  # sinusoid amplitude and wavenumber
     mean_wavenumber: float
     mean_origin: float  # h_m(a0): the input is measured from the start
-    residual: bool  # residual flexibility of the truncated runway modes (mcsim.model.residual)
+    residual_flexibility: bool  # residual flexibility of the truncated runway modes (mcsim.model.residual)
     residual_dt: float  # its table of R(t), R'(t) on t = m residual_dt
     residual_R: np.ndarray
     residual_Rdot: np.ndarray
-    pairs: int  # residual pole pairs (mcsim.model.receptance): the last runway-block coordinates
+    n_pairs: int  # residual pole pairs (mcsim.model.receptance): the last runway-block coordinates
     pair_omega: np.ndarray  # (pairs,)
     pair_zeta: np.ndarray
     pair_b0: np.ndarray  # numerator tables (pairs, n_t) on t = m residual_dt, and their rates
@@ -96,8 +96,8 @@ class Recording(NamedTuple):
     liftoff: np.ndarray
 
 
-class RunwayMaps(NamedTuple):
-    """The tableau applied to each runway mode (:func:`mcsim.kernels.step_maps.runway_maps`): stage states
+class RunwayRecursion(NamedTuple):
+    """The tableau applied to each runway mode (:func:`mcsim.kernels.step_maps.runway_recursion`): stage states
     ``M (s, n_p, 2, 2)`` from the step's start, ``W (s, s, n_p, 2)`` from earlier stage inputs;
     the step ``P (n_p, 2, 2)`` and ``Q (s, n_p, 2)``."""
 
@@ -107,8 +107,8 @@ class RunwayMaps(NamedTuple):
     Q: np.ndarray
 
 
-class EnsembleMaps(NamedTuple):
-    """The random part of a linear run as maps (:func:`mcsim.engine.composed.ensemble_maps`).
+class ComposedMaps(NamedTuple):
+    """The random part of a linear run as maps (:func:`mcsim.engine.composed_maps.composed_maps`).
 
     Over output interval ``k`` the state moves by ``x <- R[k] x + M[k] d_k``, ``d_k`` the trace
     values ``[h[first[k] + j], h'[first[k] + j]]``, ``j < width``; output row ``c`` at ``t_o`` is

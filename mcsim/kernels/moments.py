@@ -24,7 +24,7 @@ def nonfinite_realisations(Y, bad):
 
 
 @njit(cache=True, nogil=True)
-def chunk_moments_kernel(Y, a, b, ok, pairs, pairs2, coarse, mean, m2, co, co2):
+def chunk_moments_kernel(Y, a, b, ok, cov_rows, cov2_rows, coarse, mean, m2, co, co2):
     """Two-pass moments over realisations ``a..b-1`` of ``Y`` (n_out, n_ch, B) whose ``ok`` is set.
 
     Sequential in the realisation index, so the result depends only on the chunk's data.
@@ -69,16 +69,16 @@ def chunk_moments_kernel(Y, a, b, ok, pairs, pairs2, coarse, mean, m2, co, co2):
                     acc[k] += dev * dev
         for k in range(nk):
             sf[k0 + k] = acc[k]
-    for k in range(pairs.shape[0]):
-        p, q = pairs[k, 0], pairs[k, 1]
+    for k in range(cov_rows.shape[0]):
+        p, q = cov_rows[k, 0], cov_rows[k, 1]
         for o in range(n_out):
             s = 0.0
             for r in range(a, b):
                 if ok[r]:
                     s += (Y[o, p, r] - mean[o, p]) * (Y[o, q, r] - mean[o, q])
             co[k, o] = s
-    for k in range(pairs2.shape[0]):
-        p, q = pairs2[k, 0], pairs2[k, 1]
+    for k in range(cov2_rows.shape[0]):
+        p, q = cov2_rows[k, 0], cov2_rows[k, 1]
         for i in range(coarse.size):
             oi = coarse[i]
             for j in range(coarse.size):

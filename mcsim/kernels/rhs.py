@@ -53,7 +53,7 @@ def _contact(t, km, psi, dpsi):
             dpsi[j] = 0.0 if frozen else V * kw[j] * cj
             # rotation recurrence for sin((j+1) th), cos((j+1) th): error grows only like j eps
             sj, cj = sj * c1 + cj * s1, cj * c1 - sj * s1
-    for j in range(npr, npr + km.pairs):  # residual pairs: driven by F_t - W itself
+    for j in range(npr, npr + km.n_pairs):  # residual pairs: driven by F_t - W itself
         psi[j] = 1.0
         dpsi[j] = 0.0
     return x, V
@@ -74,7 +74,7 @@ def _pair_weight(t, dt, b0_table, b0_rate, b1_table, b1_rate, w, z):
 def _tyre_at(t, km):
     """The tyre's ``(K, C)`` at ``t``, the residual compliance ``R`` and the road depression
     ``R W``, ``R' W`` (:mod:`mcsim.model.residual`); ``K_us``, ``C_us`` and zeros without it."""
-    if km.residual:
+    if km.residual_flexibility:
         R, Rd = residual_at_scalar(t, km.residual_dt, km.residual_R, km.residual_Rdot)
         k, c = reduced_tyre(km.tyre_stiffness, km.tyre_damping, R, Rd)
         return k, c, R, R * km.moving_load, Rd * km.moving_load
@@ -97,7 +97,7 @@ def _road(t, km, road, h, hd):
     for r in range(h.size):
         h[r] = hm + w00 * TR[i0, r] + w10 * TS[i0, r] + w01 * TR[i0 + 1, r] + w11 * TS[i0 + 1, r]
         hd[r] = V * (hmp + d00 * TR[i0, r] + d10 * TS[i0, r] + d01 * TR[i0 + 1, r] + d11 * TS[i0 + 1, r])
-    if km.residual:  # the truncated modes' static deflection: a dip in the road under the tyre
+    if km.residual_flexibility:  # the truncated modes' static deflection: a dip in the road under the tyre
         R, Rd = residual_at_scalar(t, km.residual_dt, km.residual_R, km.residual_Rdot)
         sh, shd = R * km.moving_load, Rd * km.moving_load
         for r in range(h.size):
@@ -142,14 +142,14 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
     """``dy = f(t, y)`` for a block ``y`` of shape ``(2n, B)`` (q then q'); the tyre force into ``F``."""
     nv = km.vehicle_damping.shape[0]
     nsine = km.wavenumber.size
-    npr = nsine + km.pairs
+    npr = nsine + km.n_pairs
     n = nv + npr
     B = y.shape[1]
     _contact(t, km, psi, dpsi)
     x, V = _road(t, km, road, h, hd)
     # tyre deflection and rate through the rank-one contact (constants read directly without
     # residual flexibility: see integrate_fixed_structured)
-    if km.residual:
+    if km.residual_flexibility:
         kus, cus, _, _, _ = _tyre_at(t, km)
     else:
         kus, cus = km.tyre_stiffness, km.tyre_damping
@@ -161,7 +161,7 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
         for r in range(B):
             F[r] -= pj * y[nv + j, r]
             hd[r] -= pj * y[n + nv + j, r] + dj * y[nv + j, r]
-    for p in range(km.pairs):
+    for p in range(km.n_pairs):
         j = nsine + p
         d, dv, rt, rv = _pair_weight(
             t, km.residual_dt, km.pair_b0[p], km.pair_b0dot[p], km.pair_b1[p], km.pair_b1dot[p], km.pair_omega[p], km.pair_zeta[p]
@@ -192,9 +192,9 @@ def record(o, t, y, dy, F, psi, km, program, Y):
     n = y.shape[0] // 2
     B = y.shape[1]
     rc = _tyre_at(t, km)[2]  # the residual compliance at this time (0 without it), once per block
-    pair_disp = np.empty(km.pairs)  # the residual pairs' deflection weights, once per block
-    pair_vel = np.empty(km.pairs)
-    for p in range(km.pairs):
+    pair_disp = np.empty(km.n_pairs)  # the residual pairs' deflection weights, once per block
+    pair_vel = np.empty(km.n_pairs)
+    for p in range(km.n_pairs):
         pair_disp[p], pair_vel[p], _, _ = _pair_weight(
             t, km.residual_dt, km.pair_b0[p], km.pair_b0dot[p], km.pair_b1[p], km.pair_b1dot[p], km.pair_omega[p], km.pair_zeta[p]
         )
@@ -217,12 +217,12 @@ def record(o, t, y, dy, F, psi, km, program, Y):
                     v += ch_w[idx, k] * y[k, r]
             else:  # CH_CONTACT
                 v = 0.0
-                for j in range(psi.size - km.pairs):
+                for j in range(psi.size - km.n_pairs):
                     v += psi[j] * y[nv + j, r]
-                for p in range(km.pairs):  # the residual pairs' b0 y + b1 y'
-                    j = psi.size - km.pairs + p
+                for p in range(km.n_pairs):  # the residual pairs' b0 y + b1 y'
+                    j = psi.size - km.n_pairs + p
                     v += pair_disp[p] * y[nv + j, r] + pair_vel[p] * y[n + nv + j, r]
-                if km.residual:  # and the truncated modes' R (F_t - W)
+                if km.residual_flexibility:  # and the truncated modes' R (F_t - W)
                     v += rc * (F[r] - km.moving_load)
             Y[o, c, r] = v
 

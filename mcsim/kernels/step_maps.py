@@ -4,7 +4,7 @@ An explicit Runge-Kutta step of a linear system is a linear map of the state and
 the stage times. Two specialisations are built from that fact, both tested against the plain
 NumPy composition :func:`step_map_reference`:
 
-* :func:`runway_maps` - per-stage maps of each runway mode (a 2 x 2 oscillator driven by the tyre
+* :func:`runway_recursion` - per-stage maps of each runway mode (a 2 x 2 oscillator driven by the tyre
   force), which the Monte Carlo kernel uses to advance thousands of modes in O(n_p);
 * :func:`segment_maps` - step maps of the dense input-linear model composed over each output
   interval, which the pseudo-excitation method applies to all wavenumber nodes at once.
@@ -37,7 +37,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["step_map_reference", "runway_maps", "segment_points", "segment_maps", "interval_maps", "pseudo_inputs"]
+__all__ = ["step_map_reference", "runway_recursion", "segment_points", "segment_maps", "interval_maps", "pseudo_inputs"]
 
 
 def step_map_reference(tab, A_of_t, beta_of_t, t0: float, dt: float):
@@ -65,7 +65,7 @@ def step_map_reference(tab, A_of_t, beta_of_t, t0: float, dt: float):
     return R, g
 
 
-def runway_maps(tab, dt: float, rk: np.ndarray, rc: np.ndarray):
+def runway_recursion(tab, dt: float, rk: np.ndarray, rc: np.ndarray):
     """The tableau applied to each runway mode ``z' = A_j z + e u`` (``A_j = [[0, 1], [-k_j, -c_j]]``,
     ``e = [0, 1]``): stage states ``z_i = M_i z_n + sum_{l<i} W_il u_l`` and the step
     ``z_{n+1} = P z_n + sum_i Q_i u_i``. Returns ``(M (s,np,2,2), W (s,s,np,2), P (np,2,2), Q (s,np,2))``.
@@ -271,7 +271,7 @@ def interval_maps(model, tab, grid, workers: int = 1):
     kt, ct = model.tyre_coefficients(stage_t)  # (n_seg, stride, s): residual flexibility varies them
     b, db = model.contact_vector(stage_t)
     mb = np.ascontiguousarray(model.tyre_input(stage_t))
-    extra = model.pairs is not None
+    extra = model.residual_pairs is not None
     xv = np.ascontiguousarray(model.tyre_velocity_extra(stage_t)) if extra else np.zeros((1, 1, 1, 1))
     A0 = model.contact_free_state_space().A
     MK0, MC0 = np.ascontiguousarray(-A0[n:, :n]), np.ascontiguousarray(-A0[n:, n:])

@@ -7,19 +7,19 @@ import numpy as np
 from numba import njit
 
 from ..model.residual import reduced_tyre, residual_at_scalar
-from .barriers import _count_crossings, _record_crossings, _start_crossings
+from .crossing_counts import _count_crossings, _record_crossings, _start_crossings
 from .rhs import _contact, _initial_block, _output, _pair_weight, _road, _scratch, _vehicle_acceleration
 
 __all__ = ["integrate_fixed_structured"]
 
 
 @njit(cache=True, nogil=True)
-def _projection_weights(i, psi, dpsi, rinv, maps, w, gq, pw):
+def _projection_weights(i, psi, dpsi, rinv, recursion, w, gq, pw):
     """Weights shared by the block for stage ``i``'s contact projections ``psi.q``, ``psi.q'``,
     ``psi'.q``: ``w`` on the step's start state (``psi_ij RM[i, j]``), ``gq`` on earlier stage
     inputs. The last ``pw.shape[2]`` coordinates are residual pairs, read through their weights
     ``pw[i]`` (disp, disp_vel, rate, rate_vel) and driven with weight ``psi = 1``."""
-    RM, RW = maps.M, maps.W
+    RM, RW = recursion.M, recursion.W
     n_pairs = pw.shape[2]
     npr = psi.shape[1] - n_pairs
     for p in range(n_pairs):
@@ -134,9 +134,9 @@ def _advance_vehicle(y, Kv, b, dt, nv, n):
 
 
 @njit(cache=True, nogil=True)
-def _advance_runway(y, G, psi, rinv, maps, nv, n, omq, omd):
+def _advance_runway(y, G, psi, rinv, recursion, nv, n, omq, omd):
     """The runway modes over one step by their recursion ``z <- P z + sum_i Q_i u_i``."""
-    RP, RQ = maps.P, maps.Q
+    RP, RQ = recursion.P, recursion.Q
     s, npr = psi.shape
     B = y.shape[1]
     for i in range(s):
@@ -169,13 +169,13 @@ def _advance_runway(y, G, psi, rinv, maps, nv, n, omq, omd):
 
 
 @njit(cache=True, nogil=True)
-def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps, program, rec, cross):
+def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, recursion, program, rec, cross):
     """Fixed-step explicit Runge-Kutta exploiting the runway's structure; the same scheme as
     :func:`integrate_fixed`, reorganised.
 
     Each runway mode is a linear oscillator driven only by ``u = psi_j (F_t - W) / m_j``, so the
-    tableau applied to it is an exact linear recursion with constant 2 x 2 blocks (``maps``,
-    :class:`RunwayMaps`). The tyre then needs only the three contact projections ``psi.q``,
+    tableau applied to it is an exact linear recursion with constant 2 x 2 blocks (``recursion``,
+    :class:`RunwayRecursion`). The tyre then needs only the three contact projections ``psi.q``,
     ``psi.q'``, ``psi'.q`` at each stage: per realisation, dot products with weights shared by
     the block. The vehicle rows take the generic stages. The barriers of ``cross``
     (:class:`mcsim.ensemble.barriers.CrossingProgram`) are followed at every step into the series
@@ -199,7 +199,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
     dpsi = np.empty((s, npr))
     w = np.empty((6, npr))  # projection weights of the current stage
     gq = np.empty((3, s))  # input couplings of the projections to earlier stages
-    pw = np.empty((s, 4, km.pairs))  # the residual pairs' deflection weights at each stage
+    pw = np.empty((s, 4, km.n_pairs))  # the residual pairs' deflection weights at each stage
     Sq = np.empty(B)
     Sqd = np.empty(B)
     Sdq = np.empty(B)
@@ -219,7 +219,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
         for i in range(s):
             ti = t + c[i] * dt
             _contact(ti, km, psi[i], dpsi[i])
-            for p in range(km.pairs):
+            for p in range(km.n_pairs):
                 pw[i, 0, p], pw[i, 1, p], pw[i, 2, p], pw[i, 3, p] = _pair_weight(
                     ti,
                     km.residual_dt,
@@ -230,13 +230,13 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
                     km.pair_omega[p],
                     km.pair_zeta[p],
                 )
-            _projection_weights(i, psi, dpsi, rinv, maps, w, gq, pw)
-            _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq, km.pairs)
+            _projection_weights(i, psi, dpsi, rinv, recursion, w, gq, pw)
+            _contact_projections(i, y, nv, n, km.frozen, w, gq, G, Sq, Sqd, Sdq, km.n_pairs)
             _vehicle_stage_state(i, y, Kv, A, dt, nv, n, yv)
             x, V = _road(ti, km, road, h, hd)
             # the constants read directly when there is no residual: through the call the loop
             # below runs 7 % slower
-            if km.residual:  # the table read here, not through _tyre_at(km): the call costs 6 %
+            if km.residual_flexibility:  # the table read here, not through _tyre_at(km): the call costs 6 %
                 R, Rd = residual_at_scalar(ti, km.residual_dt, km.residual_R, km.residual_Rdot)
                 kus, cus = reduced_tyre(km.tyre_stiffness, km.tyre_damping, R, Rd)
             else:
@@ -256,7 +256,7 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, maps
             _vehicle_acceleration(km, V, F, yv, 0, nv, Kv[i], nv)
         # the step: vehicle by the weights, runway by its recursion
         _advance_vehicle(y, Kv, b, dt, nv, n)
-        _advance_runway(y, G, psi, rinv, maps, nv, n, omq, omd)
+        _advance_runway(y, G, psi, rinv, recursion, nv, n, omq, omd)
         _count_crossings(y, cross, previous, counts)
         if (step + 1) % stride == 0:
             o += 1

@@ -240,7 +240,7 @@ class OutputMap:
         acc_u = np.einsum("...kn,...n->...k", self.acc, mb)
         Cq = self.disp + self.acc @ free[n:, :n] - acc_u[..., :, None] * (kt * b + ct * db)[..., None, :]
         Cv = self.vel + self.acc @ free[n:, n:] - (ct * acc_u)[..., :, None] * b[..., None, :]
-        if model.pairs is not None:
+        if model.residual_pairs is not None:
             Cv = Cv - acc_u[..., :, None] * model.tyre_velocity_extra(t)[..., None, :]
         return np.concatenate([Cq, Cv], axis=-1), kt * acc_u + self.road, ct * acc_u + self.road_rate
 
@@ -291,7 +291,7 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
     s, sd = model.road_depression(t)
     # the tyre force F_t = K (delta + s) + C (delta' + s'), one row shared by the contact's
     tyre_disp, tyre_vel = kt * b + ct * db, ct * b
-    if model.pairs is not None:
+    if model.residual_pairs is not None:
         tyre_vel = tyre_vel + model.tyre_velocity_extra(t)
     tyre_offset = kt[..., 0] * s + ct[..., 0] * sd
     kinds = []
@@ -322,7 +322,7 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
         elif name == "runway.contact.disp":
             kinds[-1] = (CH_CONTACT, 0)
             D[..., row, model.runway_slice] = psi
-            if model.pairs is not None:
+            if model.residual_pairs is not None:
                 V[..., row, model.runway_slice] = psi_vel
             if residual:  # plus the truncated modes' R (F_t - W): R times the tyre row, less R W
                 Rr = np.asarray(R)[..., None]

@@ -223,25 +223,29 @@ class AircraftRunwayModel:
         k = self.runway.n_modes
         if truncated is None and case.runway.residual_flexibility:
             truncated = ResidualCompliance(case, k, self.frozen, self.x_ref)
-        self.pairs: ResidualPairs | None = None
+        self.residual_pairs: ResidualPairs | None = None
         if case.runway.residual_pairs:
             assert truncated is not None  # the case refuses pairs without residual flexibility
             without = dataclasses.replace(case, runway=dataclasses.replace(case.runway, residual_pairs=0))
-            self.pairs = ResidualPairs(AircraftRunwayModel(without, modes=modes, truncated=truncated), case.runway.residual_pairs)
-            truncated = truncated.minus(*self.pairs.static(truncated.times))
+            self.residual_pairs = ResidualPairs(
+                AircraftRunwayModel(without, modes=modes, truncated=truncated), case.runway.residual_pairs
+            )
+            truncated = truncated.minus(*self.residual_pairs.static(truncated.times))
             if np.any(1.0 + self.tyre_stiffness * truncated.R <= 0.0):
                 raise MCSimError(
                     "runway.residual_pairs: the fitted pairs take more than the whole residual compliance; take fewer pairs"
                 )
         self.residual: ResidualCompliance | None = truncated
-        self.n_pairs = 0 if self.pairs is None else self.pairs.n_pairs
+        self.n_pairs = 0 if self.residual_pairs is None else self.residual_pairs.n_pairs
         self.runway_mass = self.runway.modal_mass
         self.runway_damping = self.runway.modal_damping
         self.runway_stiffness = self.runway.modal_stiffness
-        if self.pairs is not None:  # unit mass, 2 zeta omega, omega^2: driven by F_t - W
+        if self.residual_pairs is not None:  # unit mass, 2 zeta omega, omega^2: driven by F_t - W
             self.runway_mass = np.concatenate([self.runway.modal_mass, np.ones(self.n_pairs)])
-            self.runway_damping = np.concatenate([self.runway.modal_damping, 2.0 * self.pairs.zeta * self.pairs.omega])
-            self.runway_stiffness = np.concatenate([self.runway.modal_stiffness, self.pairs.omega**2])
+            self.runway_damping = np.concatenate(
+                [self.runway.modal_damping, 2.0 * self.residual_pairs.zeta * self.residual_pairs.omega]
+            )
+            self.runway_stiffness = np.concatenate([self.runway.modal_stiffness, self.residual_pairs.omega**2])
         self.n_runway = k + self.n_pairs
         self.n = self.n_vehicle + self.n_runway
         self.runway_slice = slice(self.n_vehicle, self.n)
@@ -284,11 +288,11 @@ class AircraftRunwayModel:
         ``b1`` sum to zero): 1, ``b0``, ``b1``, ``b0' - b1 omega^2``, ``b0 - 2 zeta omega b1 +
         b1'``."""
         psi, dpsi = self.contact(t)
-        if self.pairs is None:
+        if self.residual_pairs is None:
             return ContactWeights(psi, psi, np.zeros_like(psi), dpsi, psi)
-        b0, b0d, b1, b1d = self.pairs.at(t)
-        w = self.pairs.omega.reshape((-1,) + (1,) * np.ndim(t))
-        z = self.pairs.zeta.reshape(w.shape)
+        b0, b0d, b1, b1d = self.residual_pairs.at(t)
+        w = self.residual_pairs.omega.reshape((-1,) + (1,) * np.ndim(t))
+        z = self.residual_pairs.zeta.reshape(w.shape)
         ones = np.ones_like(b0)
         return ContactWeights(
             np.concatenate([psi, ones]),
@@ -323,9 +327,9 @@ class AircraftRunwayModel:
         :meth:`residual_compliance` is only its quasi-static remainder ``D``, the pairs hold
         ``sum b0 / omega^2`` (zero without residual flexibility)."""
         R, _ = self.residual_compliance(t)
-        if self.pairs is None:
+        if self.residual_pairs is None:
             return R
-        share, _ = self.pairs.static(t)
+        share, _ = self.residual_pairs.static(t)
         return float(share) + R if np.ndim(t) == 0 else share + R
 
     def road_depression(self, t):
@@ -350,7 +354,7 @@ class AircraftRunwayModel:
         b = np.zeros(shape)
         db = np.zeros(shape)
         b[..., self.Z2] = 1.0
-        if self.pairs is None:
+        if self.residual_pairs is None:
             psi, dpsi = self.contact(t)
         else:
             w = self.contact_weights(t)
@@ -362,7 +366,7 @@ class AircraftRunwayModel:
     def force_vector(self, t) -> np.ndarray:
         """The tyre force's direction on the coordinates (``M q'' + ... = -d F_t``): ``b`` for
         sine modes; a residual pair is driven with weight 1."""
-        if self.pairs is None:
+        if self.residual_pairs is None:
             return self.contact_vector(t)[0]
         drive = self.contact_weights(t).drive
         d = np.zeros(np.shape(t) + (self.n,))
@@ -374,7 +378,7 @@ class AircraftRunwayModel:
         """What residual pairs add to the tyre force's velocity gradient beyond ``C b``: ``F_t =
         (K b + C db) . q + (C b + extra) . q' + ...`` (zeros without pairs)."""
         out = np.zeros(np.shape(t) + (self.n,))
-        if self.pairs is None:
+        if self.residual_pairs is None:
             return out
         w = self.contact_weights(t)
         disp, disp_vel, rate_vel = w.disp, w.disp_vel, w.rate_vel
@@ -422,7 +426,7 @@ class AircraftRunwayModel:
         d = self.force_vector(t)
         kt, ct = self.tyre_coefficients(t)
         C = free.C + ct * np.outer(d, b)
-        if self.pairs is not None:
+        if self.residual_pairs is not None:
             C = C + np.outer(d, self.tyre_velocity_extra(t))
         K = free.K + kt * np.outer(d, b) + ct * np.outer(d, db)
         return Matrices(M=free.M, C=C, K=K)
@@ -512,7 +516,7 @@ class AircraftRunwayModel:
         qv, qr = q[:nv], q[r]
         qdv, qdr = qd[:nv], qd[r]
         delta = qv[self.Z2] - disp @ qr - h
-        if self.pairs is not None:
+        if self.residual_pairs is not None:
             delta = delta - disp_vel @ qdr
         delta_dot = qdv[self.Z2] - rate_vel @ qdr - rate @ qr - h_dot
         kt, ct = self.tyre_coefficients(t)
@@ -591,7 +595,7 @@ class AircraftRunwayModel:
         equilibrium, for a free run (no road input); with residual flexibility ``1/2 K_eff
         delta^2`` is the energy of the tyre and the residual spring in series. Residual pairs
         are no mechanical elements (they are read through their velocity too): no energy."""
-        if self.pairs is not None:
+        if self.residual_pairs is not None:
             raise MCSimError(
                 "energy: not defined with runway.residual_pairs (the pairs are a fitted realisation, not springs and masses)"
             )

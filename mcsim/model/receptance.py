@@ -161,9 +161,9 @@ def _errors(model, speeds, approximation) -> dict:
 def residual_error(model, speeds=None) -> dict:
     """:func:`quasi_static_residual_error`, or with residual pairs the same comparison for the
     pairs' realisation (:meth:`ResidualPairs.receptance`) against the exact receptance."""
-    if model.pairs is None:
+    if model.residual_pairs is None:
         return quasi_static_residual_error(model, speeds)
-    return _errors(model, speeds, lambda V, r: lambda w: model.pairs.receptance(w, V, r))
+    return _errors(model, speeds, lambda V, r: lambda w: model.residual_pairs.receptance(w, V, r))
 
 
 def residual_estimate(model) -> dict | None:
@@ -199,7 +199,7 @@ def _note(model) -> str | None:
     (tyre, _), (contact, at) = est["worst"]["tyre.force"], est["worst"]["runway.contact.disp"]
     if max(abs(tyre), abs(contact)) <= WARN_ABOVE:
         return None
-    if model.pairs is None:
+    if model.residual_pairs is None:
         what, remedy = "runway.residual_flexibility is quasi-static", "runway.residual_pairs (docs/model.md) or more runway.n_modes"
     else:
         what, remedy = f"runway.residual_pairs = {model.n_pairs}", "more pairs"

@@ -177,11 +177,11 @@ def test_non_finite_statistics_are_refused(monkeypatch):
 def test_runway_maps_equal_the_numpy_reference_step_map(method):
     """The kernel's per-mode runway recursion is the plain NumPy composition of the tableau's
     stages for z' = [[0, 1], [-k, -c]] z + [0, 1] u."""
-    from mcsim.kernels.step_maps import runway_maps, step_map_reference
+    from mcsim.kernels.step_maps import runway_recursion, step_map_reference
 
     tab = FIXED_METHODS[method]
     rk, rc, dt = np.array([4e4, 9.0, 2.5e6]), np.array([3.0, 0.1, 40.0]), 6.25e-4
-    _, _, P, Q = runway_maps(tab, dt, rk, rc)
+    _, _, P, Q = runway_recursion(tab, dt, rk, rc)
     for j in range(rk.size):
         A = np.array([[0.0, 1.0], [-rk[j], -rc[j]]])
         R, g = step_map_reference(tab, lambda t, A=A: A, lambda t: np.array([0.0, 1.0]), 0.0, dt)

@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernels import EnsembleMaps
+from ..kernels import ComposedMaps
 
-__all__ = ["PROPAGATIONS", "MAPS_MAX_STATE", "MAPS_MAX_BYTES", "maps_bytes", "choose_propagation", "ensemble_maps"]
+__all__ = ["PROPAGATIONS", "MAPS_MAX_STATE", "MAPS_MAX_BYTES", "maps_bytes", "choose_propagation", "composed_maps"]
 
 PROPAGATIONS = ("auto", "maps", "stages")
 MAPS_MAX_STATE = 160  # states; beyond, N^2 per interval costs more than the O(n_p) stage kernel
@@ -174,8 +174,8 @@ def exact_interval_maps(model, grid, sampler, first: np.ndarray, width: int):
     return R, M
 
 
-def ensemble_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean: np.ndarray, workers: int = 1) -> EnsembleMaps:
-    """The :class:`~mcsim.kernels.EnsembleMaps` of ``model`` for ``names`` on ``grid``.
+def composed_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean: np.ndarray, workers: int = 1) -> ComposedMaps:
+    """The :class:`~mcsim.kernels.ComposedMaps` of ``model`` for ``names`` on ``grid``.
 
     ``mean`` (n_out, n_ch) and ``tyre_mean`` (n_out,) are the deterministic response's channels
     and tyre force (the stage kernel with no roughness): the tyre force is the maps' last row. Time-invariant cases get the exact maps
@@ -224,7 +224,7 @@ def ensemble_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean:
         idx = np.flatnonzero(used[c])
         cols[c, : idx.size] = idx
         Cv[:, c, : idx.size] = C[:, c, idx]
-    return EnsembleMaps(
+    return ComposedMaps(
         R=np.ascontiguousarray(R),
         M=np.ascontiguousarray(M),
         first=first,
