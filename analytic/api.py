@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -9,14 +10,16 @@ import numpy as np
 from mcsim.case.applicability import applicability
 from mcsim.case.config import Case, case_to_toml
 from mcsim.case.grid import output_grid
-from mcsim.model.channels import default_channels
+from mcsim.model.channels import default_channels, parse_pairs
 from mcsim.model.coupled import build_model
 from mcsim.model.receptance import residual_note
 from mcsim.support.blas import with_pinned_blas
 from mcsim.support.errors import MCSimError, MCSimWarning
+from mcsim.support.io import provenance
 
 from .closed_form import CLOSED_FORMS, covariance, mean, variance
 from .modal import modal_system
+from .pem import deterministic_mean, pem_statistics
 from .result import AnalyticResult
 
 __all__ = ["AnalyticResult", "analytic_statistics"]
@@ -38,11 +41,6 @@ def analytic_statistics(
     Raises :class:`~mcsim.support.errors.MCSimError` when the method does not apply to the case (moving
     coupling, varying speed, a non-Gaussian PSD, a modulated profile) or has no finite value.
     """
-    import math
-
-    from mcsim.model.channels import parse_pairs
-    from mcsim.support.io import provenance
-
     if method not in CLOSED_FORMS + ("pem",):
         raise MCSimError(f"method = {method!r}: accepted one of {', '.join(CLOSED_FORMS + ('pem',))}")
     grid = output_grid(case, output_dt)  # also checks output_dt
@@ -53,8 +51,6 @@ def analytic_statistics(
     cov_pairs = parse_pairs(cov_pairs, names, "covariance")
     cov2_pairs = parse_pairs(cov2_pairs, names, "two-time covariance")
     if method == "pem":
-        from .pem import pem_statistics
-
         _residual_warning(model)
         return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs, cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)
     reason = applicability(case, method)
@@ -67,8 +63,6 @@ def analytic_statistics(
     speed = None
     if variable:
         # the paper's eq. (3): the constant-speed formula at the local speed V(t)
-        from .pem import deterministic_mean
-
         speed = case.forward_speed(t)
         mu = deterministic_mean(case, names, output_dt=output_dt)
     else:

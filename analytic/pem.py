@@ -39,8 +39,9 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from mcsim.case.config import Case
+from mcsim.case.config import Case, GaussianPSD, case_to_toml
 from mcsim.case.psd import Envelope, psd_model
 from mcsim.engine import deterministic_response, integrate, make_plan, worker_inputs
 from mcsim.kernels.step_maps import interval_maps, pseudo_inputs
@@ -49,6 +50,7 @@ from mcsim.model.channels import default_channels, output_map, parse_pairs
 from mcsim.model.coupled import build_model
 from mcsim.support.blas import with_pinned_blas
 from mcsim.support.errors import MCSimError
+from mcsim.support.io import provenance
 
 from .result import AnalyticResult
 
@@ -95,8 +97,6 @@ def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int =
     ``dt / step_divisor``; :func:`mcsim.engine.deterministic_response`). The case's PSD is set to
     zero so that the plan draws no warning about resolving a roughness it does not read.
     Returns ``(n_ch, n_t)`` on the engine's output grid."""
-    from mcsim.case.config import GaussianPSD
-
     flat = dataclasses.replace(
         case, profile=dataclasses.replace(case.profile, psd=GaussianPSD(A_r=0.0, k_r=1.0))
     )  # no roughness, whatever the case's PSD
@@ -219,7 +219,6 @@ class _ComposedNodes:
             two[q] += Yc[:, self.sel.index(a)] @ Yc[:, self.sel.index(b)].T
 
     def __call__(self, groups, w):
-        from threadpoolctl import threadpool_limits
 
         count = w.size
         n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))  # equal shares per thread
@@ -524,8 +523,6 @@ def _assemble(
     changes,
     quadrature,
 ):
-    from mcsim.case.config import case_to_toml
-    from mcsim.support.io import provenance
 
     for what, arr in (("mean", mean), ("variance", var)):
         if not np.all(np.isfinite(arr)):

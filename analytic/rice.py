@@ -36,7 +36,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 from scipy.stats import norm
+
+from mcsim.ensemble.barriers import derivative_channel
 
 __all__ = [
     "rice_rates",
@@ -99,8 +102,6 @@ def _refined(t, m, md, var, vard, cov, q=None):
     not variances, so they stay in range) onto sub-steps of at most a quarter of the narrowest
     peak (up to :data:`_REFINE_MAX` per interval).
     """
-    from scipy.interpolate import CubicSpline
-
     t = np.asarray(t, dtype=float)
     m, md, var, vard, cov = (np.asarray(a, dtype=float) for a in (m, md, var, vard, cov))
     s, sd, rho, live = _moments(m, md, var, vard, cov)
@@ -181,8 +182,6 @@ def barrier_reference(an, channel: str, level: float, bandwidth=None) -> dict:
     ``expected_up``, ``expected_out`` (numbers in ``[0, t]``), ``poisson``, ``poisson_abs``,
     ``vanmarcke``, ``vanmarcke_abs`` (probabilities by ``t``).
     """
-    from mcsim.ensemble.barriers import derivative_channel
-
     d = derivative_channel(channel)
     i, j = an.channel(channel), an.channel(d)
     cov = an.cov.get(f"{channel}|{d}")

@@ -459,9 +459,13 @@ def test_all_failed_or_non_finite_runs_exit_non_zero_and_write_nothing(capsys, t
 
 _FSIZE = """
 import resource, sys
-import mcsim.support.budget
+import mcsim.cli.commands, mcsim.engine, mcsim.roughness.profiles
+import mcsim.support.budget as budget
 if sys.argv[2] == "unforeseen":  # as if the up-front estimate had not seen the limit coming
-    mcsim.support.budget.check_disk = lambda *a, **k: None
+    original = budget.check_disk
+    for module in list(sys.modules.values()):  # every module that bound it at import
+        if getattr(module, "check_disk", None) is original:
+            module.check_disk = lambda *a, **k: None
 resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), int(sys.argv[1])))
 from mcsim.cli.commands import main
 main(sys.argv[3:])
@@ -483,6 +487,8 @@ def test_file_size_limit_is_one_line_and_keeps_files(tmp_path, mode, limit):
         )
         assert proc.returncode in (1, 2), proc.stderr  # an exit status, not a signal
         assert_one_line_error(proc.returncode, proc.stderr, expect_code=proc.returncode)
+        # unforeseen: the write itself hit the limit, not the estimate before any work
+        assert ("ulimit -f" in proc.stderr) == (mode == "foreseen"), proc.stderr
         assert (tmp_path / "r.h5").read_text() == "an earlier result"
         left = {k for k in snapshot(tmp_path) if k not in before}
         assert not [k for k in left if k.endswith((".part", ".lock"))], left

@@ -14,18 +14,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 
 import numpy as np
 
-from mcsim.analytic import analytic_statistics
+from mcsim.analytic import analytic_statistics, mean, modal_system
 from mcsim.case.applicability import applicability
 from mcsim.case.config import Case
 from mcsim.engine import make_plan, run_ensemble
+from mcsim.model.coupled import build_model
 from mcsim.support.errors import MCSimError, check_int
 from mcsim.support.io import atomic_directory, outputs
+from mcsim.support.plotting import pyplot, save_png
 
 __all__ = ["n_study", "dt_study", "np_study", "residual_study", "converge"]
 
@@ -66,11 +69,6 @@ def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, s
 def dt_study(case: Case, *, steps=(4e-3, 2e-3, 1e-3, 5e-4), method="rk4", channels=("z1.disp", "z2.disp", "wingL.1.disp")) -> dict:
     """Max relative error of the deterministic response against the closed-form mean, each run
     compared on its own output times."""
-    import dataclasses
-
-    from mcsim.analytic import mean, modal_system
-    from mcsim.model.coupled import build_model
-
     base = dataclasses.replace(
         case,
         runway=dataclasses.replace(case.runway, coupling="frozen"),
@@ -104,8 +102,6 @@ def _paired(X, Y):
 def _np_runs(case, variants, *, n, duration, channels, workers, seed=7):
     """One run per ``(n_p, residual[, pairs])`` of ``variants``, all on ``seed``, trajectories
     kept (``pairs``: ``runway.residual_pairs``, default 0)."""
-    import dataclasses
-
     out = []
     for n_p, residual, *more in variants:
         pairs = more[0] if more else 0
@@ -181,7 +177,6 @@ def residual_study(
 
 
 def _plots(tmp, N, D, P, case_name: str = ""):
-    from mcsim.support.plotting import pyplot, save_png
 
     plt = pyplot()
 

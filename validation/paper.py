@@ -18,9 +18,12 @@ import os
 
 import numpy as np
 
+from mcsim.analytic import analytic_statistics
 from mcsim.case.config import load_case
 from mcsim.engine import make_plan, run_ensemble
+from mcsim.model.channels import channel_unit, product_unit
 from mcsim.support.io import atomic_directory, outputs
+from mcsim.support.plotting import pyplot, save_png
 
 __all__ = ["GROUPS", "COORDS", "run_cases", "check_statements", "paper"]
 
@@ -35,8 +38,6 @@ CHANNELS = [f"{c}.{s}" for c in COORDS for s in ("disp", "vel", "acc")]
 
 def run_cases(n=500, seed=0, analytic="all", workers=None):
     """Monte Carlo (and pseudo-excitation) statistics of the nine cases."""
-    from mcsim.analytic import analytic_statistics
-
     mc, an = {}, {}
     for group, (names, *_rest) in GROUPS.items():
         for name in names:
@@ -48,8 +49,6 @@ def run_cases(n=500, seed=0, analytic="all", workers=None):
 
 
 def _figure(path, group, stat, mc, an):
-    from mcsim.model.channels import channel_unit, product_unit
-    from mcsim.support.plotting import pyplot, save_png
 
     plt = pyplot()
 

@@ -24,10 +24,13 @@ import math
 import os
 from dataclasses import dataclass, field
 
+import h5py
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from mcsim.analytic import AnalyticResult
 from mcsim.support.errors import MCSimError
+from mcsim.support.io import DIGEST_ATTR, check_sealed
 
 __all__ = ["compared_times", "reference_statistics", "read_reference_csv", "ReferenceResult", "SCHEMA"]
 
@@ -91,9 +94,6 @@ def read_reference_csv(path: str, label: str) -> tuple[np.ndarray, dict]:
 
 
 def _read_hdf5(path: str, label: str) -> tuple[np.ndarray, dict]:
-    import h5py
-
-    from mcsim.support.io import DIGEST_ATTR, check_sealed
 
     try:
         f = h5py.File(path, "r")
@@ -246,7 +246,6 @@ def _interpolate(t_ref, values, t, same_grid: bool):
     linear = np.interp(t, t_ref, values)
     if t_ref.size < 4:
         return linear, np.zeros(t.size)
-    from scipy.interpolate import CubicSpline
 
     cubic = CubicSpline(t_ref, values)(np.clip(t, t_ref[0], t_ref[-1]))
     return cubic, np.abs(cubic - linear)

@@ -25,7 +25,11 @@ import math
 import numpy as np
 from scipy.stats import norm
 
+from mcsim.analytic.pem import pem_statistics
+from mcsim.analytic.rice import spectral_bandwidth
 from mcsim.ensemble.barriers import derivative_channel, resolve_barriers
+from mcsim.model.channels import channel_unit
+from mcsim.support.plotting import pyplot, save_png
 
 __all__ = [
     "RATE_WINDOWS",
@@ -62,9 +66,6 @@ def bandwidths(case, channels, pem=None) -> dict:
     """``{channel: q(t)}``: Vanmarcke's bandwidth from the pseudo-excitation method's evolutionary
     spectral moments of order 1 and 2; order 0 is the variance, taken from ``pem`` (the run's
     pem statistics) when given."""
-    from mcsim.analytic.pem import pem_statistics
-    from mcsim.analytic.rice import spectral_bandwidth
-
     channels = list(channels)
     m0 = pem if pem is not None else pem_statistics(case, channels=channels)
     moments = [m0] + [pem_statistics(case, channels=channels, spectral_order=k) for k in (1, 2)]
@@ -153,9 +154,6 @@ def first_passage_rows(cs, references: dict, method: str) -> list[dict]:
 def crossing_figure(path: str, channel: str, cs, references: dict, method: str) -> None:
     """Up-crossing rate per window (Monte Carlo band, Rice's line) and first-passage probability
     by ``t`` (Monte Carlo band, Poisson and Vanmarcke) for every level of ``channel``."""
-    from mcsim.model.channels import channel_unit
-    from mcsim.support.plotting import pyplot, save_png
-
     plt = pyplot()
     ks = [k for k in references if cs.barriers[k][0] == channel]
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)

@@ -31,19 +31,25 @@ import time
 
 import numpy as np
 from scipy.stats import norm
+from scipy.stats import t as student
 
 from mcsim.analytic import analytic_statistics
+from mcsim.analytic.pem import pem_statistics
+from mcsim.analytic.rice import barrier_reference
 from mcsim.case.applicability import ANALYTIC_METHODS, applicability, applicable_methods
 from mcsim.case.config import Case, case_to_toml
+from mcsim.case.grid import output_grid
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.ensemble.barriers import check_barriers, derivative_channel, parse_levels
-from mcsim.model.channels import channel_names, select_channels
+from mcsim.kernels.tableaus import FIXED_METHODS
+from mcsim.model.channels import channel_long_name, channel_names, channel_unit, product_unit, select_channels
 from mcsim.model.coupled import build_model
 from mcsim.support.errors import MCSimError, check_float
 from mcsim.support.io import atomic_directory, outputs
+from mcsim.support.plotting import pyplot, save_png
 
 from . import rice_check
-from .references import compared_times
+from .references import compared_times, reference_statistics
 
 __all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
 
@@ -132,8 +138,6 @@ def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> di
     systematic offset and is allowed for (``|mean T_b|`` less the time average of ``e / SE_b``).
     Bonferroni over the ``n_tests`` (channel, statistic) pairs at the family rate.
     """
-    from scipy.stats import t as student
-
     if getattr(mc, "batch_mean", None) is None:
         return None
     K = mc.batch_mean.shape[0]
@@ -156,11 +160,8 @@ def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> di
 
 
 def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
-    from mcsim.support.plotting import pyplot, save_png
 
     plt = pyplot()
-
-    from mcsim.model.channels import channel_long_name, channel_unit, product_unit
 
     i = mc.channel(ch)
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
@@ -344,8 +345,6 @@ def _crossing_comparisons(case, mc, analytics: dict, crossings, barriers):
     """Rice against the ensemble's rates for every method with the derivative covariances, and
     the first-passage rows (Poisson from every such method, Vanmarcke from pem's bandwidth).
     Returns ``(rate rows, first-passage rows, pem's references by barrier)``."""
-    from mcsim.analytic.rice import barrier_reference
-
     if not barriers:
         return [], [], {}
     q = rice_check.bandwidths(case, crossings, analytics["pem"])
@@ -377,10 +376,6 @@ def _batches(n: int) -> int:
 
 def _load_references(case: Case, references, names, t_from: float = 0.0) -> dict:
     """``{label: AnalyticResult}`` of the external references on the run's output grid."""
-    from mcsim.case.grid import output_grid
-
-    from .references import reference_statistics
-
     out: dict = {}
     if not references:
         return out
@@ -405,9 +400,6 @@ def integrator_bias(case: Case, method: str, channels, reference=None, n: int = 
     method (no fixed tableau to reproduce). ``exact_variance``: the run's random part came from
     the exact maps (:mod:`mcsim.engine.composed_maps`), so only the mean (the stage kernel's) has a bias.
     """
-    from mcsim.analytic.pem import pem_statistics
-    from mcsim.kernels.tableaus import FIXED_METHODS
-
     if method not in FIXED_METHODS:
         return None, []
     ref = reference if reference is not None else pem_statistics(case, channels=channels)

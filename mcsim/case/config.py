@@ -31,6 +31,8 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import tomli_w
+
 from ..support.budget import CEILINGS
 from ..support.errors import CaseError
 from .builtin import builtin_case_dict, builtin_case_names, deep_merge
@@ -862,6 +864,4 @@ def case_keys_markdown() -> str:
 
 def case_to_toml(case: Case) -> str:
     """The fully resolved case as TOML text; loading it back gives the same case."""
-    import tomli_w
-
     return tomli_w.dumps(case_to_dict(case))

@@ -14,6 +14,8 @@ correlation function (closed form for the Gaussian, quadrature otherwise).
 
 from __future__ import annotations
 
+import hashlib
+import io
 import math
 import warnings
 
@@ -245,9 +247,6 @@ class TabulatedRoughness(RoughnessPSD):
     @classmethod
     def from_file(cls, path: str, convention: str = "two-sided-rad", sha256: str | None = None) -> TabulatedRoughness:
         """Read a table; with ``sha256`` (recorded when its case loaded) the file must still have it."""
-        import hashlib
-        import io
-
         key = "profile.psd.file"
         try:
             with open(path, "rb") as fh:

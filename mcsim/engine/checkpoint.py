@@ -11,11 +11,20 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
+import tomllib
 
+import h5py
+import numba
 import numpy as np
+import scipy
 
 from ..ensemble.stats import EnsembleMoments
+from ..model.channels import channel_unit, product_unit
+from ..support.blas import blas_threads
 from ..support.errors import MCSimError
+from ..support.io import hdf5_output, label, seal
+from ..support.version import __version__
 
 __all__ = ["CheckpointBackend", "HDF5Checkpoint", "MemoryCheckpoint", "SCHEMA"]
 
@@ -69,8 +78,6 @@ def _short(v) -> str:
 
 def plan_difference(stored_json: str, plan) -> str:
     """What differs between a stored plan and ``plan``, in one phrase naming the keys."""
-    import tomllib
-
     old, new = json.loads(stored_json), json.loads(plan.to_json())
     changes = []
     for key in sorted(set(old) | set(new)):
@@ -97,14 +104,6 @@ def numerical_environment() -> dict:
     """What besides the plan changes a run's last bits: the library versions and the BLAS
     thread count the model's linear algebra runs on (pinned, :mod:`mcsim.support.blas`; it differs only
     where a BLAS cannot run that many). A resume must match it."""
-    import platform
-
-    import numba
-    import scipy
-
-    from ..support.blas import blas_threads
-    from ..support.version import __version__
-
     return {
         "mcsim": __version__,
         "numpy": np.__version__,
@@ -129,8 +128,6 @@ def environment_difference(stored_json: str) -> str | None:
 def _state_labels(plan) -> dict:
     """Units and descriptions of the fold's state arrays (:class:`~mcsim.ensemble.stats.EnsembleMoments`):
     per channel along the channel axis, per pair along the pair axis."""
-    from ..model.channels import channel_unit, product_unit
-
     units = [channel_unit(c) for c in plan.channels] + ["1"] * (5 * len(plan.crossings))  # crossing series: counts
     pair = lambda pairs: [product_unit(channel_unit(a), channel_unit(b)) for a, b in pairs]  # noqa: E731
     return {
@@ -186,8 +183,6 @@ class HDF5Checkpoint(CheckpointBackend):
 
     def write(self, plan, acc: EnsembleMoments, progress: dict | None = None) -> None:
 
-        from ..support.io import hdf5_output, label, seal
-
         arrays, scalars = _split(acc)
         progress = _progress(progress)
         digest = _digest(arrays, scalars, plan, progress)
@@ -209,7 +204,6 @@ class HDF5Checkpoint(CheckpointBackend):
             f.flush()
 
     def read(self, plan, acc: EnsembleMoments) -> dict:
-        import h5py
 
         path = self.path
         try:

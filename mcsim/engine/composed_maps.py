@@ -24,9 +24,14 @@ The stage kernel stays for unilateral contact, adaptive methods, barriers counte
 
 from __future__ import annotations
 
+from math import comb, factorial
+
 import numpy as np
+from scipy.linalg import expm
 
 from ..kernels import ComposedMaps
+from ..kernels.step_maps import interval_maps, segment_points
+from ..model.channels import output_map
 
 __all__ = ["PROPAGATIONS", "MAPS_MAX_STATE", "MAPS_MAX_BYTES", "maps_bytes", "choose_propagation", "composed_maps"]
 
@@ -110,8 +115,6 @@ def _cell_pieces(x_a: float, x_b: float, x0: float, dx: float, nx: int):
 
 def _substitution(s_a: float, alpha: float) -> np.ndarray:
     """``T`` with ``sum_j c_j (s_a + alpha sigma)^j = sum_m (c @ T)_m sigma^m`` for cubics."""
-    from math import comb
-
     T = np.zeros((4, 4))
     for j in range(4):
         for m in range(j + 1):
@@ -125,10 +128,6 @@ def exact_interval_maps(model, grid, sampler, first: np.ndarray, width: int):
     trace cell, and Van Loan's augmented exponential ``expm([[A, b e_0^T], [0, S^T]] l)`` gives
     both ``exp(A l)`` and the input map of the polynomial basis ``tau^m / m!`` (``S`` the shift).
     No tableau: the random part is the linear system's solution to rounding."""
-    from math import factorial
-
-    from scipy.linalg import expm
-
     case = model.case
     ss = model.state_space(0.0)
     A, b = ss.A, ss.tyre_input
@@ -181,9 +180,6 @@ def composed_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean:
     and tyre force (the stage kernel with no roughness): the tyre force is the maps' last row. Time-invariant cases get the exact maps
     (:func:`exact_interval_maps`), the others the tableau's composed step maps.
     """
-    from ..kernels.step_maps import interval_maps, segment_points
-    from ..model.channels import output_map
-
     case = model.case
     exact = bool(model.time_invariant)  # one system matrix: the exact exponential
     if exact:  # the stage times only locate the trace windows

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,12 +13,14 @@ import numpy as np
 
 from ..case.config import Case, case_to_toml
 from ..case.grid import DEFAULT_OUTPUT_DT, output_grid
+from ..ensemble.barriers import check_barriers
 from ..ensemble.stats import CHUNK
 from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
-from ..model.channels import default_channels, parse_pairs, select_channels
+from ..model.channels import channel_names, default_channels, parse_pairs, select_channels
 from ..roughness.sampler import check_seed
 from ..support.budget import check_memory
 from ..support.errors import MCSimError, check_float, check_int
+from .composed_maps import PROPAGATIONS, choose_propagation, maps_bytes
 from .preparation import model_of, prepare
 
 __all__ = ["RunPlan", "make_plan", "CONTACTS", "RK_METHODS", "RunBudget", "run_budget"]
@@ -80,8 +83,6 @@ def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
     fold, ``2 x workers`` blocks in flight with their traces and chunk moments, the result and
     its copy), not measurements.
     """
-    import os
-
     prep = prepare(plan, warn=False)
     inp = prep.inputs
     n_out, n_ch = inp.t.size, inp.n_series  # channels and crossing series
@@ -99,8 +100,6 @@ def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
     result += 2 * series * n_ch * plan.batches
     output = result + plan.n + series + 64.0 * n_ch + 8192.0
     if plan.propagation == "maps":  # the maps, in the driver and (shipped) in each worker process
-        from .composed_maps import maps_bytes
-
         fold += 2 * maps_bytes(inp.n_state, inp.grid.n_steps // inp.grid.stride, len(plan.channels))
     steps = inp.grid.n_steps
     return RunBudget(
@@ -120,9 +119,6 @@ def _check_batches(batches, n: int) -> int:
 
 def _check_crossings(crossings, rate_dt, method: str, model, grid) -> dict:
     """The plan's ``crossings`` and ``rate_stride``, validated (:mod:`mcsim.ensemble.barriers`)."""
-    from ..ensemble.barriers import check_barriers
-    from ..model.channels import channel_names
-
     barriers = check_barriers(crossings, channel_names(model)) if crossings else ()
     if barriers and method not in FIXED_METHODS:
         raise MCSimError(
@@ -189,7 +185,6 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
     output_dt = DEFAULT_OUTPUT_DT if output_dt is None else output_dt
     for name, v in (("rtol", rtol), ("atol", atol)):
         check_float(name, v, lo=1e-15, hi=1.0)
-    from .composed_maps import PROPAGATIONS, choose_propagation
 
     if propagation not in PROPAGATIONS:
         raise MCSimError(f"propagation = {propagation!r}: accepted one of {', '.join(PROPAGATIONS)}")

@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.sparse.linalg import LinearOperator, eigs
 
 from ..case.config import loads_case
 from ..case.grid import OutputGrid, output_grid
-from ..ensemble.barriers import CrossingProgram, crossing_program
+from ..ensemble.barriers import N_SERIES, CrossingProgram, crossing_program
 from ..kernels import (
     ComposedMaps,
     KernelModel,
@@ -37,6 +38,7 @@ from ..model.receptance import residual_note
 from ..roughness.profiles import case_sampler
 from ..support.blas import with_pinned_blas
 from ..support.errors import MCSimError, MCSimWarning
+from .composed_maps import composed_maps
 
 __all__ = [
     "MCSimWarning",  # defined in mcsim.support.errors, re-exported for earlier imports
@@ -72,8 +74,6 @@ def stability_eigenvalues(case_toml: str) -> np.ndarray:
     eigenvalues of the same model truncated to 40 runway modes, which holds the vehicle's
     lightly damped modes near the imaginary axis.
     """
-    from scipy.sparse.linalg import LinearOperator, eigs
-
     model = model_of(case_toml)
     if model.n <= DENSE_EIGEN_LIMIT:
         return model.frozen_eigenvalues()
@@ -165,8 +165,6 @@ class WorkerInputs:
     @property
     def n_series(self) -> int:
         """Channels plus the crossing series the kernel writes after them."""
-        from ..ensemble.barriers import N_SERIES
-
         return self.program.kind.size + N_SERIES * self.crossings.row.size
 
 
@@ -246,8 +244,6 @@ def _prepared(plan) -> Prepared:
     cross = crossing_program(model, plan.crossings, len(names), plan.rate_stride)
     ensemble = None
     if plan.propagation == "maps":
-        from .composed_maps import composed_maps
-
         tab = FIXED_METHODS[plan.method]
         mean, tyre = _deterministic_response(model, km, tab, grid, sampler, q0, qd0, recursion, names)
         ensemble = composed_maps(model, names, tab, grid, sampler, mean, tyre, workers=os.cpu_count() or 1)

@@ -32,9 +32,13 @@ import re
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import h5py
 import numpy as np
+from scipy.stats import beta
 
+from ..model.channels import CH_DISP, channel_unit, output_map
 from ..support.errors import MCSimError
+from ..support.io import label
 
 __all__ = [
     "SERIES",
@@ -146,8 +150,6 @@ def check_barriers(barriers, names: list[str]) -> tuple:
 
 def crossing_program(model, barriers, base: int, stride: int) -> CrossingProgram:
     """The kernel's :class:`CrossingProgram` of ``barriers`` on ``model``'s state ``[q; q']``."""
-    from ..model.channels import CH_DISP, output_map
-
     kinds = output_map(model, 0.0, [c for c, _ in barriers]).kinds if barriers else []
     rows = [coord if code == CH_DISP else model.n + coord for code, coord in kinds]
     return CrossingProgram(
@@ -160,8 +162,6 @@ def crossing_program(model, barriers, base: int, stride: int) -> CrossingProgram
 
 def proportion_interval(k, n: int, level: float = 0.95):
     """Clopper-Pearson interval of a binomial proportion ``k / n`` (exact, conservative)."""
-    from scipy.stats import beta
-
     k = np.asarray(k, dtype=float)
     a = (1.0 - level) / 2.0
     with np.errstate(invalid="ignore"):
@@ -237,9 +237,6 @@ class CrossingStatistics:
 
     def write(self, group) -> None:
         """Into an h5py group: the barriers, the series' means and variances, with units."""
-        from ..model.channels import channel_unit
-        from ..support.io import label
-
         units = [channel_unit(c) for c in self.channels]
         group.attrs["series"] = list(SERIES)
         group.attrs["rate_stride"] = int(self.stride)
@@ -266,6 +263,5 @@ class CrossingStatistics:
 
 
 def _vlen():
-    import h5py
 
     return h5py.string_dtype()

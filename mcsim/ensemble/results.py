@@ -15,9 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import h5py
 import numpy as np
 
+from ..model.channels import channel_long_name, channel_unit, product_unit
 from ..support.errors import MCSimError
+from ..support.io import attach, check_sealed, dimension, hdf5_output, label, provenance, seal
+from ..support.plotting import pyplot, save_png
 from ..support.status import Status
 from .barriers import N_SERIES, CrossingStatistics
 from .stats import mean_interval, variance_interval
@@ -72,11 +76,6 @@ class Statistics:
     def _write_layout(self, f) -> None:
         """The shared layout, labelled: ``t`` and ``channels`` are dimension scales (with
         ``channel_units`` a coordinate along ``channels``), every dataset has ``units``."""
-        import h5py
-
-        from ..model.channels import channel_long_name, channel_unit, product_unit
-        from ..support.io import attach, dimension, label
-
         units = [channel_unit(c) for c in self.channels]
         squared = [product_unit(u, u) for u in units]
         t = dimension(f.create_dataset("t", data=self.t, fletcher32=True), "t", "s", "time")
@@ -130,8 +129,6 @@ class Statistics:
         """Write the result atomically (temporary name, fsync, rename), every array dataset with
         a fletcher32 checksum and every dataset and the whole content with a SHA-256
         (:func:`mcsim.support.io.seal`)."""
-        from ..support.io import hdf5_output, seal
-
         with hdf5_output(path, estimated_bytes=self._nbytes()) as f:
             self._write_layout(f)
             self._write_more(f)
@@ -148,10 +145,6 @@ class Statistics:
     def from_hdf5(cls, path: str, *, verify: bool = True):
         """Read a file written by :meth:`to_hdf5`, refusing a damaged one (``verify``: check
         every checksum and the content digest first; off only to salvage a damaged file)."""
-        import h5py
-
-        from ..support.io import check_sealed
-
         try:
             f = h5py.File(path, "r")
         except FileNotFoundError:
@@ -219,7 +212,6 @@ class EnsembleResult(Statistics):
 
     @classmethod
     def from_moments(cls, plan, prep, acc, *, wall_time: float = 0.0, steps: int = 0):
-        from ..support.io import provenance
 
         grid = prep.inputs.grid
         t = grid.t
@@ -299,8 +291,6 @@ class EnsembleResult(Statistics):
         return {Status(int(c)): int(k) for c, k in zip(codes, counts)}
 
     def _write_more(self, f) -> None:
-        from ..model.channels import channel_unit, product_unit
-        from ..support.io import attach, dimension, label
 
         label(f.create_dataset("n_realizations", data=self.n_realizations), "1", "successful realisations")
         realisation = dimension(
@@ -348,9 +338,6 @@ class EnsembleResult(Statistics):
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:
         """Mean and variance time histories of ``channels`` with their 95 % bands; ``reference``
         maps a channel to ``(t, mean, var)`` of an analytical method, drawn as lines."""
-        from ..model.channels import channel_unit, product_unit
-        from ..support.plotting import pyplot, save_png
-
         plt = pyplot()
 
         fig, axes = plt.subplots(len(channels), 2, figsize=(10, 2.4 * len(channels) + 0.4), squeeze=False)
@@ -362,7 +349,7 @@ class EnsembleResult(Statistics):
         for row, name in enumerate(channels):
             i = self.channel(name)
             unit = channel_unit(name)
-            for col, (val, lo, hi, label) in enumerate(
+            for col, (val, lo, hi, statistic) in enumerate(
                 ((self.mean, self.mean_lo, self.mean_hi, "mean"), (self.var, self.var_lo, self.var_hi, "variance"))
             ):
                 ax = axes[row, col]
@@ -371,8 +358,8 @@ class EnsembleResult(Statistics):
                 if reference and name in reference:
                     rt, rm, rv = reference[name]
                     ax.plot(rt, rm if col == 0 else rv, "k--", lw=1.0, label="analytic")
-                ax.set_title(f"{name} {label}", fontsize=9)
-                ax.set_ylabel(f"{label} ({unit if col == 0 else product_unit(unit, unit)})", fontsize=8)
+                ax.set_title(f"{name} {statistic}", fontsize=9)
+                ax.set_ylabel(f"{statistic} ({unit if col == 0 else product_unit(unit, unit)})", fontsize=8)
                 ax.tick_params(labelsize=8)
             if row == 0:
                 axes[0, 0].legend(fontsize=7)

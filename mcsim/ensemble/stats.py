@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..kernels import chunk_moments_kernel
 from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
 
 __all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
@@ -53,8 +54,6 @@ def chunk_moments(
     ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``cov_rows`` and ``cov2_rows`` are
     ``(k, 2)`` channel-index cov_rows, ``coarse`` output indices of the two-time grid.
     """
-    from ..kernels import chunk_moments_kernel
-
     n_out, n_ch = Y.shape[:2]
     mean = np.empty((n_out, n_ch))
     m2 = np.empty((n_out, n_ch))

@@ -34,6 +34,8 @@ Kernels are pure array functions (``cache=True``, ``fastmath`` off).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from numba import njit
 
@@ -258,8 +260,6 @@ def interval_maps(model, tab, grid, workers: int = 1):
     (:func:`segment_points`). Intervals are split across ``workers`` threads (the kernel releases
     the GIL; each interval's maps are computed alone, so the split does not change them).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     n = model.n
     dt, stride, n_steps = grid.dt, grid.stride, grid.n_steps
     n_seg = n_steps // stride

@@ -28,9 +28,12 @@
 
 from __future__ import annotations
 
+import fnmatch
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..support.errors import MCSimError
 
 __all__ = [
     "channel_unit",
@@ -141,10 +144,6 @@ def channel_names(model) -> list[str]:
 def select_channels(model, patterns) -> list[str]:
     """Channels of ``model`` matching ``patterns`` (exact names or shell patterns such as
     ``wingL.*``), in the order given, without repeats. A pattern matching nothing is an error."""
-    import fnmatch
-
-    from ..support.errors import MCSimError
-
     names = channel_names(model)
     chosen = []
     for pat in patterns:
@@ -158,8 +157,6 @@ def select_channels(model, patterns) -> list[str]:
 def parse_pairs(pairs, names, what: str = "covariance") -> tuple:
     """Channel pairs given as ``"a:b"`` or ``(a, b)``, checked against ``names``; a bad pair is
     an :class:`~mcsim.support.errors.MCSimError` naming the accepted channels."""
-    from ..support.errors import MCSimError
-
     out = []
     for p in pairs:
         if isinstance(p, str):
@@ -265,8 +262,6 @@ def output_map(model, t: float, names: list[str] | None = None) -> OutputMap:
         Channels to map (default: all of :func:`channel_names`). Unknown names raise
         :class:`~mcsim.support.errors.MCSimError` listing the accepted ones.
     """
-    from ..support.errors import MCSimError
-
     all_names = channel_names(model)
     names = list(all_names if names is None else names)
     unknown = [c for c in names if c not in all_names]

@@ -20,10 +20,14 @@ against pem with ``R`` (the time-invariant n_p = 0 case) and against runs with 3
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.optimize import least_squares, nnls
 
 from ..case.psd import psd_model
-from .residual import moving_harmonic_receptance, retained_receptance
+from .residual import moving_harmonic_receptance, residual_at, retained_receptance
 
 __all__ = [
     "gear_receptance",
@@ -250,8 +254,6 @@ def _fit_data(model, V: float, fit_points: int):
 
 def _project(data, poles, general: bool, proper: bool, positive: bool):
     """The numerators' weighted least-squares coefficients per speed and the weighted misfit."""
-    from scipy.optimize import nnls
-
     coefs, misfit = [], []
     for omega, target, weight, _ in data:
         B = _pair_basis(omega, poles, general, proper)
@@ -297,8 +299,6 @@ def fit_residual_pairs(
     ``evaluate``, per speed the realisation's variance errors against the exact receptance (as
     :func:`quasi_static_residual_error`, on its finer grid).
     """
-    from scipy.optimize import least_squares
-
     if numerators not in ("general", "constant", "positive"):
         raise ValueError(f"numerators = {numerators!r}: accepted general, constant or positive")
     general, positive = numerators == "general", numerators == "positive"
@@ -351,10 +351,6 @@ def _pair_fit(model, n_pairs: int):
     in the speed), with the fitted speed range; kept per aircraft, runway, motion and coupling
     (the fit reads nothing else: not the roughness, the step or the channels), so the variants
     the methods build (flat, frozen, finer step) share one."""
-    import dataclasses
-
-    from scipy.interpolate import CubicSpline
-
     case = model.case
     # the receptances are stationary (no contact point) and take no static load: x_ref and the
     # moving weight play no part, so pem's variants share the fit
@@ -430,8 +426,6 @@ class ResidualPairs:
 
     def at(self, t):
         """``(b0, b0', b1, b1')`` at the times ``t``, each ``(n_pairs,) + np.shape(t)``."""
-        from .residual import residual_at
-
         t = np.asarray(t, dtype=float)
         flat = t.ravel()
         out = np.empty((4, self.n_pairs, flat.size))

@@ -21,14 +21,18 @@ import json
 import math
 import os
 
+import h5py
 import numpy as np
+from scipy.signal import welch
 
-from ..case.config import Case, case_to_toml
+from ..case.config import Case, case_to_toml, loads_case
 from ..case.psd import Envelope, psd_model
 from ..case.track import MeanProfile
 from ..support.budget import check_disk, check_memory
 from ..support.errors import MCSimError
+from ..support.intervals import variance_interval
 from ..support.io import atomic_directory, attach, check_sealed, dimension, hdf5_output, label, outputs, provenance, seal
+from ..support.plotting import pyplot, save_png
 from .sampler import ProfileSampler, check_seed
 
 __all__ = ["case_sampler", "write_profiles", "welch_psd", "plot_profiles", "read_csv_header", "csv_header", "SCHEMA", "CSV_LAYOUTS"]
@@ -51,8 +55,6 @@ def welch_psd(h: np.ndarray, dx: float, nperseg: int | None = None):
     one-sided cycles/m (``Phi(W) = G(n) / (4 pi)``), averaged over traces; the standard error is
     the spread across traces over sqrt(N).
     """
-    from scipy.signal import welch
-
     n = h.shape[-1]
     nperseg = nperseg or min(n, 1024)
     f, G = welch(h, fs=1.0 / dx, nperseg=nperseg, axis=-1, detrend=False)
@@ -198,8 +200,6 @@ def _write_csv(csv_dir: str, h5_path: str, layout: str = "per-trace") -> None:
     """The traces of a profile file as CSV: one file per trace (``trace_00000.csv``: columns
     ``x,h,h_mean``) or one ``profiles.csv`` (columns ``x,h_mean,h_00000,...``), each opened by
     the header of :func:`csv_header`; 10 significant digits."""
-    import h5py
-
     with atomic_directory(csv_dir) as tmp, h5py.File(h5_path, "r") as f:
         x, mean, attrs = f["x"][...], f["h_mean"][...], dict(f.attrs)
         count = f["h"].shape[0]
@@ -257,14 +257,7 @@ def plot_profiles(h5_path: str, png_path: str, *, n_traces: int = 3, stretch: fl
     band against the target; the ratio estimate / target with its band. Titles give the case,
     N and seed; axes give units.
     """
-    import h5py
-
-    from ..support.intervals import variance_interval
-    from ..support.plotting import pyplot, save_png
-
     plt = pyplot()
-
-    from ..case.config import loads_case
 
     with h5py.File(h5_path, "r") as f:
         check_sealed(f, h5_path, "profile file")

@@ -14,6 +14,9 @@ from __future__ import annotations
 import contextlib
 import functools
 
+import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
+
 __all__ = ["BLAS_THREADS", "pinned_blas", "with_pinned_blas", "pin_process", "blas_threads"]
 
 BLAS_THREADS = 2
@@ -22,8 +25,6 @@ BLAS_THREADS = 2
 @contextlib.contextmanager
 def pinned_blas():
     """Run the block with :data:`BLAS_THREADS` BLAS threads (then restore the caller's)."""
-    from threadpoolctl import threadpool_limits
-
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
         yield
 
@@ -44,9 +45,6 @@ _process_pin: list = []
 
 def pin_process() -> None:
     """Pin the whole process (the CLI: an application may; a library may not)."""
-    import numpy as np
-    from threadpoolctl import threadpool_limits
-
     if _process_pin:
         return
     np.linalg.eigh(np.eye(2))  # load the BLAS first, so that the limit reaches it
@@ -55,9 +53,6 @@ def pin_process() -> None:
 
 def blas_threads() -> str:
     """The BLAS libraries and their thread counts as the pinned blocks see them."""
-    import numpy as np
-    from threadpoolctl import threadpool_info
-
     np.linalg.eigh(np.eye(2))
     with pinned_blas():
         return ",".join(sorted({f"{i['internal_api']}:{i['num_threads']}" for i in threadpool_info() if i.get("user_api") == "blas"}))

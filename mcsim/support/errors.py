@@ -4,6 +4,9 @@ Every error raised for bad input derives from :class:`MCSimError`. The CLI print
 one line and exits with status 2; the library raises it like any ``ValueError``.
 """
 
+import math
+import numbers
+
 
 class MCSimError(ValueError):
     """Base class for errors caused by user input; the message is one self-contained line."""
@@ -21,8 +24,6 @@ class CaseError(MCSimError):
 
 def check_int(name: str, value, lo: int, hint: str = "", hi: int | None = None) -> int:
     """``value`` as an int ``>= lo`` (and ``<= hi``), or a one-line :class:`MCSimError` naming ``name``."""
-    import numbers
-
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < lo or (hi is not None and int(value) > hi):
         rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
         raise MCSimError(f"{name} = {value!r}: accepted an integer {rng}{hint}")
@@ -68,9 +69,6 @@ def check_float(
     name: str, value, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False, hi_open: bool = False, unit: str = ""
 ) -> float:
     """``value`` as a finite float in the given range, or a one-line :class:`MCSimError`."""
-    import math
-    import numbers
-
     lo_txt = "" if lo is None else (f" > {lo:g}" if lo_open else f" >= {lo:g}")
     hi_txt = "" if hi is None else (f" < {hi:g}" if hi_open else f" <= {hi:g}")
     accepted = f"a finite number{lo_txt}{' and' if lo_txt and hi_txt else ''}{hi_txt}{f' ({unit})' if unit else ''}"

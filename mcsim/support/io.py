@@ -29,6 +29,7 @@ import contextlib
 import contextvars
 import datetime
 import errno
+import fcntl
 import glob
 import hashlib
 import json
@@ -38,7 +39,14 @@ import shutil
 import stat
 import tempfile
 
+import h5py
+import numpy
+import numpy as np
+import scipy
+
+from .budget import check_disk
 from .errors import MCSimError, OutputError
+from .version import __version__
 
 __all__ = [
     "Outputs",
@@ -288,10 +296,6 @@ def hdf5_output(path, *, estimated_bytes: float = 0.0, what: str = "output file"
     in a state that crashes the process when they are freed). The estimate is also checked
     against the free disk and the file-size limit before anything is written.
     """
-    import h5py
-
-    from .budget import check_disk
-
     check_disk(what, os.fspath(path), estimated_bytes)
     with atomic_path(path, now=now) as tmp:
         if estimated_bytes <= IMAGE_LIMIT:
@@ -371,7 +375,6 @@ class Outputs:
 
     # locking ----------------------------------------------------------------------------
     def _lock(self, path: str, what: str, shown) -> None:
-        import fcntl
 
         lock_path = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.lock")
         for _ in range(5):
@@ -473,9 +476,6 @@ def outputs():
 def label(ds, units, long_name: str | None = None):
     """Set a dataset's ``units`` (a string, or one per row for per-channel arrays) and
     ``long_name``; returns the dataset."""
-    import h5py
-    import numpy as np
-
     if isinstance(units, str):
         ds.attrs["units"] = units
     else:
@@ -509,7 +509,6 @@ _UNSEALED_ATTRS = {DIGEST_ATTR, "committed_chunks"}
 
 
 def _dataset_digest(ds) -> str:
-    import numpy as np
 
     v = ds[()]
     h = hashlib.sha256()
@@ -525,7 +524,6 @@ def _dataset_digest(ds) -> str:
 
 
 def _attr_bytes(value) -> bytes:
-    import numpy as np
 
     if isinstance(value, bytes):
         return b"b" + value
@@ -548,7 +546,6 @@ def _content_digest(f, dataset_digests: dict) -> str:
 
 
 def _datasets(f) -> list:
-    import h5py
 
     found = []
     f.visititems(lambda name, obj: found.append(name) if isinstance(obj, h5py.Dataset) else None)
@@ -593,8 +590,6 @@ def _problems(f) -> list:
 def verify_file(path: str) -> list:
     """The damage found in an mcsim HDF5 file: ``[]`` when every dataset passes its fletcher32
     checksum and its SHA-256 and the content digest matches; otherwise one phrase per problem."""
-    import h5py
-
     try:
         with h5py.File(path, "r") as f:
             return _problems(f)
@@ -613,12 +608,6 @@ def check_sealed(f, path: str, what: str = "result file") -> None:
 
 def provenance() -> dict:
     """Versions and time for the attributes of a result file."""
-    import h5py
-    import numpy
-    import scipy
-
-    from .version import __version__
-
     return {
         "mcsim_version": __version__,
         "numpy_version": numpy.__version__,

@@ -7,6 +7,8 @@ Figures are written atomically, as every other output file.
 
 from __future__ import annotations
 
+from .io import atomic_path
+
 __all__ = ["pyplot", "save_png"]
 
 
@@ -19,8 +21,6 @@ def pyplot():
 
 def save_png(fig, path: str, dpi: int = 100) -> None:
     """Write ``fig`` to ``path`` as PNG atomically and close it."""
-    from .io import atomic_path
-
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
     pyplot().close(fig)
