@@ -266,6 +266,79 @@ def _project(data, poles, general: bool, proper: bool, positive: bool):
     return coefs, np.concatenate(misfit)
 
 
+def _basis_derivatives(omega, poles, general: bool):
+    """Per pole pair the derivatives of its basis columns by its two parameters (``log omega_0``
+    and ``logit zeta``, as the fit holds them): ``(d col0, d rate)``, each ``(n_omega, n_pairs, 2)``."""
+    s = 1j * np.asarray(omega, dtype=float)[:, None]
+    w0, z = poles[:, 0][None, :], poles[:, 1][None, :]
+    d = s * s + 2.0 * z * w0 * s + w0 * w0
+    dd = np.stack([(2.0 * z * s + 2.0 * w0) * w0, (2.0 * w0 * s) * z * (1.0 - z)], axis=-1)  # by the two parameters
+    inv2 = (1.0 / (d * d))[..., None]
+    dcol0 = -dd * inv2
+    dcol0[..., 0] += 2.0 / (w0 * w0)  # d(-1/omega_0^2) by log omega_0
+    drate = -s[..., None] * dd * inv2 if general else None
+    return dcol0, drate
+
+
+class _Projection:
+    """The variable projection of the pole fit at one parameter vector at a time: the misfit of
+    :func:`_project` and its exact (Golub-Pereyra) Jacobian ``P dA c - (A+)^T dA^T r`` by the pole
+    parameters (``P`` the projector off ``A``'s columns), sharing one factorisation per speed
+    (the solver asks for both at each point)."""
+
+    def __init__(self, data, unpack, general: bool, proper: bool):
+        self.data, self.unpack, self.general, self.proper = data, unpack, general, proper
+        self._q = None
+
+    def _at(self, q):
+        if self._q is not None and np.array_equal(q, self._q):
+            return
+        poles = self.unpack(q)
+        self.poles, self.parts = poles, []
+        for omega, target, weight, _ in self.data:
+            A = _pair_basis(omega, poles, self.general, self.proper) * weight[:, None]
+            Ar = np.concatenate([A.real, A.imag])
+            y = target * weight
+            yr = np.concatenate([y.real, y.imag])
+            Q, Rm = np.linalg.qr(Ar)
+            c = np.linalg.lstsq(Rm, Q.T @ yr, rcond=None)[0]  # lstsq: coinciding poles leave R singular
+            self.parts.append((Q, Rm, c, Ar @ c - yr))
+        self._q = np.array(q, copy=True)
+
+    def misfit(self, q) -> np.ndarray:
+        self._at(q)
+        return np.concatenate([r for *_, r in self.parts])
+
+    def jacobian(self, q) -> np.ndarray:
+        self._at(q)
+        n_pairs = self.poles.shape[0]
+        blocks = []
+        for (omega, _, weight, _), (Q, Rm, c, r) in zip(self.data, self.parts):
+            dcol0, drate = _basis_derivatives(omega, self.poles, self.general)
+            m, n_cols = omega.size, Rm.shape[1]
+            r_c = r[:m] + 1j * r[m:]  # the misfit as complex numbers, so that Re(conj(u) r) is u . r
+            wcol0 = dcol0 * weight[:, None, None]
+            # dA c per parameter, and dA^T r (nonzero only in the columns the parameter's pole enters)
+            dv = wcol0 * c[:n_pairs][None, :, None]
+            G = np.zeros((n_cols, n_pairs, 2))
+            G[np.arange(n_pairs), np.arange(n_pairs), :] = np.real(np.einsum("mjk,m->jk", np.conj(wcol0), r_c))
+            if self.general:
+                c1 = c[n_pairs:]
+                gamma = np.append(c1, -np.sum(c1)) if self.proper else c1  # each pair's rate coefficient
+                wrate = drate * weight[:, None, None]
+                dv = dv + wrate * gamma[None, :, None]
+                rate_r = np.real(np.einsum("mjk,m->jk", np.conj(wrate), r_c))
+                own = n_pairs - 1 if self.proper else n_pairs
+                G[n_pairs + np.arange(own), np.arange(own), :] = rate_r[:own]
+                if self.proper:  # the last pair's rate is taken from every proper column
+                    G[n_pairs:, n_pairs - 1, :] = -rate_r[n_pairs - 1]
+            dv = dv.reshape(m, 2 * n_pairs)  # parameters: (omega_j, zeta_j) interleaved
+            V = np.concatenate([dv.real, dv.imag])
+            G = G.reshape(n_cols, 2 * n_pairs)
+            blocks.append(V - Q @ (Q.T @ V) - Q @ np.linalg.lstsq(Rm.T, G, rcond=None)[0])
+        return np.concatenate(blocks)
+
+
 def pair_numerators(model, poles, speeds, *, fit_points: int = 300) -> list[np.ndarray]:
     """The general, proper numerators ``(b0, b1)`` (``(n_pairs, 2)`` each) of fixed ``poles`` at
     each of ``speeds``: the linear part of :func:`fit_residual_pairs`."""
@@ -312,15 +385,17 @@ def fit_residual_pairs(
     foundation = np.sqrt(sp.foundation_stiffness / sp.mass_per_length)
     p = np.zeros(0)
     for k in range(1, n_pairs + 1):
-        tries = [
-            least_squares(
-                lambda q: _project(data, unpack(q), general, proper, positive)[1],
-                np.r_[p, np.log(w), np.log(0.25)],
-                method="trf",
-                max_nfev=200 * k,
-            )
-            for w in foundation * np.array([0.7, 1.0, 1.4, 2.0, 3.0])
-        ]
+        tries = []
+        for w in foundation * np.array([0.7, 1.0, 1.4, 2.0, 3.0]):
+            start = np.r_[p, np.log(w), np.log(0.25)]
+            if positive:  # the active set of the non-negative fit has no closed-form Jacobian
+                fit = least_squares(
+                    lambda q: _project(data, unpack(q), general, proper, positive)[1], start, method="trf", max_nfev=200 * k
+                )
+            else:
+                projection = _Projection(data, unpack, general, proper)
+                fit = least_squares(projection.misfit, start, jac=projection.jacobian, method="trf", max_nfev=200 * k)
+            tries.append(fit)
         p = min(tries, key=lambda sol: sol.cost).x
     poles = unpack(p)
     coefs, _ = _project(data, poles, general, proper, positive)
