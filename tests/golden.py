@@ -67,6 +67,8 @@ _CIRCUMSTANCES = {
     "h5py_version",
     "python_version",
     "content_sha256",
+    "digest_scheme",
+    "attrs_sha256",
 }
 # attributes that measure rounding itself: their value is noise at the level they report, so
 # they are held below a bound instead of to their recorded value
@@ -250,7 +252,7 @@ def read(path: str) -> tuple[dict, dict]:
                 v = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in v.ravel()], dtype=object).reshape(v.shape)
             data[name] = v
             for key, a in obj.attrs.items():  # the datasets' own attributes (units, names)
-                if key not in ("sha256", "DIMENSION_LIST", "REFERENCE_LIST", "CLASS", "NAME"):
+                if key not in ("sha256", "attrs_sha256", "DIMENSION_LIST", "REFERENCE_LIST", "CLASS", "NAME"):
                     data[f"{name}@{key}"] = _plain(a)
 
     with h5py.File(path, "r") as f:

@@ -119,7 +119,7 @@ def test_profiles_open_in_xarray(files):
 def test_labelled_files_read_back_and_verify(files):
     from mcsim.analytic import AnalyticResult
     from mcsim.ensemble.results import EnsembleResult
-    from mcsim.support.io import verify_file
+    from mcsim.support.digests import verify_file
 
     for kind in files:
         assert verify_file(files[kind]) == [], kind

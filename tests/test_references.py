@@ -109,7 +109,7 @@ def test_interpolation_error_is_estimated_off_the_grid(pem):
 @pytest.mark.parametrize(
     "content, fragment",
     [
-        ("", "has no header"),
+        ("", "is empty"),
         ("x,z1.disp.var\n0,1\n2,1\n", "must start with 't'"),
         ("t,z1.disp.std\n0,1\n2,1\n", "'z1.disp.std' is not '<channel>.mean' or '<channel>.var'"),
         ("t,z1.disp.var,z1.disp.var\n0,1,1\n2,1,1\n", "appears twice"),

@@ -27,8 +27,8 @@ import mcsim.cli.commands
 from mcsim import load_case
 from mcsim.case.config import _SECTIONS, case_keys_markdown
 from mcsim.cli.commands import main
+from mcsim.support.digests import verify_file
 from mcsim.support.errors import MCSimError
-from mcsim.support.io import verify_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = 'base = "taxi-60"\nduration = 0.2\n'  # 320 steps: a whole run in well under a second
@@ -197,7 +197,7 @@ def test_replace_policy_symlinks_umask_and_modes(capsys, tmp_path):
         assert sorted(os.listdir("traces")) == [".mcsim-output"] + [f"trace_{k:05d}.csv" for k in range(3)]
     finally:
         os.umask(old)
-    assert not [f for f in os.listdir(tmp_path) if f.endswith((".part", ".lock"))]
+    assert not [f for f in os.listdir(tmp_path) if f.endswith((".part", ".lock", "-lock"))]
 
 
 # ------------------------------------------------------------------------------------------
@@ -342,11 +342,11 @@ def test_verify_and_readers_catch_a_flipped_byte(capsys, tmp_path, tiny):
         assert_one_line_error(code, err, expect_code=1)
         with pytest.raises(MCSimError, match=f"result file 'r.h5' is damaged: dataset '{dataset}'"):
             EnsembleResult.from_hdf5("r.h5")
-    # an attribute changed by hand (the seed) is caught by the content digest
+    # an attribute changed by hand (the seed) is caught by the file's attribute digest
     open("r.h5", "wb").write(good)
     with h5py.File("r.h5", "r+") as f:
         f.attrs["seed"] = 7
-    assert verify_file("r.h5") == ["its attributes differ from the content digest"]
+    assert verify_file("r.h5") == ["the file's attributes differ from their digest"]
     with pytest.raises(MCSimError, match="damaged"):
         EnsembleResult.from_hdf5("r.h5")
     _flip("a.h5", "var")
@@ -491,7 +491,7 @@ def test_file_size_limit_is_one_line_and_keeps_files(tmp_path, mode, limit):
         assert ("ulimit -f" in proc.stderr) == (mode == "foreseen"), proc.stderr
         assert (tmp_path / "r.h5").read_text() == "an earlier result"
         left = {k for k in snapshot(tmp_path) if k not in before}
-        assert not [k for k in left if k.endswith((".part", ".lock"))], left
+        assert not [k for k in left if k.endswith((".part", ".lock", "-lock"))], left
         assert left <= {"r.h5.ckpt"}
         if left:  # the last checkpoint is intact and the message says how to continue
             assert verify_file(str(tmp_path / "r.h5.ckpt")) == [] and "--resume" in proc.stderr
@@ -626,7 +626,7 @@ def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
 def test_two_runs_on_one_output(tmp_path):
     (tmp_path / "long.toml").write_text(LONG)
     first = _start(tmp_path, "run", "long.toml", "--n", N_LONG, "--workers", 1, "-o", "r.h5", "-q")
-    _wait_for(tmp_path / ".r.h5.lock", first)
+    _wait_for(tmp_path / ".r.h5.mcsim-lock", first)
     second = subprocess.run(
         [sys.executable, "-m", "mcsim", "run", "long.toml", "--n", "32", "-o", "r.h5", "-q"],
         cwd=tmp_path,

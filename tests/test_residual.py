@@ -460,7 +460,7 @@ def test_residual_pairs_need_residual_flexibility():
     with pytest.raises(CaseError, match=r"case key 'runway.residual_pairs' = 2: accepted 0 unless runway.residual_flexibility = true"):
         load_case("taxi-60", {"runway": {"residual_pairs": 2}})
     with pytest.raises(CaseError, match=r"runway.residual_pairs"):
-        load_case("taxi-60", {"runway": {"residual_flexibility": True, "residual_pairs": 9}})
+        load_case("taxi-60", {"runway": {"residual_flexibility": True, "residual_pairs": 7}})
 
 
 def test_residual_pairs_refuse_what_they_cannot_hold(monkeypatch):

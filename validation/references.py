@@ -12,14 +12,19 @@ A reference gives, for some channels, the mean and/or the variance as functions 
 Times need not match the run's grid: values are interpolated by a cubic spline inside the
 reference's range, with ``|cubic - linear|`` as the interpolation error the comparisons carry.
 Every way a reference can be unusable is refused in one line that names the reference: a missing
-or malformed file, a non-numeric or non-finite value, times that are not increasing or do not
-cover the run (or its compared part), an unknown channel or statistic, two columns for one
-statistic.
+or malformed file, a non-numeric, complex or non-finite value, a negative variance (beyond
+rounding), times that are not increasing or do not cover the run (or its compared part), an
+unknown channel or statistic, a channel given twice, an HDF5 dataset of another type, shape or
+dimension than the layout's, a unit that is not one of the channel's (``units`` attributes in a
+scaled unit, ``mm`` or ``kN m``, are converted to the channel's SI unit). A file is read once
+and bounded by what it yields (:func:`mcsim.support.inputs.read_input`): a pipe works, a
+device is refused.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from dataclasses import dataclass, field
@@ -29,8 +34,11 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from mcsim.analytic import AnalyticResult
+from mcsim.model.channels import channel_unit, product_unit
+from mcsim.support.digests import DIGEST_ATTR, check_sealed
 from mcsim.support.errors import MCSimError
-from mcsim.support.io import DIGEST_ATTR, check_sealed
+from mcsim.support.inputs import read_input
+from mcsim.support.units import unit_factor
 
 __all__ = ["compared_times", "reference_statistics", "read_reference_csv", "ReferenceResult", "SCHEMA"]
 
@@ -54,18 +62,43 @@ def _fail(label: str, text: str) -> MCSimError:
 
 def read_reference_csv(path: str, label: str) -> tuple[np.ndarray, dict]:
     """``(t, {(channel, statistic): values})`` of a reference CSV (module docstring)."""
+    return _parse_csv(_csv_text(read_input(path, f"reference '{label}': the file", _MAX_BYTES), path, label), path, label)
+
+
+def _csv_text(data: bytes, path: str, label: str) -> str:
+    if not data:
+        raise _fail(label, f"'{path}' is empty (a FIFO nobody writes to reads as empty); accepted a CSV table")
     try:
-        if os.path.getsize(path) > _MAX_BYTES:
-            raise _fail(label, f"'{path}' exceeds {_MAX_BYTES // 2**20} MiB; accepted a smaller table")
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = [(n + 1, row) for n, row in enumerate(csv.reader(fh)) if row and not row[0].lstrip().startswith("#")]
-    except FileNotFoundError:
-        raise _fail(label, f"the file '{path}' does not exist") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise _fail(label, f"'{path}' cannot be read as CSV text ({' '.join(str(exc).split())[:120]})") from None
-    if not rows:
+        return data.decode("utf-8-sig")  # a byte-order mark is no part of the header
+    except UnicodeDecodeError as exc:
+        raise _fail(label, f"'{path}' is not UTF-8 text (byte {exc.start})") from None
+
+
+def _parse_csv(text: str, path: str, label: str) -> tuple[np.ndarray, dict]:
+    """The CSV layout from its text, in two streaming passes (the header and the count, then
+    the values into one array): memory about twice the file's, whatever its length."""
+
+    def lines():  # one line at a time: a StringIO would copy the text at four bytes a character
+        start = 0
+        while start < len(text):
+            end = text.find("\n", start)
+            end = len(text) if end < 0 else end + 1
+            yield text[start:end]
+            start = end
+
+    def rows():
+        try:
+            for n, row in enumerate(csv.reader(lines())):
+                if row and not row[0].lstrip().startswith("#") and any(x.strip() for x in row):
+                    yield n + 1, row
+        except csv.Error as exc:
+            raise _fail(label, f"'{path}' cannot be read as CSV text ({' '.join(str(exc).split())[:120]})") from None
+
+    found = rows()
+    first = next(found, None)
+    if first is None:
         raise _fail(label, f"'{path}' has no header; accepted a header 't,<channel>.mean,<channel>.var,...'")
-    line, header = rows[0]
+    line, header = first
     header = [h.strip() for h in header]
     if header[0] != "t" or len(header) < 2:
         raise _fail(label, f"'{path}' line {line}: the header must start with 't' and name at least one column; got {header[:3]}")
@@ -77,49 +110,110 @@ def read_reference_csv(path: str, label: str) -> tuple[np.ndarray, dict]:
         if (channel, stat) in columns:
             raise _fail(label, f"'{path}': column '{name}' appears twice")
         columns[(channel, stat)] = k
-    data = np.empty((len(rows) - 1, len(header)))
-    for r, (line, row) in enumerate(rows[1:]):
+    count = sum(1 for _ in found)
+    values = np.empty((count, len(header)))
+    for r, (line, row) in enumerate(_skip_first(rows())):
         if len(row) != len(header):
             raise _fail(label, f"'{path}' line {line}: {len(row)} values, the header has {len(header)} columns")
-        for k, text in enumerate(row):
+        for k, cell in enumerate(row):
             try:
-                data[r, k] = float(text)
+                values[r, k] = float(cell)
             except ValueError:
-                raise _fail(label, f"'{path}' line {line}, column '{header[k]}': {text.strip()!r} is not a number") from None
-            if not math.isfinite(data[r, k]):
-                raise _fail(label, f"'{path}' line {line}, column '{header[k]}': {text.strip()} is not a finite number")
-    if data.shape[0] < 2:
-        raise _fail(label, f"'{path}' has {data.shape[0]} data rows; accepted at least two times")
-    return data[:, 0], {key: data[:, k] for key, k in columns.items()}
+                raise _fail(label, f"'{path}' line {line}, column '{header[k]}': {cell.strip()!r} is not a number") from None
+            if not math.isfinite(values[r, k]):
+                raise _fail(label, f"'{path}' line {line}, column '{header[k]}': {cell.strip()} is not a finite number")
+    if count < 2:
+        raise _fail(label, f"'{path}' has {count} data rows; accepted at least two times")
+    return values[:, 0], {key: values[:, k] for key, k in columns.items()}
 
 
-def _read_hdf5(path: str, label: str) -> tuple[np.ndarray, dict]:
+def _skip_first(it):
+    next(it, None)
+    return it
 
+
+def _strings(ds, label: str, path: str, name: str) -> list:
+    """A 1-d dataset of UTF-8 strings, as a list."""
+    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind not in "OSU":
+        raise _fail(label, f"'{path}': '{name}' is not a one-dimensional array of names; accepted the simulator's layout")
+    out = []
+    for x in ds[...]:
+        try:
+            out.append(x.decode("utf-8") if isinstance(x, bytes) else str(x))
+        except UnicodeDecodeError:
+            raise _fail(label, f"'{path}': a name in '{name}' is not UTF-8 text") from None
+    return out
+
+
+def _numbers(ds, label: str, path: str, name: str, shape) -> np.ndarray:
+    """A real floating-point dataset of the given shape, every value finite."""
+    if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "fiu":
+        kind = "a group" if isinstance(ds, h5py.Group) else f"of type {getattr(ds, 'dtype', '?')}"
+        raise _fail(label, f"'{path}': '{name}' is {kind}; accepted real numbers")
+    arr = np.asarray(ds[...], dtype=float)
+    if arr.shape != shape:
+        raise _fail(label, f"'{path}': '{name}' has shape {arr.shape}; accepted {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise _fail(label, f"'{path}': '{name}' holds non-finite values; accepted finite numbers")
+    return arr
+
+
+def _factors(ds, label: str, path: str, name: str, expected: list) -> np.ndarray:
+    """Per row the factor to the expected unit, from the dataset's ``units`` (one string, or one
+    per row); 1 where it carries none. A unit of another dimension is refused."""
+    units = ds.attrs.get("units") if isinstance(ds, h5py.Dataset) else None
+    if units is None:
+        return np.ones(len(expected))
+    if isinstance(units, (bytes, str)):
+        units = [units] * len(expected)
+    units = [u.decode("utf-8", errors="replace") if isinstance(u, bytes) else str(u) for u in np.atleast_1d(units)]
+    if len(units) != len(expected):
+        raise _fail(label, f"'{path}': '{name}' has {len(units)} units for {len(expected)} rows")
+    out = np.empty(len(expected))
+    for i, (given, want) in enumerate(zip(units, expected)):
+        f = unit_factor(given, want)
+        if f is None:
+            raise _fail(
+                label, f"'{path}': '{name}' row {i} is in '{given}', which is no unit of '{want}'; accepted '{want}' or a scaled one"
+            )
+        out[i] = f
+    return out
+
+
+def _read_hdf5(data: bytes, path: str, label: str) -> tuple[np.ndarray, dict]:
     try:
-        f = h5py.File(path, "r")
-    except FileNotFoundError:
-        raise _fail(label, f"the file '{path}' does not exist") from None
+        f = h5py.File(io.BytesIO(data), "r")
     except OSError as exc:
         raise _fail(label, f"'{path}' is not a readable HDF5 file ({' '.join(str(exc).split())[:120]})") from None
     with f:
-        if DIGEST_ATTR in f.attrs:  # written by mcsim: hold it to its digests
-            check_sealed(f, path, f"reference '{label}'")
-        if "t" not in f or "channels" not in f or not any(s in f for s in _STATISTICS):
-            raise _fail(label, f"'{path}' lacks 't', 'channels' or both 'mean' and 'var'; accepted the simulator's layout")
-        t = np.asarray(f["t"][...], dtype=float)
-        channels = [c.decode() if isinstance(c, bytes) else str(c) for c in f["channels"][...]]
-        values = {}
-        for stat in _STATISTICS:
-            if stat not in f:
-                continue
-            arr = np.asarray(f[stat][...], dtype=float)
-            if arr.shape != (len(channels), t.size):
-                raise _fail(label, f"'{path}': '{stat}' has shape {arr.shape}; accepted (channels, t) = {(len(channels), t.size)}")
-            for i, ch in enumerate(channels):
-                values[(ch, stat)] = arr[i]
-    bad = [f"{c}.{s}" for (c, s), v in values.items() if not np.all(np.isfinite(v))]
-    if bad or not np.all(np.isfinite(t)):
-        raise _fail(label, f"'{path}' holds non-finite values ({', '.join(bad[:3]) or 't'}); accepted finite numbers")
+        try:
+            return _hdf5_layout(f, path, label)
+        except MCSimError:
+            raise
+        except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:  # a damaged or foreign structure
+            raise _fail(label, f"'{path}' cannot be read in the simulator's layout ({' '.join(str(exc).split())[:120]})") from None
+
+
+def _hdf5_layout(f, path: str, label: str) -> tuple[np.ndarray, dict]:
+    if DIGEST_ATTR in f.attrs:  # written by mcsim: hold it to its digests
+        check_sealed(f, path, f"reference '{label}'")
+    if "t" not in f or "channels" not in f or not any(s in f for s in _STATISTICS):
+        raise _fail(label, f"'{path}' lacks 't', 'channels' or both 'mean' and 'var'; accepted the simulator's layout")
+    if not isinstance(f["t"], h5py.Dataset) or f["t"].ndim != 1:
+        raise _fail(label, f"'{path}': 't' is not a one-dimensional array of times")
+    t = _numbers(f["t"], label, path, "t", (f["t"].shape[0],)) * _factors(f["t"], label, path, "t", ["s"])[0]
+    channels = _strings(f["channels"], label, path, "channels")
+    twice = sorted({c for c in channels if channels.count(c) > 1})
+    if twice:
+        raise _fail(label, f"'{path}': channel '{twice[0]}' appears twice in 'channels'")
+    values = {}
+    for stat in _STATISTICS:
+        if stat not in f:
+            continue
+        units = [channel_unit(c) if stat == "mean" else product_unit(channel_unit(c), channel_unit(c)) for c in channels]
+        arr = _numbers(f[stat], label, path, stat, (len(channels), t.size)) * _factors(f[stat], label, path, stat, units)[:, None]
+        for i, ch in enumerate(channels):
+            values[(ch, stat)] = arr[i]
     return t, values
 
 
@@ -139,13 +233,35 @@ def _call(source, t: np.ndarray, label: str) -> dict:
         for stat, v in zip(_STATISTICS, pair):
             if v is None:
                 continue
-            arr = np.broadcast_to(np.asarray(v, dtype=float), t.shape).copy()
+            if np.iscomplexobj(v):
+                raise _fail(label, f"channel {ch!r}: its {stat} is complex; accepted real numbers")
+            try:
+                arr = np.broadcast_to(np.asarray(v, dtype=float), t.shape).copy()
+            except (TypeError, ValueError):
+                raise _fail(label, f"channel {ch!r}: its {stat} is not an array of numbers on the run's {t.size} times") from None
             if not np.all(np.isfinite(arr)):
                 raise _fail(label, f"channel {ch!r}: its {stat} is not finite everywhere")
             values[(str(ch), stat)] = arr
     if not values:
         raise _fail(label, "the callable gave neither a mean nor a variance")
     return values
+
+
+NEGATIVE_VARIANCE = 1e-12  # of a variance's peak: rounding in a user's formula, read as zero
+
+
+def _check_variances(values: dict, t: np.ndarray, label: str) -> None:
+    """A variance below zero (beyond rounding, :data:`NEGATIVE_VARIANCE` of its peak) is no
+    variance; within rounding it is read as zero."""
+    for (ch, stat), v in values.items():
+        if stat != "var":
+            continue
+        floor = -NEGATIVE_VARIANCE * max(float(np.max(np.abs(v))), 0.0)
+        k = int(np.argmin(v))
+        if v[k] < floor:
+            where = f" at t = {t[k]:g} s" if t.size == v.size else ""
+            raise _fail(label, f"channel '{ch}': its variance is negative ({v[k]:.6g}{where}); accepted variances >= 0")
+        values[(ch, stat)] = np.maximum(v, 0.0)
 
 
 def compared_times(t, t_from: float) -> np.ndarray:
@@ -179,18 +295,15 @@ def reference_statistics(source, t: np.ndarray, *, label: str, channel_names, t_
         t_ref = t
     else:
         path = os.fspath(source)
-        try:
-            with open(path, "rb") as fh:
-                magic = fh.read(8)
-        except FileNotFoundError:
-            raise _fail(label, f"the file '{path}' does not exist") from None
-        except OSError as exc:
-            raise _fail(label, f"'{path}' cannot be read: {exc.strerror or exc}") from None
-        if magic == b"\x89HDF\r\n\x1a\n":
-            (t_ref, values), kind = _read_hdf5(path, label), "hdf5"
+        data = read_input(path, f"reference '{label}': the file", _MAX_BYTES)  # once: a pipe is read once
+        if data[:8] == b"\x89HDF\r\n\x1a\n":
+            (t_ref, values), kind = _read_hdf5(data, path, label), "hdf5"
         else:
-            (t_ref, values), kind = read_reference_csv(path, label), "csv"
+            text = _csv_text(data, path, label)
+            del data  # the text alone while the table is parsed
+            (t_ref, values), kind = _parse_csv(text, path, label), "csv"
         where = path
+    _check_variances(values, t_ref, label)
     if t_ref.size < 2 or not np.all(np.diff(t_ref) > 0):
         raise _fail(label, "its times are not strictly increasing; accepted at least two increasing times")
     eps = 1e-9 * max(abs(t[-1]), 1.0)

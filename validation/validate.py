@@ -381,8 +381,8 @@ def _load_references(case: Case, references, names, t_from: float = 0.0) -> dict
         return out
     t = output_grid(case).t
     for label, source in references:
-        if not isinstance(label, str) or not label.strip():
-            raise MCSimError(f"reference label {label!r}: accepted a non-empty name")
+        if not isinstance(label, str) or not label.strip() or label != label.strip() or not label.isprintable():
+            raise MCSimError(f"reference label {label!r}: accepted a non-empty printable name without surrounding spaces")
         if label in ANALYTIC_METHODS or label in out:
             raise MCSimError(
                 f"reference label '{label}' is already taken (by a built-in method or another reference); accepted distinct labels"

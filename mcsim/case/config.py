@@ -35,11 +35,13 @@ import tomli_w
 
 from ..support.budget import CEILINGS
 from ..support.errors import CaseError
+from ..support.inputs import read_input
 from .builtin import builtin_case_dict, builtin_case_names, deep_merge
 from .kinematics import contact_kinematics
 from .psd import ISO8608_CLASSES, psd_model
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
+MAX_CASE_BYTES = 64 * 2**20  # a case file: keys and, at most, a few tables of 1e5 numbers
 MAX_DURATION = 1e5  # s: a day of taxiing; a longer run is a unit mistake
 MAX_MEAN_HEIGHT = 100.0  # m: the mean profile of a runway (a slope of 0.5 over 200 m)
 MIN_MEAN_WAVELENGTH = 1.0  # m: shorter unevenness belongs to the random roughness, not the mean
@@ -281,8 +283,9 @@ class RunwaySpec:
     residual_pairs: int = _param(
         0,
         check="count",
-        doc="pole pairs that carry the truncated modes' dynamics (mcsim.model.receptance); 0: quasi-static residual",
-        bounds=(0, 8),
+        doc="pole pairs that carry the truncated modes' dynamics (mcsim.model.receptance); 0: quasi-static residual; "
+        "at most 6, whose fit takes under 9 s on two cores",
+        bounds=(0, 6),
     )
 
 
@@ -730,15 +733,13 @@ def load_case(spec: str | os.PathLike, overrides: dict | None = None) -> Case:
         data = {"base": spec}
         name = spec
     elif spec.endswith(".toml") or os.path.exists(spec):
-        try:
-            with open(spec, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
+        if not os.path.exists(spec):
             raise CaseError(
                 f"case file '{spec}' does not exist; accepted: a built-in case name ({', '.join(builtin_case_names())}) or a TOML file"
-            ) from None
-        except OSError as exc:
-            raise CaseError(f"case file '{spec}' cannot be read: {exc.strerror or exc}") from None
+            )
+        raw = read_input(spec, "case file", MAX_CASE_BYTES)
+        try:
+            data = tomllib.loads(raw.decode("utf-8-sig"))
         except tomllib.TOMLDecodeError as exc:
             raise CaseError(f"case file '{spec}' is not valid TOML: {exc}") from None
         except UnicodeDecodeError:

@@ -24,7 +24,8 @@ from scipy.integrate import quad
 from scipy.interpolate import PchipInterpolator
 from scipy.special import erf, erfinv
 
-from ..support.errors import CaseError
+from ..support.errors import CaseError, MCSimError
+from ..support.inputs import read_input
 
 ISO8608_CLASSES = "ABCDEFGH"
 _MAX_TABLE_BYTES = 64 * 2**20  # a PSD table is a few thousand rows; a larger file is a wrong path
@@ -249,14 +250,9 @@ class TabulatedRoughness(RoughnessPSD):
         """Read a table; with ``sha256`` (recorded when its case loaded) the file must still have it."""
         key = "profile.psd.file"
         try:
-            with open(path, "rb") as fh:
-                raw = fh.read(_MAX_TABLE_BYTES + 1)
-        except FileNotFoundError:
-            raise CaseError(f"case key '{key}' = {path!r}: the file does not exist") from None
-        except OSError as exc:
-            raise CaseError(f"case key '{key}' = {path!r}: the file cannot be read: {exc.strerror or exc}") from None
-        if len(raw) > _MAX_TABLE_BYTES:
-            raise CaseError(f"case key '{key}' = {path!r}: the file exceeds {_MAX_TABLE_BYTES // 2**20} MiB; accepted a smaller table")
+            raw = read_input(path, f"case key '{key}': the file", _MAX_TABLE_BYTES)
+        except MCSimError as exc:
+            raise CaseError(str(exc)) from None
         digest = hashlib.sha256(raw).hexdigest()
         if sha256 is not None and digest != sha256:
             raise CaseError(
@@ -266,7 +262,7 @@ class TabulatedRoughness(RoughnessPSD):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # an empty file is reported below, not as a warning
-                data = np.loadtxt(io.StringIO(raw.decode("utf-8")), delimiter=",", comments="#", ndmin=2)
+                data = np.loadtxt(io.StringIO(raw.decode("utf-8-sig")), delimiter=",", comments="#", ndmin=2)
         except (ValueError, UnicodeDecodeError) as exc:
             raise CaseError(
                 f"case key '{key}' = {path!r}: accepted a CSV of two numeric columns "

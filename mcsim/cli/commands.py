@@ -20,11 +20,53 @@ from ..support.version import __version__
 
 CASE_HELP = "a built-in case name (see 'mcsim cases') or a TOML file naming its base case"
 
+# options that mean something only with another one: given without it, a command refuses them
+# (instead of ignoring them) before any work. parameter -> (the parameter it needs, the values
+# of that parameter it needs, or None for "given at all")
+OPTION_NEEDS = {
+    "levels": ("crossings", None),
+    "rate_dt": ("crossings", None),
+    "cov2_dt": ("cov2", None),
+    "csv_layout": ("csv_dir", None),
+    "rtol": ("method", ("dopri54",)),
+    "atol": ("method", ("dopri54",)),
+}
+
+
+def _option_name(command: click.Command, param: str) -> str:
+    for p in command.params:
+        if p.name == param and getattr(p, "opts", None):
+            return max(p.opts, key=len)
+    return "--" + param.replace("_", "-")
+
+
+class _Command(click.Command):
+    """A command that refuses an option given without the option it needs (:data:`OPTION_NEEDS`)."""
+
+    def invoke(self, ctx: click.Context):
+        for param, (needed, values) in OPTION_NEEDS.items():
+            if param not in ctx.params or needed not in ctx.params:
+                continue
+            if ctx.get_parameter_source(param) not in (click.core.ParameterSource.COMMANDLINE, click.core.ParameterSource.ENVIRONMENT):
+                continue
+            have = ctx.params[needed]
+            if (have in values) if values else bool(have):
+                continue
+            given, need = _option_name(self, param), _option_name(self, needed)
+            accepted = f"{need} {' or '.join(values)}" if values else need
+            raise MCSimError(
+                f"{given} means something only with {accepted}; accepted {given} together with {accepted}, or without {given}"
+            )
+        return super().invoke(ctx)
+
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="mcsim")
 def cli():
     """Runway-induced random vibration of a flexible aircraft: Monte Carlo and closed forms."""
+
+
+cli.command_class = _Command
 
 
 @cli.command("cases")
@@ -167,7 +209,7 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, csv_layo
         if plot is not None:
             out.file(plot, "plot file")
         sampler = write_profiles(
-            load_case(case),
+            _read_case(out, case),
             output,
             count=count,
             seed=seed,
@@ -183,6 +225,20 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, csv_layo
         + (f", CSV in {csv_dir}" if csv_dir else "")
         + (f", figure {plot}" if plot else "")
     )
+
+
+def _read_case(out, spec: str):
+    """Load CASE, declaring what it reads (the case file, a tabulated PSD's file) as inputs of
+    the command, which no output may be or hold (:meth:`mcsim.support.io.Outputs.input`)."""
+    import os
+
+    if spec not in builtin_case_names() and os.path.exists(spec):
+        out.input(spec, "case file")
+    case = load_case(spec)
+    psd_file = getattr(case.profile.psd, "file", None)
+    if psd_file:
+        out.input(psd_file, "PSD table")
+    return case
 
 
 def _check_workers(workers):
@@ -353,7 +409,7 @@ def run_cmd(
             raise MCSimError(f"--resume: no checkpoint '{ckpt}' to continue from; accepted without --resume to start afresh")
         prep_start = time.perf_counter()
         with _warnings_as_lines():
-            the_case = load_case(case)
+            the_case = _read_case(out, case)
             plan = make_plan(
                 the_case,
                 n=n,
@@ -445,7 +501,7 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
 
     with Outputs() as out:
         out.file(output, "output file")
-        c = load_case(case)
+        c = _read_case(out, case)
         chosen = select_channels(build_model(c), _split(channels)) if channels else None
         t0 = time.perf_counter()
         with _warnings_as_lines():
@@ -504,7 +560,9 @@ def validate_cmd(case, n, seed, output, channels, workers, references, labels, c
     with Outputs() as declared:
         if output is not None:
             declared.folder(output, "output folder")  # before the case is read
-        c = load_case(case)
+        for label, path in named:
+            declared.input(path, f"reference '{label}'")
+        c = _read_case(declared, case)
         out = output or f"validation-{c.name}"
         declared.folder(out, "output folder")
         with _warnings_as_lines():
@@ -568,7 +626,7 @@ def converge_cmd(case, output, max_n, replications, workers):
     with Outputs() as declared:
         if output is not None:
             declared.folder(output, "output folder")
-        c = load_case(case)
+        c = _read_case(declared, case)
         counts = []
         k = max_n
         while k >= 125 and len(counts) < 6:
@@ -672,8 +730,8 @@ def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem, n
 def verify_cmd(files):
     """Check result, analytic, profile and checkpoint files: every dataset's fletcher32 checksum
     and SHA-256 and the content digest. Prints 'ok' or what is damaged; exit 1 if any is."""
+    from ..support.digests import verify_file
     from ..support.errors import RunFailure
-    from ..support.io import verify_file
 
     damaged = 0
     for path in files:

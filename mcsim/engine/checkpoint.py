@@ -22,8 +22,9 @@ import scipy
 from ..ensemble.stats import EnsembleMoments
 from ..model.channels import channel_unit, product_unit
 from ..support.blas import blas_threads
+from ..support.digests import seal
 from ..support.errors import MCSimError
-from ..support.io import hdf5_output, label, seal
+from ..support.io import hdf5_output, label
 from ..support.version import __version__
 
 __all__ = ["CheckpointBackend", "HDF5Checkpoint", "MemoryCheckpoint", "SCHEMA"]

@@ -102,6 +102,8 @@ def parse_levels(levels) -> list[tuple[float, bool]]:
             raise MCSimError(f"levels: {item!r} is not a level; accepted numbers or strings such as '2s'")
         if not math.isfinite(value) or abs(value) > 1e12:
             raise MCSimError(f"levels: {item!r}: accepted a finite level within +-1e12")
+        if in_sd and not value > 0:
+            raise MCSimError(f"levels: {item!r}: a multiple of the standard deviation must be > 0; accepted such as '2s'")
         out.append((value, in_sd))
     if not out:
         raise MCSimError("levels: none given; accepted a comma-separated list such as '1s,2s,3s' or '0.005,0.01'")

@@ -19,8 +19,9 @@ import h5py
 import numpy as np
 
 from ..model.channels import channel_long_name, channel_unit, product_unit
+from ..support.digests import check_sealed, seal
 from ..support.errors import MCSimError
-from ..support.io import attach, check_sealed, dimension, hdf5_output, label, provenance, seal
+from ..support.io import attach, dimension, hdf5_output, label, provenance
 from ..support.plotting import pyplot, save_png
 from ..support.status import Status
 from .barriers import N_SERIES, CrossingStatistics
@@ -128,7 +129,7 @@ class Statistics:
     def to_hdf5(self, path: str) -> None:
         """Write the result atomically (temporary name, fsync, rename), every array dataset with
         a fletcher32 checksum and every dataset and the whole content with a SHA-256
-        (:func:`mcsim.support.io.seal`)."""
+        (:func:`mcsim.support.digests.seal`)."""
         with hdf5_output(path, estimated_bytes=self._nbytes()) as f:
             self._write_layout(f)
             self._write_more(f)

@@ -29,9 +29,10 @@ from ..case.config import Case, case_to_toml, loads_case
 from ..case.psd import Envelope, psd_model
 from ..case.track import MeanProfile
 from ..support.budget import check_disk, check_memory
+from ..support.digests import check_sealed, seal
 from ..support.errors import MCSimError
 from ..support.intervals import variance_interval
-from ..support.io import atomic_directory, attach, check_sealed, dimension, hdf5_output, label, outputs, provenance, seal
+from ..support.io import atomic_directory, attach, dimension, hdf5_output, label, outputs, provenance
 from ..support.plotting import pyplot, save_png
 from .sampler import ProfileSampler, check_seed
 

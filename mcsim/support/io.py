@@ -15,9 +15,13 @@ Policy (the same for every command; ``docs/reliability.md``):
 * an output path that is a symbolic link is followed: the file it points to is replaced and the
   link kept;
 * new files and folders get the permissions of the user's umask; a replaced file keeps its mode;
-* one command at a time per output: an advisory lock (``.NAME.lock``) refuses a second command
-  on the same output; temporaries left by a killed command (``kill -9``) are removed by the next
-  one that holds the lock;
+* no output is one of the command's inputs (the case file, its PSD table, a reference; through
+  symbolic and hard links), and no output folder holds one (:meth:`Outputs.input`);
+* one command at a time per output: an advisory lock (``.NAME.mcsim-lock``, made exclusively and
+  never through a link; an existing file there is used only if it is mcsim's own lock and no
+  live command holds it) refuses a second command on the same output; temporaries left by a
+  killed command (``kill -9``) are removed by the next one that holds the lock; an output named
+  as mcsim names its locks and temporaries is refused;
 * a write that fails (a full disk, a file-size limit) is one :class:`~mcsim.support.errors.OutputError`
   naming the file, with the temporaries removed and the previous file (and the last checkpoint)
   intact.
@@ -35,6 +39,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import shutil
 import stat
 import tempfile
@@ -58,9 +63,6 @@ __all__ = [
     "umask",
     "MANIFEST",
     "outputs",
-    "seal",
-    "verify_file",
-    "check_sealed",
     "hdf5_output",
     "label",
     "dimension",
@@ -327,6 +329,85 @@ def _replace_folder(tmp: str, path: str) -> None:
         os.replace(tmp, path)
 
 
+_LOCK_SIGNATURE = "mcsim lock, pid"
+_LOCK_SUFFIX = ".mcsim-lock"
+_RESERVED = re.compile(r"^\..+(\.mcsim-lock|\.[0-9]+\.[^.]+\.part)$")  # locks and temporaries
+
+
+def lock_path_of(path: str) -> str:
+    """Where the lock of output ``path`` lives: ``.NAME.mcsim-lock`` beside it."""
+    return os.path.join(os.path.dirname(path), f".{os.path.basename(path)}{_LOCK_SUFFIX}")
+
+
+def _refuse_reserved(path: str, what: str, shown) -> None:
+    """Outputs named as mcsim names its own locks and temporaries are refused: a lock or a
+    temporary of another command could otherwise be written over, or the output removed."""
+    if _RESERVED.match(os.path.basename(path)):
+        raise MCSimError(
+            f"{what} '{shown}' is named as mcsim names its locks and temporary files (.NAME.mcsim-lock, "
+            ".NAME.PID.XXXX.part); accepted another name"
+        )
+
+
+def _open_lock(lock_path: str, what: str, shown) -> int | None:
+    """A descriptor on the lock file, made exclusively and never through a link; an existing file
+    is opened only if it is a regular file holding mcsim's lock signature (a user's own file
+    named like it is refused, never truncated or removed). None: it vanished meanwhile."""
+    flags = os.O_RDWR | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        return os.open(lock_path, flags | os.O_CREAT | os.O_EXCL, 0o666 & ~umask())
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise MCSimError(f"{what} '{shown}': cannot create its lock '{lock_path}': {_os_reason(exc)}") from None
+    try:
+        fd = os.open(lock_path, flags | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        return None
+    except OSError as exc:  # a link (ELOOP), a folder, a FIFO without reader...
+        raise MCSimError(
+            f"{what} '{shown}': its lock path '{lock_path}' is taken by something mcsim did not make "
+            f"({_os_reason(exc)}); accepted an output whose lock path is free"
+        ) from None
+    try:
+        st = os.fstat(fd)
+        content = os.pread(fd, 128, 0).decode(errors="replace") if stat.S_ISREG(st.st_mode) else ""
+    except OSError:
+        content = ""
+    if not content.startswith(_LOCK_SIGNATURE):
+        os.close(fd)
+        raise MCSimError(
+            f"{what} '{shown}': its lock path '{lock_path}' holds a file mcsim did not write; "
+            "accepted an output whose lock path is free (move that file)"
+        )
+    return fd
+
+
+def _same_file(a: str, b: str) -> bool:
+    """``a`` and ``b`` name one file: the same path through links, or one inode (a hard link)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _refuse_overlap(input_path: str, in_what: str, output: str, out_what: str, shown) -> None:
+    """An output that is an input of the same command, or an output folder that holds one, is
+    refused before any work: the command would destroy what it reads."""
+    if _same_file(input_path, output):
+        raise MCSimError(
+            f"{out_what} '{shown}' is the {in_what} '{input_path}' of this command; accepted an output that is not an input"
+        )
+    real_in, real_out = os.path.realpath(input_path), os.path.realpath(output)
+    if os.path.isdir(real_out) and real_in.startswith(real_out.rstrip(os.sep) + os.sep):
+        raise MCSimError(
+            f"{out_what} '{shown}' holds the {in_what} '{input_path}' of this command, and would be replaced; "
+            "accepted a folder that holds none of the command's inputs"
+        )
+
+
 class Outputs:
     """The output files and folders of one command: checked before any work, locked, and
     moved into place together when the command succeeds (see the module docstring).
@@ -340,7 +421,8 @@ class Outputs:
     """
 
     def __init__(self):
-        self._declared: dict = {}
+        self._declared: dict = {}  # resolved output path -> (what, as given)
+        self._inputs: list = []  # (path, what) the command reads
         self._staged: list = []
         self._locks: list = []
         self._after: list = []
@@ -348,7 +430,8 @@ class Outputs:
 
     # declaration ------------------------------------------------------------------------
     def file(self, path, what: str = "output file") -> str:
-        """Declare an output file (checked now); returns the path as given."""
+        """Declare an output file (checked now, against the outputs and inputs declared so far);
+        returns the path as given."""
         resolved = check_writable(path, what)
         self._claim(resolved, what, path)
         return os.fspath(path)
@@ -359,15 +442,25 @@ class Outputs:
         self._claim(resolved, what, path)
         return os.fspath(path)
 
+    def input(self, path, what: str = "input file") -> None:
+        """Declare a file the command reads: no output may be it (through links and hard links
+        too) or hold it (an output folder replaced with the file inside)."""
+        for key, (out_what, shown) in self._declared.items():
+            _refuse_overlap(os.fspath(path), what, key, out_what, shown)
+        self._inputs.append((os.fspath(path), what))
+
     def _claim(self, resolved: str, what: str, shown) -> None:
         key = os.path.abspath(resolved)
-        for other, other_what in self._declared.items():
+        _refuse_reserved(key, what, shown)
+        for other, (other_what, _) in self._declared.items():
             if other == key:
                 if other_what == what:
                     return  # declared again by the library function the command calls
                 raise MCSimError(f"{what} '{shown}' is also the {other_what}; accepted distinct output paths")
+        for path, in_what in self._inputs:
+            _refuse_overlap(path, in_what, key, what, shown)
         self._lock(key, what, shown)
-        self._declared[key] = what
+        self._declared[key] = (what, shown)
         remove_stale_temporaries(key)
 
     def declares(self, path: str) -> bool:
@@ -375,31 +468,32 @@ class Outputs:
 
     # locking ----------------------------------------------------------------------------
     def _lock(self, path: str, what: str, shown) -> None:
-
-        lock_path = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.lock")
+        """An advisory lock beside the output, in a file only mcsim makes: created exclusively
+        and never through a link; an existing one is taken over only when it is mcsim's own lock
+        and no live command holds it (its holder was killed)."""
+        lock_path = lock_path_of(path)
         for _ in range(5):
-            try:
-                fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666 & ~umask())
-            except OSError as exc:
-                raise MCSimError(f"{what} '{shown}': cannot create its lock '{lock_path}': {_os_reason(exc)}") from None
+            fd = _open_lock(lock_path, what, shown)
+            if fd is None:
+                continue  # removed between our look and our open: look again
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 owner = ""
-                with contextlib.suppress(OSError, ValueError):
-                    owner = f" (pid {int(os.pread(fd, 32, 0).decode().strip())})"
+                with contextlib.suppress(OSError, ValueError, IndexError):
+                    owner = f" (pid {int(os.pread(fd, 64, 0).decode().split()[-1])})"
                 os.close(fd)
                 raise MCSimError(
                     f"{what} '{shown}' is being written by another mcsim command{owner}; accepted one command per output at a time"
                 ) from None
             # the lock file may have been removed by its previous holder between open and flock
             try:
-                same = os.path.samestat(os.fstat(fd), os.stat(lock_path))
+                same = os.path.samestat(os.fstat(fd), os.lstat(lock_path))
             except FileNotFoundError:
                 same = False
             if same:
                 os.ftruncate(fd, 0)
-                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+                os.pwrite(fd, f"{_LOCK_SIGNATURE} {os.getpid()}\n".encode(), 0)
                 self._locks.append((fd, lock_path))
                 return
             os.close(fd)
@@ -408,7 +502,8 @@ class Outputs:
     def _unlock(self) -> None:
         for fd, lock_path in self._locks:
             with contextlib.suppress(OSError):
-                os.unlink(lock_path)
+                if os.path.samestat(os.fstat(fd), os.lstat(lock_path)):  # still ours: nobody replaced it
+                    os.unlink(lock_path)
             os.close(fd)
         self._locks = []
 
@@ -496,114 +591,6 @@ def attach(ds, *scales):
     for axis, scale in enumerate(scales):
         ds.dims[axis].attach_scale(scale)
     return ds
-
-
-# --------------------------------------------------------------------------------------------
-# content digests: every result file carries a SHA-256 of each dataset and one over the whole
-# numerical content (datasets and attributes); every reader and ``mcsim verify`` check them
-
-DIGEST_ATTR = "content_sha256"
-_DATASET_ATTR = "sha256"
-# a checkpoint's commit marker is written after the seal (and checked against the sealed count)
-_UNSEALED_ATTRS = {DIGEST_ATTR, "committed_chunks"}
-
-
-def _dataset_digest(ds) -> str:
-
-    v = ds[()]
-    h = hashlib.sha256()
-    if isinstance(v, np.ndarray) and v.dtype.kind == "O":
-        h.update(b"strings")
-        for x in v.ravel():
-            h.update((x if isinstance(x, bytes) else str(x).encode()) + b"\0")
-    else:
-        v = np.ascontiguousarray(v)
-        h.update(f"{v.dtype.str}{v.shape}".encode())
-        h.update(v.tobytes())
-    return h.hexdigest()
-
-
-def _attr_bytes(value) -> bytes:
-
-    if isinstance(value, bytes):
-        return b"b" + value
-    if isinstance(value, str):
-        return b"s" + value.encode()
-    a = np.ascontiguousarray(np.asarray(value))
-    if a.dtype.kind in "OUS":
-        return b"o" + repr(a.tolist()).encode()
-    return f"{a.dtype.str}{a.shape}".encode() + a.tobytes()
-
-
-def _content_digest(f, dataset_digests: dict) -> str:
-    h = hashlib.sha256()
-    for name in sorted(dataset_digests):
-        h.update(f"{name}:{dataset_digests[name]};".encode())
-    for key in sorted(f.attrs):
-        if key not in _UNSEALED_ATTRS:
-            h.update(key.encode() + b"=" + _attr_bytes(f.attrs[key]) + b";")
-    return h.hexdigest()
-
-
-def _datasets(f) -> list:
-
-    found = []
-    f.visititems(lambda name, obj: found.append(name) if isinstance(obj, h5py.Dataset) else None)
-    return sorted(found)
-
-
-def seal(f) -> None:
-    """Store each dataset's SHA-256 on it and the content digest on the file (call last)."""
-    f.flush()
-    digests = {}
-    for name in _datasets(f):
-        digests[name] = _dataset_digest(f[name])
-        f[name].attrs[_DATASET_ATTR] = digests[name]
-    f.attrs[DIGEST_ATTR] = _content_digest(f, digests)
-    f.flush()
-
-
-def _problems(f) -> list:
-    problems = []
-    digests = {}
-    for name in _datasets(f):
-        try:
-            digests[name] = _dataset_digest(f[name])
-        except OSError as exc:  # fletcher32 or a damaged structure
-            text = " ".join(str(exc).split())
-            why = "fails its fletcher32 checksum" if "filter returned failure" in text else f"cannot be read ({text[:120]})"
-            problems.append(f"dataset '{name}' {why}")
-            continue
-        recorded = f[name].attrs.get(_DATASET_ATTR)
-        if recorded is None:
-            problems.append(f"dataset '{name}' has no digest")
-        elif recorded != digests[name]:
-            problems.append(f"dataset '{name}' differs from its digest")
-    recorded = f.attrs.get(DIGEST_ATTR)
-    if recorded is None:
-        problems.append("the file has no content digest (not written by this version of mcsim)")
-    elif not problems and recorded != _content_digest(f, digests):
-        problems.append("its attributes differ from the content digest")
-    return problems
-
-
-def verify_file(path: str) -> list:
-    """The damage found in an mcsim HDF5 file: ``[]`` when every dataset passes its fletcher32
-    checksum and its SHA-256 and the content digest matches; otherwise one phrase per problem."""
-    try:
-        with h5py.File(path, "r") as f:
-            return _problems(f)
-    except FileNotFoundError:
-        return ["the file does not exist"]
-    except OSError as exc:
-        return [f"not a readable HDF5 file ({' '.join(str(exc).split())[:120]})"]
-
-
-def check_sealed(f, path: str, what: str = "result file") -> None:
-    """Refuse an open file whose content fails its digests (readers call this first)."""
-    problems = _problems(f)
-    if problems:
-        raise MCSimError(f"{what} '{path}' is damaged: {'; '.join(problems[:3])}; run 'mcsim verify {path}' for the full list")
 
 
 def provenance() -> dict:
