@@ -19,7 +19,7 @@ from mcsim.support.io import provenance
 
 from .closed_form import CLOSED_FORMS, covariance, mean, variance
 from .modal import modal_system
-from .pem import deterministic_mean, pem_statistics
+from .pem import deterministic_mean, pem_statistics, twin_result
 from .result import AnalyticResult
 
 __all__ = ["AnalyticResult", "analytic_statistics"]
@@ -50,6 +50,17 @@ def analytic_statistics(
     names = list(channels) if channels else default_channels(model)
     cov_pairs = parse_pairs(cov_pairs, names, "covariance")
     cov2_pairs = parse_pairs(cov2_pairs, names, "two-time covariance")
+    if case.gear.model == "oleo":  # the linear closed form of a nonlinear gear: its twin's
+        return twin_result(
+            analytic_statistics,
+            case,
+            method,
+            channels=channels,
+            output_dt=output_dt,
+            cov_pairs=cov_pairs,
+            cov2_pairs=cov2_pairs,
+            cov2_dt=cov2_dt,
+        )
     if method == "pem":
         _residual_warning(model)
         return pem_statistics(case, channels=names, output_dt=output_dt, cov_pairs=cov_pairs, cov2_pairs=cov2_pairs, cov2_dt=cov2_dt)

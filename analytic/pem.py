@@ -47,7 +47,7 @@ from mcsim.engine import deterministic_response, integrate, make_plan, worker_in
 from mcsim.kernels.step_maps import interval_maps, pseudo_inputs
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import default_channels, output_map, parse_pairs
-from mcsim.model.coupled import build_model
+from mcsim.model.coupled import build_model, linear_twin
 from mcsim.support.blas import with_pinned_blas
 from mcsim.support.errors import MCSimError
 from mcsim.support.io import provenance
@@ -157,13 +157,18 @@ class _ComposedNodes:
     """All nodes of a batch through the composed step maps (:mod:`mcsim.kernels.step_maps`), in blocks
     of nodes on parallel threads (single-threaded BLAS each: the products are small)."""
 
-    def __init__(self, model, names, tab, inputs, envelope, cov_rows, cov2_rows, coarse, workers):
+    def __init__(self, model, names, tab, inputs, envelope, cov_rows, cov2_rows, coarse, workers, linearised=None, point_gain=None):
+        """``linearised``, ``point_gain``: a statistical linearisation's coefficients at every stage
+        time (:func:`mcsim.kernels.step_maps.interval_maps`) and its tyre gain at the interval
+        points (the inputs pass through the tyre), or None."""
         case = model.case
         N = 2 * model.n
         dt, stride, n_steps = inputs.grid.dt, inputs.grid.stride, inputs.grid.n_steps
         n_seg = n_steps // stride
-        R, G, point_t = interval_maps(model, tab, inputs.grid, workers)
+        R, G, point_t = interval_maps(model, tab, inputs.grid, workers, linearised)
         kt, ct = model.tyre_coefficients(point_t)  # (n_seg, P): residual flexibility varies them
+        if point_gain is not None:
+            kt, ct = kt * point_gain, ct * point_gain
         P = point_t.shape[1]
         # input u = K_us h + C_us h' with h = e E, h' = V (e' + i W e) E, E = exp(i W x_c):
         # one product per interval, [y; E_0; iW E_0; E_1; ...] -> y at its end
@@ -248,6 +253,7 @@ class _ComposedNodes:
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(self.workers) as pool:
             parts = list(pool.map(share, range(min(self.workers, len(starts)))))
         S = np.sum([p[0] for p in parts], axis=0)
+        self.S = S  # the state's second moments at the output times (the closure reads them)
         two = np.sum([p[1] for p in parts], axis=0)
         var = np.einsum("kca,kab,kcb->ck", self.L, S, self.L, optimize=True)
         cross = np.array([np.einsum("ka,kab,kb->k", self.L[:, a], S, self.L[:, b]) for a, b in self.cov_rows])
@@ -310,6 +316,24 @@ def pem_statistics(
     """
     workers = workers or os.cpu_count() or 1
     _check_options(spectral_order, first_level, propagation, integrator)
+    if case.gear.model == "oleo":  # the linear closed form of a nonlinear gear: its twin's
+        return twin_result(
+            pem_statistics,
+            case,
+            channels=channels,
+            output_dt=output_dt,
+            rtol=rtol,
+            max_nodes=max_nodes,
+            workers=workers,
+            step_divisor=step_divisor,
+            integrator=integrator,
+            cov_pairs=cov_pairs,
+            cov2_pairs=cov2_pairs,
+            cov2_dt=cov2_dt,
+            propagation=propagation,
+            first_level=first_level,
+            spectral_order=spectral_order,
+        )
     model = build_model(case)
     names = list(channels) if channels else default_channels(model)
     dt = case.dt / step_divisor
@@ -370,6 +394,20 @@ def pem_statistics(
     if case.profile.psd.kind != "gaussian":
         return _gauss_legendre_levels(batch, psd, x_hi - x_lo, max_nodes, first_level, **common)
     return _trapezoid_levels(batch, psd, x_hi - x_lo, max_nodes, first_level, **common)
+
+
+def twin_result(method, case: Case, *args, **kw):
+    """``method`` on the linear twin of ``case``'s oleo strut (:func:`mcsim.model.coupled.linear_twin`),
+    its result saying so: the case it answers for, and the twin's strut constants."""
+    twin = linear_twin(case)
+    res = method(twin, *args, **kw)
+    ac = twin.aircraft
+    res.attrs["case_toml"] = case_to_toml(case)
+    res.attrs["linear_twin"] = (
+        f"the oleo strut's tangent at its static closure: strut_stiffness = {ac.strut_stiffness:.9g} N/m, "
+        f"strut_damping = {ac.strut_damping:.9g} N s/m (the linear damping), bilateral contact"
+    )
+    return res
 
 
 def _check_options(spectral_order, first_level, propagation, integrator) -> None:

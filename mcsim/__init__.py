@@ -18,7 +18,7 @@ The package's folders are its layers (``docs/architecture.md``): ``support``, ``
 """
 
 from .support import kernel_cache  # noqa: F401, I001  (first: sets the kernel cache folder before Numba reads its config)
-from .case.builtin import DEFAULT_CASE, builtin_case_names
+from .case.builtin import DEFAULT_CASE, builtin_case_names, paper_case_names
 from .case.config import Case, case_to_toml, load_case
 from .model.channels import OutputMap, channel_names, output_map
 from .model.coupled import AircraftRunwayModel, Matrices, build_model
@@ -30,6 +30,7 @@ from .support.version import __version__
 __all__ = [
     "DEFAULT_CASE",
     "builtin_case_names",
+    "paper_case_names",
     "OutputMap",
     "channel_names",
     "output_map",

@@ -97,19 +97,21 @@ def _short(name: str, duration: float = 2.0):
 
 def entries() -> dict:
     """``{label: Entry}``."""
-    from mcsim import builtin_case_names, load_case
+    from mcsim import builtin_case_names, load_case, paper_case_names
     from mcsim.analytic import analytic_statistics, pem_statistics
     from mcsim.engine import make_plan, run_ensemble
     from mcsim.roughness.profiles import write_profiles
 
     out = {}
-    for name in builtin_case_names():
+    for name in builtin_case_names():  # the paper's gear and the oleo strut
 
         def mc(path, name=name):
             # the whole run, recorded every 0.1 s: the stored numbers stay small
             run_ensemble(make_plan(load_case(name), n=32, seed=3, output_dt=0.1), workers=2).to_hdf5(path)
 
         out[f"mc/{name}"] = Entry(mc, random=True)
+        if name not in paper_case_names():
+            continue  # pem is the linear gear's closed form
 
         def pem(path, name=name):
             pem_statistics(
@@ -117,6 +119,13 @@ def entries() -> dict:
             ).to_hdf5(path)
 
         out[f"pem/{name}"] = Entry(pem, random=False)
+
+    def mc_oleo_adaptive(path):
+        case = load_case("landing-1.2-oleo", {"duration": 1.0})
+        plan = make_plan(case, n=8, seed=6, method="dopri54", contact="unilateral", channels=["z1.disp", "strut.force", "tyre.force"])
+        run_ensemble(plan, workers=2).to_hdf5(path)
+
+    out["mc/landing-1.2-oleo-unilateral-dopri54"] = Entry(mc_oleo_adaptive, random=True)
 
     def mc_extras(path):
         plan = make_plan(

@@ -52,7 +52,7 @@ def integrate_fixed(tab, km, road, q0, qd0, dt, n_steps, stride, program, rec):
         t = step * dt
         for i in range(1, s):
             _stage_state(i, y, K, A, dt, yt)
-            _derivative(t + c[i] * dt, yt, K[i], km, road, sc, rec.lifted)
+            _derivative(t + c[i] * dt, yt, K[i], km, road, sc, rec)
         for m in range(2 * n):
             for i in range(s):
                 bi = dt * b[i]
@@ -64,4 +64,4 @@ def integrate_fixed(tab, km, road, q0, qd0, dt, n_steps, stride, program, rec):
             o += 1
             _output(o, t + dt, y, K[0], km, road, sc, sc.psi, program, rec)
         else:
-            _derivative(t + dt, y, K[0], km, road, sc, rec.lifted)
+            _derivative(t + dt, y, K[0], km, road, sc, rec)

@@ -18,10 +18,10 @@ def run(capsys, *args):
     return ex.value.code, out.out, out.err
 
 
-def test_cases_lists_nine(capsys):
+def test_cases_lists_the_nine_and_the_oleo_variants(capsys):
     code, out, _ = run(capsys, "cases")
     lines = out.strip().splitlines()
-    assert code == 0 and len(lines) == 9
+    assert code == 0 and len(lines) == 12 and "oleo-pneumatic" in lines[9]
     assert lines[1].startswith("taxi-60") and "60 km/h" in lines[1]
 
 

@@ -7,9 +7,15 @@ import pytest
 from mcsim import CaseError, builtin_case_names, case_to_toml, load_case
 
 
-def test_nine_builtin_cases_from_the_paper():
+def test_nine_builtin_cases_from_the_paper_and_three_on_the_oleo_gear():
     names = builtin_case_names()
-    assert names == [
+    assert names[9:] == ["taxi-60-oleo", "takeoff-2.0-oleo", "landing-1.2-oleo"]
+    for oleo in names[9:]:  # the paper's case but for its gear
+        paper = load_case(oleo[: -len("-oleo")])
+        case = load_case(oleo)
+        assert case.gear.model == "oleo" and paper.gear.model == "linear"
+        assert case.motion == paper.motion and case.initial == paper.initial and case.duration == paper.duration
+    assert names[:9] == [
         "taxi-40",
         "taxi-60",
         "taxi-80",

@@ -518,12 +518,12 @@ def test_structured_runway_recursion_equals_generic_rk(over, method):
     B = 16
     plan = make_plan(case, n=B, seed=1, block=B, contact="unilateral", method=method)
     inp = worker_inputs(plan)
-    Y1, st1, l1, lo1, _ = integrate(plan, np.arange(B), inp)
-    Y1 = Y1.copy()
+    Y1, rec1, _ = integrate(plan, np.arange(B), inp)
+    Y1, st1, l1 = Y1.copy(), rec1.status.copy(), rec1.lifted.copy()
     h, hs = inp.sampler.sample(np.arange(B), 1)
     road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(inp.sampler.x[0]), float(inp.sampler.dx))
     tab = FIXED_METHODS[method]
-    rec = kernels.Recording(Y=np.empty_like(Y1), status=np.zeros(B, np.int8), lifted=np.zeros(B, np.int8), liftoff=np.zeros_like(lo1))
+    rec = kernels.recording(np.empty_like(Y1))
     integrate_fixed(
         kernels.Tableau(tab.A, tab.b, tab.c),
         inp.model,
@@ -536,7 +536,7 @@ def test_structured_runway_recursion_equals_generic_rk(over, method):
         inp.program,
         rec,
     )
-    Y2, st2, l2, lo2 = rec
+    Y2, st2, l2 = rec.Y, rec.status, rec.lifted
     scale = np.abs(Y2).max(axis=(0, 2))
     rel = np.abs(Y1 - Y2).max(axis=(0, 2)) / np.where(scale > 0, scale, 1.0)
     assert rel.max() < 1e-12

@@ -23,9 +23,12 @@ def test_segment_points_share_equal_stage_times():
     assert np.allclose(offs4, [0.0, 0.5, 1.0, 1.5, 2.0]) and point4.tolist() == [[0, 1, 1, 2], [2, 3, 3, 4]]
 
 
+@pytest.mark.parametrize("strut", [False, True])
 @pytest.mark.parametrize("tab", [RK4, RK6])
-def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
-    """A small system with a moving rank-one contact, integrated stage by stage in NumPy."""
+def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab, strut):
+    """A small system with a moving rank-one contact, integrated stage by stage in NumPy; with
+    ``strut``, also a time-varying rank-one stiffness and damping along ``u_s`` (statistical
+    linearisation's coefficients)."""
     rng = np.random.default_rng(3)
     n, stride, n_seg, dt = 3, 5, 4, 0.01
     Minv = np.diag([1.0, 0.5, 2.0])
@@ -40,10 +43,15 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
     def u(t):
         return np.sin(17 * t) + 0.3 * np.cos(5 * t)
 
+    us = np.array([-1.0, 1.0, 0.0])
+
+    def dk_dc(t):
+        return (8.0 * np.cos(4 * t), 0.3 + 0.2 * np.sin(9 * t)) if strut else (0.0, 0.0)
+
     def f(t, y):
         b, db = bvec(t)
-        MK = MK0 + np.outer(Minv @ b, kt * b + ct * db)
-        MC = MC0 + ct * np.outer(Minv @ b, b)
+        MK = MK0 + np.outer(Minv @ b, kt * b + ct * db) + dk_dc(t)[0] * np.outer(Minv @ us, us)
+        MC = MC0 + ct * np.outer(Minv @ b, b) + dk_dc(t)[1] * np.outer(Minv @ us, us)
         return np.concatenate([y[n:], -MK @ y[:n] - MC @ y[n:] + Minv @ b * u(t)])
 
     offs, point = segment_points(tab.c, stride)
@@ -66,6 +74,11 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab):
         dbs,
         np.zeros((1, 1, 1, 1)),
         False,
+        Minv @ us,
+        us,
+        np.vectorize(lambda t: dk_dc(t)[0])(st) if strut else np.zeros((1, 1, 1)),
+        np.vectorize(lambda t: dk_dc(t)[1])(st) if strut else np.zeros((1, 1, 1)),
+        strut,
     )
     y0 = rng.standard_normal(2 * n)
     y, ym = y0.copy(), y0.copy()

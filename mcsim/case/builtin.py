@@ -1,5 +1,5 @@
-"""The nine built-in cases of conventions §5: the paper's aircraft and runway in taxi, take-off
-and landing.
+"""The built-in cases: the nine of conventions §5 (the paper's aircraft and runway in taxi,
+take-off and landing) and three variants on the oleo-pneumatic main gear.
 
 All data are the paper's section 3. The wing is uniform (the paper gives only root values), with
 two stores of 0.2 rho_w A_w(0) L_w at 0.46 L_w and 0.72 L_w on each wing. Three wing and three
@@ -107,12 +107,35 @@ _CASES: dict[str, tuple[str, dict]] = {
     "landing-1.2": _landing(1.2),
 }
 
+PAPER_CASES = tuple(_CASES)
+
+
+# the paper's cases on the oleo-pneumatic strut of :data:`mcsim.case.config.OLEO_DESIGN`: its gas
+# spring has the paper's K_s as its stiffness at the static closure under the aircraft's weight
+def _oleo(paper: str) -> tuple[str, dict]:
+    description, over = _CASES[paper]
+    over = {**over, "gear": {"model": "oleo"}}
+    if "initial" in over:
+        # at touchdown the strut closes at about the sink speed, where the orifice's damping
+        # gradient 2 c_q |s'| reaches 2e7 N s/m: -9500 1/s on the unsprung mass, which a step of
+        # 1/6400 s keeps inside the tableaus' stability regions (1/1600 s does not)
+        over["dt"] = _PAPER["dt"] / 4
+    return f"{description}, on the oleo-pneumatic main gear", over
+
+
+_CASES.update({f"{paper}-oleo": _oleo(paper) for paper in ("taxi-60", "takeoff-2.0", "landing-1.2")})
+
 DEFAULT_CASE = "taxi-60"
 
 
 def builtin_case_names() -> list[str]:
-    """Names of the built-in cases, in the paper's order."""
+    """Names of the built-in cases: the paper's nine in its order, then the oleo variants."""
     return list(_CASES)
+
+
+def paper_case_names() -> list[str]:
+    """The paper's nine cases (its linear gear)."""
+    return list(PAPER_CASES)
 
 
 def builtin_case_description(name: str) -> str:

@@ -381,6 +381,62 @@ class ProfileSpec:
     modulation: ModulationSpec = field(default_factory=ModulationSpec)
 
 
+# the paper aircraft's oleo-pneumatic main gear (docs/model.md, "The oleo-pneumatic strut"): a
+# polytropic gas spring whose stiffness at the static closure under the aircraft's weight is the
+# paper's K_s, and an orifice whose statistically linearised damping at taxi-60's strut-velocity
+# standard deviation is the paper's C_s (a fifth of it linear)
+OLEO_DESIGN = {
+    "piston_area": 0.14384576,  # m^2: the weight above the strut at 10 MPa
+    "gas_volume": 0.045042832,  # m^3 at full extension: static closure 0.25 m, gas column 6.31 cm there
+    "inflation_pressure": 1.2470526e6,  # Pa, absolute, at full extension
+    "polytropic_exponent": 1.3,
+    "orifice_damping": 8.81e6,  # N s^2/m^2
+    "linear_damping": 2.06e5,  # N s/m
+    "stroke": 0.30,  # m
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class GearSpec:
+    """The main gear's strut (conventions §6): ``model = "linear"`` is the paper's ``K_s``,
+    ``C_s`` (``aircraft.strut_stiffness``, ``strut_damping``); ``"oleo"`` an oleo-pneumatic strut
+    whose force on the fuselage, upward, at closure ``s`` from full extension (compression
+    positive) is ``A [p0 (V0 / (V0 - A s))^n - p_atm] + c_q s'|s'| + c_l s'`` (``c_q`` in
+    compression, ``orifice_damping_extension`` in extension), with stops at ``s = 0`` (top-out)
+    and ``s = stroke`` (bottoming). The defaults are the paper aircraft's design
+    (:data:`OLEO_DESIGN`)."""
+
+    model: str = _param("linear", check="choice:linear|oleo")
+    piston_area: float = _param(OLEO_DESIGN["piston_area"], check="positive", unit="m^2", doc="A", bounds=(1e-4, 10.0))
+    gas_volume: float = _param(
+        OLEO_DESIGN["gas_volume"], check="positive", unit="m^3", doc="V0, at full extension", bounds=(1e-6, 10.0)
+    )
+    inflation_pressure: float = _param(
+        OLEO_DESIGN["inflation_pressure"], check="positive", unit="Pa", doc="p0, absolute, at full extension", bounds=(1e4, 1e9)
+    )
+    polytropic_exponent: float = _param(OLEO_DESIGN["polytropic_exponent"], check="positive", doc="n", bounds=(1.0, 1.67))
+    atmospheric_pressure: float = _param(101325.0, check="positive", unit="Pa", doc="p_atm", bounds=(1e3, 1e6))
+    orifice_damping: float = _param(
+        OLEO_DESIGN["orifice_damping"], check="nonneg", unit="N s^2/m^2", doc="c_q in compression", bounds=(0, 1e12)
+    )
+    orifice_damping_extension: float | None = _param(
+        None, check="optional_nonneg", unit="N s^2/m^2", doc="c_q in extension (s' < 0); default orifice_damping", bounds=(0, 1e12)
+    )
+    linear_damping: float = _param(OLEO_DESIGN["linear_damping"], check="nonneg", unit="N s/m", doc="c_l", bounds=(0, 1e10))
+    stroke: float = _param(OLEO_DESIGN["stroke"], check="positive", unit="m", doc="the largest closure", bounds=(1e-3, 10.0))
+    stop_stiffness: float | None = _param(
+        None,
+        check="optional_positive",
+        unit="N/m",
+        doc="the stops' stiffness beyond s = 0 and s = stroke; default the gas spring's stiffness at the stroke",
+        bounds=(1.0, 1e13),
+    )
+
+    @property
+    def extension_damping(self) -> float:
+        return self.orifice_damping if self.orifice_damping_extension is None else self.orifice_damping_extension
+
+
 @dataclass(frozen=True, kw_only=True)
 class AeroSpec:
     """Aerodynamic lift L(s, t) = L0 V^2 sqrt(1 - s / L_w) (paper eq. 9)."""
@@ -408,6 +464,7 @@ class Case:
     runway: RunwaySpec
     profile: ProfileSpec
     aero: AeroSpec
+    gear: GearSpec = field(default_factory=GearSpec)
 
     @property
     def wings(self) -> tuple[tuple[str, WingSpec], tuple[str, WingSpec]]:
@@ -596,7 +653,21 @@ def _bind_table(psd):
     return psd
 
 
-_TOP_KEYS = {"name", "base", "description", "duration", "dt", "aircraft", "motion", "initial", "wing", "runway", "profile", "aero"}
+_TOP_KEYS = {
+    "name",
+    "base",
+    "description",
+    "duration",
+    "dt",
+    "aircraft",
+    "motion",
+    "initial",
+    "wing",
+    "runway",
+    "profile",
+    "aero",
+    "gear",
+}
 
 
 def case_from_dict(data: dict, *, name: str | None = None) -> Case:
@@ -646,6 +717,7 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
             modulation=_build(ModulationSpec, profile.get("modulation", {}), "profile.modulation"),
         ),
         aero=_build(AeroSpec, data.get("aero", {}), "aero"),
+        gear=_build(GearSpec, data.get("gear", {}), "gear"),
     )
     _check_case(case)
     return case
@@ -806,7 +878,7 @@ def case_to_dict(case: Case) -> dict:
             "modulation": section(case.profile.modulation),
         },
         "aero": section(case.aero),
-    }
+    } | ({} if case.gear == GearSpec() else {"gear": section(case.gear)})  # the paper's gear: no section
 
 
 _SECTIONS = (
@@ -822,6 +894,7 @@ _SECTIONS = (
     ("profile.modulation", ModulationSpec),
     ("profile.mean", MeanProfileSpec),
     ("aero", AeroSpec),
+    ("gear", GearSpec),
 )
 
 

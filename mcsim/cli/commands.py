@@ -80,8 +80,43 @@ def cases_cmd():
 @cli.command("show")
 @click.argument("case", metavar="CASE")
 def show_cmd(case):
-    """Print the fully resolved CASE as TOML (it loads back to the same case)."""
-    click.echo(case_to_toml(load_case(case)), nl=False)
+    """Print the fully resolved CASE as TOML (it loads back to the same case); an oleo strut's
+    static closure and small-amplitude stiffness follow as comments."""
+    loaded = load_case(case)
+    click.echo(case_to_toml(loaded), nl=False)
+    if loaded.gear.model == "oleo":
+        for line in gear_lines(gear_summary(build_model(loaded))):
+            click.echo(f"# {line}")
+
+
+def gear_summary(model) -> dict:
+    """The strut at the initial static state: the paper's constants, or the oleo strut's static
+    closure and its linear twin there (JSON-ready)."""
+    if model.oleo is None:
+        return {"model": "linear", "stiffness": model.strut_stiffness, "damping": model.strut_damping}
+    oleo = model.oleo
+    return {
+        "model": "oleo",
+        "strut_load": model.strut_load,  # N: the weight above the strut
+        "closure_under_weight": oleo.s_g,  # m
+        "static_closure": model.strut_closure,  # m, at the initial state (lift unloads it)
+        "small_amplitude_stiffness": model.strut_stiffness,  # N/m, dF/ds there
+        "linear_damping": model.strut_damping,  # N s/m
+        "preload": oleo.preload(),  # N at full extension
+        "stroke": oleo.stroke,
+        "stop_stiffness": oleo.k_stop,
+    }
+
+
+def gear_lines(g: dict) -> list[str]:
+    if g["model"] == "linear":
+        return [f"strut: linear, K_s {g['stiffness']:.6g} N/m, C_s {g['damping']:.6g} N s/m"]
+    return [
+        f"strut: oleo-pneumatic, static closure {g['static_closure']:.6g} m of {g['stroke']:g} m "
+        f"({g['closure_under_weight']:.6g} m under the weight {g['strut_load']:.6g} N)",
+        f"  small-amplitude stiffness there {g['small_amplitude_stiffness']:.6g} N/m, linear damping "
+        f"{g['linear_damping']:.6g} N s/m, preload {g['preload']:.6g} N, stops {g['stop_stiffness']:.6g} N/m",
+    ]
 
 
 def modes_summary(model) -> dict:
@@ -114,6 +149,7 @@ def modes_summary(model) -> dict:
             "residual_error": _residual_error(model),
             "residual_pairs": model.residual_pairs.poles.tolist() if model.residual_pairs is not None else None,  # (omega, zeta)
         },
+        "gear": gear_summary(model),
         "eigenvalues": [[float(z.real), float(z.imag)] for z in lam],
         "eigenvalue_convention": "lambda of p' = -A p (paper's alpha = -lambda), frozen at x_ref",
         "x_ref": model.x_ref,
@@ -170,6 +206,8 @@ def modes_cmd(case, as_json):
             )
             for V, tyre, contact in zip(est["speeds"], est["tyre.force"], est["runway.contact.disp"]):
                 click.echo(f"    at {V:8.3f} m/s ({3.6 * V:6.1f} km/h): {100 * tyre:+7.2f} %  {100 * contact:+7.2f} %")
+    for line in gear_lines(data["gear"]):
+        click.echo(line)
     click.echo(f"frozen first-order system at x_ref = {model.x_ref:.3f} m ({2 * model.n} eigenvalues, lambda = -alpha):")
     for re, im in data["eigenvalues"]:
         if im < 0:
@@ -455,8 +493,16 @@ def run_cmd(
         f"{plan.n} realisations of {result.attrs['case']} ({result.n_failed} failed) in "
         f"{wall:.2f} s after {preparation:.2f} s of preparation ({plan.propagation}), {plan.n / max(wall, 1e-9):.1f} per second; "
         f"{len(plan.channels)} channels x "
-        f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}% -> {output}"
+        f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}%{_stops_text(result)} -> {output}"
     )
+
+
+def _stops_text(result) -> str:
+    """The oleo strut's stops reached, as the output line reports lift-off."""
+    if result.stopped_fraction is None:
+        return ""
+    top, bottom = result.stopped_fraction
+    return f", top-out in {100 * top:.2f}%, bottoming in {100 * bottom:.2f}%"
 
 
 _PLOTTED = ("z1.disp", "z2.acc", "wingL.1.disp", "tyre.force", "runway.1.disp")

@@ -137,6 +137,8 @@ def _state_labels(plan) -> dict:
         "co": (pair(plan.cov_pairs) or "1", "running co-moments of the covariance pairs, (n_pairs, n_out)"),
         "co2": (pair(plan.cov2_pairs) or "1", "running co-moments of the two-time pairs"),
         "liftoff": ("1", "lifted-off realisations per output time"),
+        "stops": ("1", "realisations at the oleo strut's top-out and bottoming stops per output time, (2, n_out)"),
+        "stopped": ("1", "realisations that reached each stop, (2,)"),
         "status": ("1", "status per realisation (-1 not yet run)"),
         "trajectories": (units, "kept trajectories, (M, n_ch, n_out): units per channel"),
         "batch_count": ("1", "successful realisations per batch"),

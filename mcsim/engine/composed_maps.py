@@ -47,7 +47,15 @@ def maps_bytes(n_state: int, n_intervals: int, n_channels: int) -> float:
 
 
 def choose_propagation(
-    requested: str, *, method_fixed: bool, contact: str, crossings, n_state: int, n_intervals: int = 0, n_channels: int = 0
+    requested: str,
+    *,
+    method_fixed: bool,
+    contact: str,
+    crossings,
+    n_state: int,
+    n_intervals: int = 0,
+    n_channels: int = 0,
+    gear: str = "linear",
 ) -> tuple[str, str]:
     """``(propagation, why)``: "maps" where they apply and were not refused, else "stages"."""
     reasons = []
@@ -55,6 +63,8 @@ def choose_propagation(
         reasons.append("an adaptive method")
     if contact != "linear":
         reasons.append(f"{contact} contact")
+    if gear != "linear":
+        reasons.append(f"the {gear} strut (a nonlinear gear)")
     if crossings:
         reasons.append("barriers counted at every step")
     if n_state > MAPS_MAX_STATE:

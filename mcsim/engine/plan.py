@@ -197,6 +197,7 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
         n_state=2 * model.n,
         n_intervals=grid.n_steps // grid.stride,
         n_channels=len(chosen),
+        gear=model.case.gear.model,
     )
     if propagation == "maps" and chosen_propagation != "maps":
         raise MCSimError(f"propagation = 'maps': the composed maps do not apply ({why}); accepted 'auto' or 'stages'")

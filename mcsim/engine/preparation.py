@@ -24,11 +24,11 @@ from ..kernels import (
     ComposedMaps,
     KernelModel,
     OutputProgram,
-    Recording,
     RoadTraces,
     RunwayRecursion,
     Tableau,
     integrate_fixed_structured,
+    recording,
 )
 from ..kernels.step_maps import runway_recursion
 from ..kernels.tableaus import FIXED_METHODS, max_stable_step
@@ -98,15 +98,14 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
     case = model.case
     mp = model.mean_profile
     m = case.motion
-    ac = case.aircraft
     return KernelModel(
         *model.structured_form(),
         tyre_stiffness=model.tyre_stiffness,
         tyre_damping=model.tyre_damping,
         moving_load=model.moving_load,
         gear_load=model.gear_load,
-        strut_stiffness=ac.strut_stiffness,
-        strut_damping=ac.strut_damping,
+        strut_stiffness=model.strut_stiffness,
+        strut_damping=model.strut_damping,
         x_ref=model.x_ref,
         a0=m.a0,
         speed=m.speed,
@@ -123,7 +122,21 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
         residual_R=model.residual.R if model.residual is not None else np.zeros(2),
         residual_Rdot=model.residual.Rdot if model.residual is not None else np.zeros(2),
         **_pair_fields(model),
+        **_strut_fields(model),
     )
+
+
+def _strut_fields(model: AircraftRunwayModel) -> dict:
+    """An oleo strut's law in the kernels' layout (zeros for the linear gear)."""
+    Minv = model.vehicle_mass_inv
+    oleo = model.oleo
+    return {
+        "oleo": oleo is not None,
+        "strut_direction": np.ascontiguousarray(Minv[:, model.Z1] - Minv[:, model.Z2]),
+        "strut_law": np.array(oleo.parameters if oleo is not None else np.zeros(10), dtype=float),
+        "strut_s_g": float(oleo.s_g) if oleo is not None else 0.0,
+        "strut_load": float(model.strut_load),
+    }
 
 
 def _pair_fields(model: AircraftRunwayModel) -> dict:
@@ -193,6 +206,32 @@ class Prepared:
         return self.inputs.coarse
 
 
+def _strut_note(model, tab, dt: float, method: str) -> str | None:
+    """The oleo strut stiffens up to its stops' stiffness and damps by ``2 c_q |s'|``, beyond the
+    linear twin the stability guard reads: a step that the unsprung mass against the airframe
+    would make unstable at a stop, or at touchdown (``s'`` about the sink speed), is a warning,
+    since a run may never go there."""
+    if model.oleo is None:
+        return None
+    oleo, case = model.oleo, model.case
+    mass = 1.0 / (1.0 / case.aircraft.unsprung_mass + 1.0 / model.vehicle_mass[0, 0])
+    where = {f"the stops (gear.stop_stiffness {oleo.k_stop:.4g} N/m)": oleo.c_lin}
+    if case.initial.state == "touchdown":
+        v = case.initial.sink_velocity
+        where[f"touchdown (orifice damping 2 c_q s' = {2 * oleo.c_comp * v:.4g} N s/m at s' = {v:g} m/s)"] = (
+            oleo.c_lin + 2 * oleo.c_comp * v
+        )
+    for what, damping in where.items():
+        lam = np.roots([mass, damping, oleo.k_stop])
+        limit = max_stable_step(tab, lam)
+        if dt > limit:
+            return (
+                f"dt = {dt:.4g} s is beyond the stability limit of {method} for the oleo strut at {what}: "
+                f"a realisation going there diverges; take dt <= {limit:.3g} s"
+            )
+    return None
+
+
 @functools.lru_cache(maxsize=8)
 @with_pinned_blas
 def _prepared(plan) -> Prepared:
@@ -209,6 +248,9 @@ def _prepared(plan) -> Prepared:
                 f"dt = {case.dt:g} s is beyond the stability limit of {plan.method} for this case's "
                 f"fastest eigenvalue (|lambda| = {np.abs(lam).max():.6g} 1/s); accepted dt <= {limit:.6g} s"
             )
+        strut = _strut_note(model, FIXED_METHODS[plan.method], dt, plan.method)
+        if strut:
+            notes.append(strut)
     # the contact stretch the traces must cover
     x_lo, x_hi = case.contact_range()
     if x_hi > x_lo:
@@ -272,12 +314,7 @@ def _deterministic_response(model, km, tab, grid, sampler, q0, qd0, runway, name
     zero = np.zeros((sampler.n, 1))
     road = RoadTraces(zero, zero, float(sampler.x[0]), float(sampler.dx))
     program = OutputProgram(*output_map(model, 0.0, list(names) + ["tyre.force"]).program(model.n_vehicle))
-    rec = Recording(
-        Y=np.empty((n_out, len(names) + 1, 1)),
-        status=np.zeros(1, dtype=np.int8),
-        lifted=np.zeros(1, dtype=np.int8),
-        liftoff=np.zeros((n_out, 1), dtype=np.int8),
-    )
+    rec = recording(np.empty((n_out, len(names) + 1, 1)))
     none = crossing_program(model, (), len(names) + 1, 1)
     tableau = Tableau(tab.A, tab.b, tab.c)
     integrate_fixed_structured(tableau, km, road, q0, qd0, grid.dt, grid.n_steps, grid.stride, runway, program, rec, none)

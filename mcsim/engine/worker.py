@@ -47,9 +47,7 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
     Y = _buffer((n_out, prep.n_series, B))
     if plan.method not in FIXED_METHODS:
         Y.fill(np.nan)  # an adaptive run that stops early leaves later outputs unset
-    rec = kernels.Recording(
-        Y=Y, status=np.zeros(B, dtype=np.int8), lifted=np.zeros(B, dtype=np.int8), liftoff=np.zeros((n_out, B), dtype=np.int8)
-    )
+    rec = kernels.recording(Y)
     grid = prep.grid
     if prep.composed is not None:
         if not np.array_equal(prep.composed.trace_grid, [road.x0, road.dx, float(road.height.shape[0])]):
@@ -98,18 +96,22 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
     bad = np.empty(B, dtype=np.int8)
     kernels.nonfinite_realisations(Y, bad)
     rec.status[(rec.status == STATUS_OK) & (bad != 0)] = STATUS_NONFINITE
-    return Y, rec.status, rec.lifted, rec.liftoff, steps
+    return Y, rec, steps
 
 
 def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     """Integrate block ``b`` of ``plan`` and reduce it to the moments of its chunks."""
     prep = inputs if inputs is not None else worker_inputs(plan)
     idx = plan.block_indices(b)
-    Y, status, lifted, liftoff, steps = integrate(plan, idx, prep)
+    Y, rec, steps = integrate(plan, idx, prep)
+    status = rec.status
     ok = status == STATUS_OK
     chunks = []
     for a in range(0, len(idx), CHUNK):
-        chunks.append(chunk_moments(Y, a, min(a + CHUNK, len(idx)), ok, liftoff, lifted, prep.cov_rows, prep.cov2_rows, prep.coarse))
+        z = min(a + CHUNK, len(idx))
+        chunks.append(
+            chunk_moments(Y, a, z, ok, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped)
+        )
     keep = idx < plan.trajectories
     traj = np.ascontiguousarray(np.transpose(Y[:, :, keep], (2, 1, 0)))
     return BlockResult(block=b, chunks=chunks, status=status, trajectories=traj, steps=steps)

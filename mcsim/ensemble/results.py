@@ -27,7 +27,9 @@ from ..support.status import Status
 from .barriers import N_SERIES, CrossingStatistics
 from .stats import mean_interval, variance_interval
 
-__all__ = ["Statistics", "EnsembleResult"]
+__all__ = ["Statistics", "EnsembleResult", "STOPS"]
+
+STOPS = ("topout", "bottoming")  # an oleo strut's stops, in the order of their bits (mcsim.model.oleo)
 
 
 class Statistics:
@@ -209,6 +211,8 @@ class EnsembleResult(Statistics):
     batch_mean: np.ndarray | None = None  # (K, n_ch, n_t) mean of each independent batch
     batch_var: np.ndarray | None = None  # (K, n_ch, n_t) variance of each batch
     crossings: CrossingStatistics | None = None  # level crossings and first passage (mcsim.ensemble.barriers)
+    stop_fraction: np.ndarray | None = None  # (2, n_t) an oleo strut at its top-out and bottoming stops at t
+    stopped_fraction: np.ndarray | None = None  # (2,) ... at some time
     attrs: dict = field(default_factory=dict)
 
     @classmethod
@@ -263,6 +267,8 @@ class EnsembleResult(Statistics):
             batch_mean=np.transpose(acc.batch_mean[:, :, :n_ch], (0, 2, 1)).copy() if plan.batches else None,
             batch_var=np.transpose(acc.batch_var[:, :, :n_ch], (0, 2, 1)).copy() if plan.batches else None,
             crossings=_crossing_statistics(plan, acc, t, grid.dt, attrs) if plan.crossings else None,
+            stop_fraction=acc.stops / max(n, 1) if prep.model.oleo is not None else None,
+            stopped_fraction=acc.stopped / max(n, 1) if prep.model.oleo is not None else None,
             attrs=attrs,
         )
 
@@ -323,6 +329,11 @@ class EnsembleResult(Statistics):
         if self.crossings is not None:
             self.crossings.write(f.create_group("crossings"))
         f.attrs["lifted_fraction"] = self.lifted_fraction
+        if self.stop_fraction is not None:  # an oleo strut's stops
+            for k, name in enumerate(STOPS):
+                what = f"fraction of the successful realisations at the strut's {name} stop at t"
+                label(attach(f.create_dataset(f"{name}_fraction", data=self.stop_fraction[k]), f["t"]), "1", what)
+                f.attrs[f"{name}_reached_fraction"] = float(self.stopped_fraction[k])
 
     @classmethod
     def _read_more(cls, f, kw: dict) -> None:
@@ -335,6 +346,9 @@ class EnsembleResult(Statistics):
         for name in ("batch_count", "batch_mean", "batch_var"):
             kw[name] = f[name][...] if name in f else None
         kw["lifted_fraction"] = float(kw["attrs"].pop("lifted_fraction", 0.0))
+        if f"{STOPS[0]}_fraction" in f:
+            kw["stop_fraction"] = np.stack([f[f"{name}_fraction"][...] for name in STOPS])
+            kw["stopped_fraction"] = np.array([float(kw["attrs"].pop(f"{name}_reached_fraction")) for name in STOPS])
 
     def plot(self, channels, path: str, *, reference: dict | None = None) -> None:
         """Mean and variance time histories of ``channels`` with their 95 % bands; ``reference``

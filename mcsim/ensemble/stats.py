@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..kernels import chunk_moments_kernel
+from ..model.oleo import BOTTOMING, TOP_OUT
 from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
 
 __all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
@@ -36,6 +37,13 @@ class ChunkMoments:
     co2: np.ndarray  # (n_pairs2, n_c, n_c): at coarse times t_i (a) and t_j (b)
     liftoff: np.ndarray  # (n_out,) realisations in lift-off at each output
     lifted: int  # realisations that lifted off at some time
+    stops: np.ndarray  # (2, n_out) realisations at an oleo strut's top-out and bottoming stop at each output
+    stopped: np.ndarray  # (2,) realisations that reached each stop at some time
+
+
+def _stop_counts(bits: np.ndarray) -> np.ndarray:
+    """Counts of the top-out and bottoming bits over the last axis."""
+    return np.stack([np.sum((bits & TOP_OUT) != 0, axis=-1), np.sum((bits & BOTTOMING) != 0, axis=-1)]).astype(np.int64)
 
 
 def chunk_moments(
@@ -48,11 +56,14 @@ def chunk_moments(
     cov_rows: np.ndarray,
     cov2_rows: np.ndarray,
     coarse: np.ndarray,
+    stops: np.ndarray,
+    stopped: np.ndarray,
 ) -> ChunkMoments:
     """Two-pass moments of the successful realisations ``a..b-1`` of a block's outputs.
 
     ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``cov_rows`` and ``cov2_rows`` are
-    ``(k, 2)`` channel-index cov_rows, ``coarse`` output indices of the two-time grid.
+    ``(k, 2)`` channel-index pairs, ``coarse`` output indices of the two-time grid; ``stops``
+    (n_out, B) and ``stopped`` (B,) hold the stop bits (:mod:`mcsim.model.oleo`).
     """
     n_out, n_ch = Y.shape[:2]
     mean = np.empty((n_out, n_ch))
@@ -70,6 +81,8 @@ def chunk_moments(
         co2=co2,
         liftoff=liftoff[:, a:b][:, sel].sum(axis=1).astype(np.int64),
         lifted=int(lifted[a:b][sel].sum()),
+        stops=_stop_counts(stops[:, a:b][:, sel]),
+        stopped=_stop_counts(stopped[a:b][sel]),
     )
 
 
@@ -105,6 +118,8 @@ class EnsembleMoments:
     co: np.ndarray = field(init=False)
     co2: np.ndarray = field(init=False)
     liftoff: np.ndarray = field(init=False)
+    stops: np.ndarray = field(init=False)
+    stopped: np.ndarray = field(init=False)
     lifted: int = 0
     status: np.ndarray = field(init=False)
     trajectories: np.ndarray = field(init=False)
@@ -118,6 +133,8 @@ class EnsembleMoments:
         self.co = np.zeros((len(self.cov_rows), self.n_out))
         self.co2 = np.zeros((len(self.cov2_rows), len(self.coarse), len(self.coarse)))
         self.liftoff = np.zeros(self.n_out, dtype=np.int64)
+        self.stops = np.zeros((2, self.n_out), dtype=np.int64)
+        self.stopped = np.zeros(2, dtype=np.int64)
         self.status = np.full(self.n_total, -1, dtype=np.int8)  # -1: not yet run
         self.trajectories = np.full((self.n_trajectories, self.n_ch, self.n_out), np.nan)
         self.batch_count = np.zeros(self.n_batches, dtype=np.int64)
@@ -134,6 +151,8 @@ class EnsembleMoments:
         self.chunks_done += 1
         self.lifted += ch.lifted
         self.liftoff += ch.liftoff
+        self.stops += ch.stops
+        self.stopped += ch.stopped
         if ch.count == 0:
             return
         delta, w = _merge(self.mean, self.m2, self.count, ch)
@@ -171,7 +190,20 @@ class EnsembleMoments:
 
     # -- checkpoint state -------------------------------------------------------------------
 
-    ARRAYS = ("mean", "m2", "co", "co2", "liftoff", "status", "trajectories", "batch_count", "batch_mean", "batch_m2")
+    ARRAYS = (
+        "mean",
+        "m2",
+        "co",
+        "co2",
+        "liftoff",
+        "stops",
+        "stopped",
+        "status",
+        "trajectories",
+        "batch_count",
+        "batch_mean",
+        "batch_m2",
+    )
     SCALARS = ("count", "chunks_done", "lifted")
 
     def state(self) -> dict:

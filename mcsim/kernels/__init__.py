@@ -15,7 +15,7 @@ by as data.
 
 from .adaptive import integrate_adaptive
 from .composed import integrate_composed
-from .inputs import ComposedMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayRecursion, Tableau
+from .inputs import ComposedMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayRecursion, Tableau, recording
 from .moments import chunk_moments_kernel, nonfinite_realisations
 from .rhs import record, rhs_block
 from .structured import integrate_fixed_structured
@@ -26,6 +26,7 @@ __all__ = [
     "Tableau",
     "OutputProgram",
     "Recording",
+    "recording",
     "RunwayRecursion",
     "ComposedMaps",
     "rhs_block",

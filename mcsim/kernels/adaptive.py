@@ -29,7 +29,7 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
     s = b.size
     n_out = t_out.size
     sc = _scratch(km.runway_stiffness.size, 1)
-    flag = sc.flag
+    flag, stop = sc.flag, sc.stop
     y = np.empty((2 * n, 1))
     yn = np.empty((2 * n, 1))
     yt = np.empty((2 * n, 1))
@@ -43,9 +43,12 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
             y[n + i, 0] = qd0[i]
         t = t_out[0]
         flag[0] = 0
-        rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
-        record(0, t, y, K[0], sc.F, sc.psi, km, program, Yr)
+        stop[0] = 0
+        rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag, sc.Fs, stop)
+        record(0, t, y, K[0], sc.F, sc.Fs, sc.psi, km, program, Yr)
         rec.liftoff[0, r] = flag[0]
+        rec.stops[0, r] = stop[0]
+        rec.stopped[r] |= stop[0]
         if flag[0]:
             rec.lifted[r] = 1
         dt_prop = h0  # the controller's step; a step may be clipped to land on an output time
@@ -59,6 +62,7 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
             land = t + dt_prop >= t_next - 1e-12 * max(1.0, abs(t_next))
             hstep = t_next - t if land else dt_prop
             anyflag = 0
+            anystop = 0
             for i in range(1, s):
                 for m in range(2 * n):
                     yt[m, 0] = y[m, 0]
@@ -68,8 +72,10 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
                         for m in range(2 * n):
                             yt[m, 0] += hstep * a * K[j, m, 0]
                 flag[0] = 0
-                rhs_block(t + c[i] * hstep, yt, K[i], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
+                stop[0] = 0
+                rhs_block(t + c[i] * hstep, yt, K[i], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag, sc.Fs, stop)
                 anyflag |= flag[0]
+                anystop |= stop[0]
             err = 0.0
             for m in range(2 * n):
                 acc = 0.0
@@ -93,13 +99,17 @@ def integrate_adaptive(tab, error_weights, fsal, km, road, q0, qd0, t_out, rtol,
                     y[m, 0] = yn[m, 0]
                 if anyflag:
                     rec.lifted[r] = 1
+                rec.stopped[r] |= anystop
                 if land or not fsal:
                     # evaluate at the new state to fill the output buffers (tyre force, shapes)
                     flag[0] = 0
-                    rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
+                    stop[0] = 0
+                    rhs_block(t, y, K[0], km, rr, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag, sc.Fs, stop)
                     if land:
-                        record(o, t, y, K[0], sc.F, sc.psi, km, program, Yr)
+                        record(o, t, y, K[0], sc.F, sc.Fs, sc.psi, km, program, Yr)
                         rec.liftoff[o, r] = flag[0]
+                        rec.stops[o, r] = stop[0]
+                        rec.stopped[r] |= stop[0]
                         o += 1
                 else:
                     for m in range(2 * n):  # first same as last

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "RunwayRecursion", "ComposedMaps"]
+__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "recording", "RunwayRecursion", "ComposedMaps"]
 
 
 class KernelModel(NamedTuple):
@@ -59,6 +59,11 @@ class KernelModel(NamedTuple):
     pair_b0dot: np.ndarray
     pair_b1: np.ndarray
     pair_b1dot: np.ndarray
+    oleo: bool  # an oleo-pneumatic strut (mcsim.model.oleo): its force beyond the linear twin in the matrices
+    strut_direction: np.ndarray  # M_v^-1 (e_z1 - e_z2) (nv,)
+    strut_law: np.ndarray  # the scalars of mcsim.model.oleo.strut_force after s and v (10,)
+    strut_s_g: float  # the closure at the coordinates' origin (the equilibrium under gravity)
+    strut_load: float  # the weight above the strut, W_s
 
 
 class RoadTraces(NamedTuple):
@@ -88,12 +93,30 @@ class OutputProgram(NamedTuple):
 class Recording(NamedTuple):
     """What the drivers fill: outputs ``Y`` (n_out, n_ch, B), per realisation ``status`` and
     ``lifted`` (the linear tyre force exceeded the static load at some stage), and
-    ``liftoff[o, r]`` (lift-off at output ``o``)."""
+    ``liftoff[o, r]`` (lift-off at output ``o``); for an oleo strut, ``stopped`` (the stops
+    reached at some stage: bits :data:`~mcsim.model.oleo.TOP_OUT`, :data:`~mcsim.model.oleo.BOTTOMING`)
+    and ``stops[o, r]`` (at output ``o``)."""
 
     Y: np.ndarray
     status: np.ndarray
     lifted: np.ndarray
     liftoff: np.ndarray
+    stopped: np.ndarray
+    stops: np.ndarray
+
+
+def recording(Y: np.ndarray) -> Recording:
+    """A :class:`Recording` for the outputs ``Y`` (n_out, n_ch, B), flags cleared."""
+    n_out, B = Y.shape[0], Y.shape[2]
+    flags = np.zeros(B, dtype=np.int8)
+    return Recording(
+        Y=Y,
+        status=flags.copy(),
+        lifted=flags.copy(),
+        liftoff=np.zeros((n_out, B), dtype=np.int8),
+        stopped=flags.copy(),
+        stops=np.zeros((n_out, B), dtype=np.int8),
+    )
 
 
 class RunwayRecursion(NamedTuple):

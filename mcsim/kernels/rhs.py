@@ -17,6 +17,7 @@ from numba import njit
 
 from ..case.kinematics import contact_kinematics_kernel
 from ..model.channels import CH_ACC, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
+from ..model.oleo import strut_force
 from ..model.residual import reduced_tyre, residual_at_scalar
 from ..support.hermite import hermite_weights
 from ..support.status import STATUS_NONFINITE, STATUS_OK
@@ -119,9 +120,24 @@ def _limit_tyre_force(f, gear_load, unilateral, r, lifted):
 
 
 @njit(cache=True, nogil=True)
-def _vehicle_acceleration(km, V, F, y, qv, qdv, out, ov):
+def _strut_extra(km, y, qv, qdv, Fs, stop):
+    """The oleo strut's force beyond its linear twin per realisation into ``Fs`` (rows ``qv``,
+    ``qdv`` of ``y`` hold the vehicle's ``q`` and ``q'``), the stops it reaches into ``stop``."""
+    law = km.strut_law
+    kt, ct, sg, load = km.strut_stiffness, km.strut_damping, km.strut_s_g, km.strut_load
+    for r in range(Fs.size):
+        s = sg + y[qv + 1, r] - y[qv, r]
+        v = y[qdv + 1, r] - y[qdv, r]
+        f, _, _, code = strut_force(s, v, law[0], law[1], law[2], law[3], law[4], law[5], law[6], law[7], law[8], law[9])
+        Fs[r] = f - load - (kt * (s - sg) + ct * v)
+        stop[r] |= code
+
+
+@njit(cache=True, nogil=True)
+def _vehicle_acceleration(km, V, F, Fs, y, qv, qdv, out, ov):
     """Vehicle rows of ``q''`` into ``out[ov:ov + nv]``: ``-M^-1 (C q' + K q) - M^-1 e_z2 F_t +
-    V^2 M^-1 l``, for a block whose vehicle ``q`` and ``q'`` start at rows ``qv`` and ``qdv`` of ``y``."""
+    V^2 M^-1 l`` (and, for an oleo strut, ``+ M^-1 (e_z1 - e_z2) Fs``, its force beyond the
+    twin), for a block whose vehicle ``q`` and ``q'`` start at rows ``qv`` and ``qdv`` of ``y``."""
     MC, MK, mz2, ml = km.vehicle_damping, km.vehicle_stiffness, km.tyre_direction, km.lift
     nv = MC.shape[0]
     B = F.size
@@ -135,11 +151,17 @@ def _vehicle_acceleration(km, V, F, y, qv, qdv, out, ov):
             if a != 0.0 or b != 0.0:
                 for r in range(B):
                     out[ov + i, r] -= a * y[qdv + k, r] + b * y[qv + k, r]
+    if km.oleo:
+        ms = km.strut_direction
+        for i in range(nv):
+            for r in range(B):
+                out[ov + i, r] += ms[i] * Fs[r]
 
 
 @njit(cache=True, nogil=True)
-def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
-    """``dy = f(t, y)`` for a block ``y`` of shape ``(2n, B)`` (q then q'); the tyre force into ``F``."""
+def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted, Fs, stop):
+    """``dy = f(t, y)`` for a block ``y`` of shape ``(2n, B)`` (q then q'); the tyre force into
+    ``F``, an oleo strut's force beyond its twin into ``Fs`` and its stops into ``stop``."""
     nv = km.vehicle_damping.shape[0]
     nsine = km.wavenumber.size
     npr = nsine + km.n_pairs
@@ -175,7 +197,9 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
     for i in range(n):
         for r in range(B):
             dy[i, r] = y[n + i, r]
-    _vehicle_acceleration(km, V, F, y, 0, n, dy, n)
+    if km.oleo:
+        _strut_extra(km, y, 0, n, Fs, stop)
+    _vehicle_acceleration(km, V, F, Fs, y, 0, n, dy, n)
     wload = km.moving_load
     rc, rk, rinv = km.runway_damping, km.runway_stiffness, km.runway_compliance
     for j in range(npr):
@@ -185,7 +209,7 @@ def rhs_block(t, y, dy, km, road, psi, dpsi, h, hd, F, lifted):
 
 
 @njit(cache=True, nogil=True)
-def record(o, t, y, dy, F, psi, km, program, Y):
+def record(o, t, y, dy, F, Fs, psi, km, program, Y):
     """Channel values of the block at output index ``o`` (time ``t``) into ``Y[o, :, :]``."""
     ch_w = program.weights
     nv = ch_w.shape[1]
@@ -209,8 +233,10 @@ def record(o, t, y, dy, F, psi, km, program, Y):
                 v = dy[n + idx, r]
             elif kind == CH_TYRE:
                 v = F[r]
-            elif kind == CH_STRUT:
+            elif kind == CH_STRUT:  # positive extending: the twin's, less the oleo strut's force beyond it
                 v = km.strut_stiffness * (y[0, r] - y[1, r]) + km.strut_damping * (y[n, r] - y[n + 1, r])
+                if km.oleo:
+                    v -= Fs[r]
             elif kind == CH_WEIGHTED:
                 v = 0.0
                 for k in range(nv):
@@ -246,39 +272,56 @@ class _Scratch(NamedTuple):
     hd: np.ndarray
     F: np.ndarray
     flag: np.ndarray
+    Fs: np.ndarray  # an oleo strut's force beyond its twin
+    stop: np.ndarray  # the stops it reached in this evaluation
 
 
 @njit(cache=True, nogil=True)
 def _scratch(n_runway, B):
-    return _Scratch(np.empty(n_runway), np.empty(n_runway), np.empty(B), np.empty(B), np.empty(B), np.zeros(B, dtype=np.int8))
+    return _Scratch(
+        np.empty(n_runway),
+        np.empty(n_runway),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.zeros(B, dtype=np.int8),
+        np.zeros(B),
+        np.zeros(B, dtype=np.int8),
+    )
 
 
 @njit(cache=True, nogil=True)
-def _derivative(t, y, dy, km, road, sc, lifted):
-    """``dy = f(t, y)``, lift-off flags of this evaluation in ``sc.flag`` and ``lifted``."""
-    flag = sc.flag
+def _derivative(t, y, dy, km, road, sc, rec):
+    """``dy = f(t, y)``, lift-off flags of this evaluation in ``sc.flag`` and ``rec.lifted``,
+    stops in ``sc.stop`` and ``rec.stopped``."""
+    flag, stop = sc.flag, sc.stop
     for r in range(flag.size):
         flag[r] = 0
-    rhs_block(t, y, dy, km, road, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
+        stop[r] = 0
+    rhs_block(t, y, dy, km, road, sc.psi, sc.dpsi, sc.h, sc.hd, sc.F, flag, sc.Fs, stop)
     for r in range(flag.size):
         if flag[r]:
-            lifted[r] = 1
+            rec.lifted[r] = 1
+        rec.stopped[r] |= stop[r]
 
 
 @njit(cache=True, nogil=True)
 def _output(o, t, y, dy, km, road, sc, psi, program, rec):
     """Derivative at ``(t, y)`` into ``dy``, channels into ``Y[o]``, lift-off flags, and the
     non-finite check of each realisation's state. ``psi`` receives the contact shapes."""
-    flag = sc.flag
+    flag, stop = sc.flag, sc.stop
     B = y.shape[1]
     for r in range(B):
         flag[r] = 0
-    rhs_block(t, y, dy, km, road, psi, sc.dpsi, sc.h, sc.hd, sc.F, flag)
-    record(o, t, y, dy, sc.F, psi, km, program, rec.Y)
+        stop[r] = 0
+    rhs_block(t, y, dy, km, road, psi, sc.dpsi, sc.h, sc.hd, sc.F, flag, sc.Fs, stop)
+    record(o, t, y, dy, sc.F, sc.Fs, psi, km, program, rec.Y)
     for r in range(B):
         rec.liftoff[o, r] = flag[r]
         if flag[r]:
             rec.lifted[r] = 1
+        rec.stops[o, r] = stop[r]
+        rec.stopped[r] |= stop[r]
         if rec.status[r] == STATUS_OK:
             for m in range(y.shape[0]):
                 if not np.isfinite(y[m, r]):

@@ -140,7 +140,18 @@ def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, xv, extra, MK, MC):
 
 
 @njit(cache=True, nogil=True)
-def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra):
+def _add_strut(ms, us, dk, dc, MK, MC):
+    """A strut stiffness ``dk`` and damping ``dc`` beyond the twin's, along ``s = u_s . q``:
+    ``M^-1 u_s u_s^T`` times each (the statistical linearisation's coefficients)."""
+    n = ms.size
+    for i in range(n):
+        for k in range(n):
+            MK[i, k] += dk * ms[i] * us[k]
+            MC[i, k] += dc * ms[i] * us[k]
+
+
+@njit(cache=True, nogil=True)
+def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut):
     """The composed step maps of every output interval.
 
     Parameters
@@ -154,6 +165,8 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
     mb, b, db : (n_seg, stride, s, n): ``M^-1 d`` (the tyre force's direction), ``b`` and
         ``db/dt`` at every stage time
     xv, extra : (n_seg, stride, s, n) the residual pairs' velocity gradient, read if ``extra``
+    ms, us, dk, dc, strut : ``M^-1 u_s`` and ``u_s`` (n,), and (n_seg, stride, s) a strut
+        stiffness and damping beyond the model's along ``s = u_s . q``, read if ``strut``
 
     Returns
     -------
@@ -193,6 +206,8 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
                     MK,
                     MC,
                 )
+                if strut:
+                    _add_strut(ms, us, dk[k, m, i], dc[k, m, i], MK, MC)
                 # stage state Y_i = P y + sum_l Q_l u_l
                 for r in range(N):
                     for cc in range(N):
@@ -250,9 +265,13 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
     return R, G
 
 
-def interval_maps(model, tab, grid, workers: int = 1):
+def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
     """The composed step maps of ``model``'s input-linear system over every output interval of
     ``grid`` with the tableau ``tab``: ``y(t_{k+1}) = R[k] y(t_k) + G[k] @ u(point_t[k])``.
+
+    ``linearised``: a statistical linearisation's coefficients at every stage time, ``(gain,
+    dk, dc, u_s)``: the tyre's stiffness and damping times ``gain`` (n_seg, stride, s) and a strut
+    stiffness ``dk`` and damping ``dc`` beyond the model's along ``s = u_s . q`` (or None).
 
     Returns ``(R (n_seg, 2n, 2n), G (n_seg, 2n, P), point_t (n_seg, P))``: the inputs
     ``u = K h + C h'`` (:meth:`~mcsim.model.coupled.AircraftRunwayModel.tyre_coefficients` at the same
@@ -276,10 +295,39 @@ def interval_maps(model, tab, grid, workers: int = 1):
     A0 = model.contact_free_state_space().A
     MK0, MC0 = np.ascontiguousarray(-A0[n:, :n]), np.ascontiguousarray(-A0[n:, n:])
     cuts = np.linspace(0, n_seg, max(1, workers) + 1).astype(int)
+    strut = linearised is not None
+    ms = us = np.zeros(n)
+    dk = dc = np.zeros((1, 1, 1))
+    if strut:
+        gain, dk, dc, us = linearised
+        kt, ct = kt * gain, ct * gain
+        if extra:
+            xv = xv * gain[..., None]
+        us = np.ascontiguousarray(us, dtype=float)
+        ms = model.mass_inv @ us
+        dk, dc = np.ascontiguousarray(dk, dtype=float), np.ascontiguousarray(dc, dtype=float)
 
     def part(a, z):
         return segment_maps(
-            tab.A, tab.b, dt, point, P, MK0, MC0, kt[a:z], ct[a:z], mb[a:z], b[a:z], db[a:z], xv[a:z] if extra else xv, extra
+            tab.A,
+            tab.b,
+            dt,
+            point,
+            P,
+            MK0,
+            MC0,
+            kt[a:z],
+            ct[a:z],
+            mb[a:z],
+            b[a:z],
+            db[a:z],
+            xv[a:z] if extra else xv,
+            extra,
+            ms,
+            us,
+            dk[a:z] if strut else dk,
+            dc[a:z] if strut else dc,
+            strut,
         )
 
     if workers > 1:

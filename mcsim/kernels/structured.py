@@ -8,7 +8,7 @@ from numba import njit
 
 from ..model.residual import reduced_tyre, residual_at_scalar
 from .crossing_counts import _count_crossings, _record_crossings, _start_crossings
-from .rhs import _contact, _initial_block, _output, _pair_weight, _road, _scratch, _vehicle_acceleration
+from .rhs import _contact, _initial_block, _output, _pair_weight, _road, _scratch, _strut_extra, _vehicle_acceleration
 
 __all__ = ["integrate_fixed_structured"]
 
@@ -253,7 +253,9 @@ def integrate_fixed_structured(tab, km, road, q0, qd0, dt, n_steps, stride, recu
             for m in range(nv):
                 for r in range(B):
                     Kv[i, m, r] = yv[nv + m, r]
-            _vehicle_acceleration(km, V, F, yv, 0, nv, Kv[i], nv)
+            if km.oleo:
+                _strut_extra(km, yv, 0, nv, sc.Fs, rec.stopped)
+            _vehicle_acceleration(km, V, F, sc.Fs, yv, 0, nv, Kv[i], nv)
         # the step: vehicle by the weights, runway by its recursion
         _advance_vehicle(y, Kv, b, dt, nv, n)
         _advance_runway(y, G, psi, rinv, recursion, nv, n, omq, omd)

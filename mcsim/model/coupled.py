@@ -45,13 +45,23 @@ import numpy as np
 from ..case.config import Case
 from ..case.track import MeanProfile
 from ..support.blas import with_pinned_blas
-from ..support.errors import MCSimError
+from ..support.errors import CaseError, MCSimError
+from .oleo import OleoStrut, check_oleo
 from .receptance import ResidualPairs
 from .residual import ResidualCompliance, reduced_tyre
 from .runway import RunwayModes, runway_modes
 from .wing import WingModes, wing_modes
 
-__all__ = ["AircraftRunwayModel", "build_model", "frozen_variant", "ContactWeights", "Matrices", "StateSpace", "StructuredForm"]
+__all__ = [
+    "AircraftRunwayModel",
+    "build_model",
+    "linear_twin",
+    "frozen_variant",
+    "ContactWeights",
+    "Matrices",
+    "StateSpace",
+    "StructuredForm",
+]
 
 
 @dataclass(frozen=True)
@@ -185,14 +195,19 @@ class AircraftRunwayModel:
         Kv = np.zeros((nv, nv))
         Mv[0, 0] = ac.sprung_mass
         Mv[1, 1] = ac.unsprung_mass
-        Kv[np.ix_([0, 1], [0, 1])] = ac.strut_stiffness * np.array([[1.0, -1.0], [-1.0, 1.0]])
-        Cv[np.ix_([0, 1], [0, 1])] = ac.strut_damping * np.array([[1.0, -1.0], [-1.0, 1.0]])
-        lift = np.zeros(nv)
         wing_mass = 0.0
+        for wm in self.wing_modes.values():
+            wing_mass += wm.total_mass
+        g = ac.gravity
+        self.gear_load = (ac.sprung_mass + wing_mass + ac.unsprung_mass) * g
+        self.strut_load = (ac.sprung_mass + wing_mass) * g
+        self._set_strut(case)
+        Kv[np.ix_([0, 1], [0, 1])] = self.strut_stiffness * np.array([[1.0, -1.0], [-1.0, 1.0]])
+        Cv[np.ix_([0, 1], [0, 1])] = self.strut_damping * np.array([[1.0, -1.0], [-1.0, 1.0]])
+        lift = np.zeros(nv)
         for (side, spec), wm in zip(case.wings, self.wing_modes.values()):
             s = self.wing_slices[side]
             D = spec.damping_rate
-            wing_mass += wm.total_mass
             # kinetic energy 1/2 int m (z1' + w')^2 + stores: wing mass rides on z1 (rigid or not)
             Mv[0, 0] += wm.total_mass
             Mv[0, s] = Mv[s, 0] = wm.participation
@@ -214,9 +229,6 @@ class AircraftRunwayModel:
         self.tyre_stiffness = ac.tyre_stiffness
         self.tyre_damping = ac.tyre_damping
         self.wing_mass = wing_mass
-        g = ac.gravity
-        self.gear_load = (ac.sprung_mass + wing_mass + ac.unsprung_mass) * g
-        self.strut_load = (ac.sprung_mass + wing_mass) * g
         self.moving_load = self.gear_load if case.runway.moving_weight else 0.0
         # the runway block: the sine modes, then the residual pairs (fitted on this model
         # without them), which take their static share of the truncated modes' compliance
@@ -251,6 +263,42 @@ class AircraftRunwayModel:
         self.runway_slice = slice(self.n_vehicle, self.n)
         self.coordinates += [f"residual.{i + 1}" for i in range(self.n_pairs)]
         self._built = True
+
+    def _set_strut(self, case: Case) -> None:
+        """The strut in the vehicle block: the paper's linear one, or the oleo strut's linear twin
+        (its small-amplitude stiffness and linear damping at the initial static closure, which
+        lift at the initial speed moves off the closure under the weight; docs/model.md)."""
+        ac = case.aircraft
+        self.oleo: OleoStrut | None = None
+        self.strut_stiffness, self.strut_damping = ac.strut_stiffness, ac.strut_damping
+        self.strut_closure = float("nan")  # the initial static closure of an oleo strut
+        if case.gear.model != "oleo":
+            return
+        why = check_oleo(case.gear, self.strut_load)
+        if why:
+            raise CaseError(why)
+        self.oleo = OleoStrut(case.gear, self.strut_load)
+        lifted = 0.0
+        if case.initial.state == "static" and case.aero.lift:
+            for _, spec in case.wings:
+                lifted += self.lift_constant(spec.semi_span) * 2.0 * spec.semi_span / 3.0
+            lifted *= case.forward_speed(0.0) ** 2
+        if not self.oleo.preload() < self.strut_load - lifted:
+            raise CaseError("gear: lift at the initial speed unloads the strut to its top-out stop; accepted a lower initial speed")
+        self.strut_closure = self.oleo.closure_under(self.strut_load - lifted)
+        self.strut_stiffness = float(self.oleo.force(self.strut_closure)[1])
+        self.strut_damping = self.oleo.c_lin
+
+    def strut_extra(self, q, qd):
+        """The oleo strut's force beyond its linear twin in the vehicle block, ``F(s, s') - W_s -
+        (K_twin (s - s_g) + c_twin s')`` (zero for the linear gear); the generalised force is
+        ``(e_z1 - e_z2)`` times it. ``q``, ``qd``: ``(n,)`` or ``(n, B)``."""
+        if self.oleo is None:
+            return np.zeros(np.shape(q)[1:])
+        s = self.oleo.s_g + q[self.Z2] - q[self.Z1]
+        v = qd[self.Z2] - qd[self.Z1]
+        F = self.oleo.force(s, v)[0]
+        return F - self.strut_load - (self.strut_stiffness * (s - self.oleo.s_g) + self.strut_damping * v)
 
     def __setattr__(self, name, value):
         if getattr(self, "_built", False):
@@ -528,6 +576,10 @@ class AircraftRunwayModel:
         fv = -(self.vehicle_damping @ qdv) - self.vehicle_stiffness @ qv
         fv += (V * V * self.lift_vector).reshape((nv,) + (1,) * (q.ndim - 1))
         fv[self.Z2] -= tyre
+        if self.oleo is not None:  # the strut beyond its linear twin
+            extra = self.strut_extra(q, qd)
+            fv[self.Z1] += extra
+            fv[self.Z2] -= extra
         fr = (-self.runway_damping * qdr.T - self.runway_stiffness * qr.T).T
         fr += np.multiply.outer(drive, tyre - self.moving_load)
         # complex inputs are allowed (harmonic and pseudo-excitation responses)
@@ -536,13 +588,15 @@ class AircraftRunwayModel:
         out[r] = (fr.T / self.runway_mass).T
         return out
 
-    def static_solution(self, t: float = 0.0, h: float = 0.0) -> np.ndarray:
+    def static_solution(self, t: float = 0.0, h: float = 0.0, extra: np.ndarray | None = None) -> np.ndarray:
         """Static deflection ``(K0 + K_us b b^T) q = F(t)`` under the deterministic loads at ``t``.
 
         Solved in O(n_p) by eliminating the runway block (diagonal plus rank one) and the
         rank-one tyre coupling; the convective term, a velocity effect, plays no part.
         """
         F = self.deterministic_force(t, h, 0.0)
+        if extra is not None:
+            F = F + extra
         # the runway block is driven along u and deflects the tyre along v: the same shapes for
         # sine modes, not for residual pairs (contact_weights)
         w = self.contact_weights(t)
@@ -579,11 +633,26 @@ class AircraftRunwayModel:
         init = self.case.initial
         qd0 = np.zeros(self.n)
         if init.state == "static":
-            return self.static_solution(0.0), qd0
+            q0 = self.static_solution(0.0)
+            if self.oleo is not None:  # the gas spring's equilibrium: its twin's, corrected
+                u = np.zeros(self.n)
+                u[self.Z1], u[self.Z2] = 1.0, -1.0
+                for _ in range(50):
+                    q1 = self.static_solution(0.0, extra=u * self.strut_extra(q0, qd0))
+                    if np.max(np.abs(q1 - q0)) <= 1e-14 * max(1.0, np.max(np.abs(q1))):
+                        break
+                    q0 = q1
+                q0 = q1
+            return q0, qd0
         d_t = self.gear_load / self.tyre_stiffness
         if self.residual is not None:  # no load in the series pair: tyre force W_g at delta = d_t
             d_t = self.gear_load / self.tyre_coefficients(0.0)[0] - self.road_depression(0.0)[0]
-        d_s = self.strut_load / self.case.aircraft.strut_stiffness
+        # the strut unloaded: the linear one at its static deflection, the oleo strut hanging on
+        # its top-out stop (which holds the gas preload: zero net force at s = -preload / k_stop)
+        if self.oleo is None:
+            d_s = self.strut_load / self.case.aircraft.strut_stiffness
+        else:
+            d_s = self.oleo.s_g + self.oleo.preload() / self.oleo.k_stop
         q0 = np.zeros(self.n)
         q0[self.Z1] = d_s + d_t
         q0[self.Z2] = d_t
@@ -599,6 +668,8 @@ class AircraftRunwayModel:
             raise MCSimError(
                 "energy: not defined with runway.residual_pairs (the pairs are a fitted realisation, not springs and masses)"
             )
+        if self.oleo is not None:
+            raise MCSimError("energy: defined for the linear gear (the oleo strut's gas spring is not quadratic)")
         nv, r = self.n_vehicle, self.runway_slice
         psi, _ = self.contact(t)
         kin = 0.5 * qd[:nv] @ self.vehicle_mass @ qd[:nv] + 0.5 * np.sum(self.runway_mass * qd[r] ** 2)
@@ -629,3 +700,15 @@ def frozen_variant(model: AircraftRunwayModel) -> AircraftRunwayModel:
 def build_model(case: Case) -> AircraftRunwayModel:
     """Assemble the model of ``case`` (wing and runway modal analyses included)."""
     return AircraftRunwayModel(case)
+
+
+def linear_twin(case: Case) -> Case:
+    """``case`` on the paper's linear gear: an oleo strut replaced by its tangent at the initial
+    static closure (``K_s = dF/ds`` there, ``C_s = c_l``, the linear damping; the orifice's
+    ``s'|s'|`` has no slope at rest). The linear closed forms of an oleo case are this twin's;
+    ``case`` itself when its gear is linear."""
+    if case.gear.model != "oleo":
+        return case
+    model = build_model(case)
+    aircraft = dataclasses.replace(case.aircraft, strut_stiffness=model.strut_stiffness, strut_damping=model.strut_damping)
+    return dataclasses.replace(case, aircraft=aircraft, gear=dataclasses.replace(case.gear, model="linear"))
