@@ -7,9 +7,10 @@ import warnings
 
 import numpy as np
 
-from mcsim.case.applicability import applicability
+from mcsim.case.applicability import ANALYTIC_METHODS, applicability
 from mcsim.case.config import Case, case_to_toml
 from mcsim.case.grid import output_grid
+from mcsim.engine import CONTACTS
 from mcsim.model.channels import default_channels, parse_pairs
 from mcsim.model.coupled import build_model
 from mcsim.model.receptance import residual_note
@@ -17,7 +18,8 @@ from mcsim.support.blas import with_pinned_blas
 from mcsim.support.errors import MCSimError, MCSimWarning
 from mcsim.support.io import provenance
 
-from .closed_form import CLOSED_FORMS, covariance, mean, variance
+from .closed_form import covariance, mean, variance
+from .eqlin import eqlin_statistics
 from .modal import modal_system
 from .pem import deterministic_mean, pem_statistics, twin_result
 from .result import AnalyticResult
@@ -33,16 +35,31 @@ def _residual_warning(model) -> None:
 
 @with_pinned_blas
 def analytic_statistics(
-    case: Case, method: str = "exact", *, channels=None, output_dt=None, cov_pairs=(), cov2_pairs=(), cov2_dt: float = 0.1
+    case: Case,
+    method: str = "exact",
+    *,
+    channels=None,
+    output_dt=None,
+    cov_pairs=(),
+    cov2_pairs=(),
+    cov2_dt: float = 0.1,
+    contact: str = "linear",
 ) -> AnalyticResult:
     """Mean and variance of ``channels`` (default: the simulator's default channels) on the
-    simulator's output grid, by the closed form ``method`` ("exact" or "published").
+    simulator's output grid, by the closed form ``method`` ("exact" or "published"), the
+    pseudo-excitation method ("pem") or the Gaussian closure ("eqlin", which alone takes
+    ``contact = "unilateral"``; :mod:`mcsim.analytic.eqlin`). On an oleo case the linear methods
+    give the linear twin's statistics (the result's ``linear_twin`` attribute).
 
     Raises :class:`~mcsim.support.errors.MCSimError` when the method does not apply to the case (moving
     coupling, varying speed, a non-Gaussian PSD, a modulated profile) or has no finite value.
     """
-    if method not in CLOSED_FORMS + ("pem",):
-        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(CLOSED_FORMS + ('pem',))}")
+    if method not in ANALYTIC_METHODS:
+        raise MCSimError(f"method = {method!r}: accepted one of {', '.join(ANALYTIC_METHODS)}")
+    if contact not in CONTACTS:
+        raise MCSimError(f"contact = {contact!r}: accepted one of {', '.join(CONTACTS)}")
+    if contact != "linear" and method != "eqlin":
+        raise MCSimError(f'contact = "{contact}": method = "{method}" is linear (bilateral contact); accepted method = "eqlin"')
     grid = output_grid(case, output_dt)  # also checks output_dt
     if cov2_pairs and not (math.isfinite(cov2_dt) and cov2_dt > 0):
         raise MCSimError(f"cov2_dt = {cov2_dt!r}: accepted a number > 0 (s) when two-time pairs are asked")
@@ -50,6 +67,10 @@ def analytic_statistics(
     names = list(channels) if channels else default_channels(model)
     cov_pairs = parse_pairs(cov_pairs, names, "covariance")
     cov2_pairs = parse_pairs(cov2_pairs, names, "two-time covariance")
+    if method == "eqlin":
+        if cov2_pairs:
+            raise MCSimError('method = "eqlin": two-time covariances are not implemented; accepted equal-time --cov pairs')
+        return eqlin_statistics(case, contact=contact, channels=names, output_dt=output_dt, cov_pairs=cov_pairs)
     if case.gear.model == "oleo":  # the linear closed form of a nonlinear gear: its twin's
         return twin_result(
             analytic_statistics,

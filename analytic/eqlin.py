@@ -29,8 +29,8 @@ Gaussian mean and variance of ``min(F_t, W)``. Probabilities per time, Gaussian:
 bilateral contact the coefficients are the twin's and the result is the pseudo-excitation
 method's (tested to 1e-9).
 
-Limits (refused in one line): Gaussian PSDs (the trapezoid nodes of the twin's pem), the maps'
-state size, no residual flexibility.
+Limits (refused in one line, :func:`mcsim.case.applicability.applicability`): Gaussian PSDs
+(the trapezoid nodes of the twin's pem), the maps' state size, no residual flexibility.
 """
 
 from __future__ import annotations
@@ -41,9 +41,10 @@ import os
 
 import numpy as np
 
+from mcsim.case.applicability import applicability
 from mcsim.case.config import Case, case_to_toml
 from mcsim.case.psd import Envelope, psd_model
-from mcsim.engine import worker_inputs
+from mcsim.engine import CONTACTS, worker_inputs
 from mcsim.kernels.closure import closure_mean
 from mcsim.kernels.step_maps import segment_points
 from mcsim.kernels.tableaus import FIXED_METHODS
@@ -57,9 +58,8 @@ from mcsim.support.io import provenance
 from .pem import MAPS_MAX_STATE, _ComposedNodes, _runs, pem_statistics, random_part
 from .result import AnalyticResult
 
-__all__ = ["eqlin_statistics", "CONTACTS"]
+__all__ = ["eqlin_statistics"]
 
-CONTACTS = ("linear", "unilateral")
 PROBABILITIES = ("liftoff", "topout", "bottoming")
 
 
@@ -81,12 +81,9 @@ class _Closure:
 def _check(case: Case, contact: str, model) -> None:
     if contact not in CONTACTS:
         raise MCSimError(f"contact = {contact!r}: accepted one of {', '.join(CONTACTS)}")
-    if case.profile.psd.kind != "gaussian":
-        raise MCSimError(
-            f'method = "eqlin": profile.psd.kind = "{case.profile.psd.kind}" is not implemented yet; accepted the Gaussian PSD'
-        )
-    if case.runway.residual_flexibility:
-        raise MCSimError('method = "eqlin": not with runway.residual_flexibility yet; set it false')
+    reason = applicability(case, "eqlin")
+    if reason:
+        raise MCSimError(reason)
     if 2 * model.n > MAPS_MAX_STATE:
         raise MCSimError(
             f'method = "eqlin": {2 * model.n} states exceed the step maps\' {MAPS_MAX_STATE}; accepted fewer runway or wing modes'

@@ -204,7 +204,7 @@ def test_eqlin_is_far_closer_to_the_monte_carlo_than_the_linear_form(name, over,
 
 
 def test_refusals_are_one_line():
-    with pytest.raises(MCSimError, match='eqlin.*profile.psd.kind = "iso8608"'):
+    with pytest.raises(MCSimError, match='profile.psd.kind = "iso8608": method = "eqlin"'):
         eqlin_statistics(load_case("taxi-60-oleo", {"duration": 1.0, "profile": {"psd": {"kind": "iso8608"}}}))
     with pytest.raises(MCSimError, match="residual_flexibility"):
         eqlin_statistics(load_case("taxi-60", {"duration": 1.0, "runway": {"residual_flexibility": True}}))
@@ -226,3 +226,57 @@ def test_result_file_holds_the_probabilities_and_the_iterations(tmp_path):
     assert back.attrs["iterations"] == len(back.attrs["iteration_changes"]) >= 2
     assert back.attrs["iteration_changes"][-1] <= 1e-6
     assert dataclasses.is_dataclass(back)
+
+
+# ---------------------------------------------------------------------------- the command line
+
+
+def _cli(capsys, *args):
+    from mcsim.cli.commands import main
+
+    with pytest.raises(SystemExit) as ex:
+        main(list(args))
+    out = capsys.readouterr()
+    return ex.value.code, out.out, out.err
+
+
+def test_analytic_eqlin_and_its_refusals(capsys, tmp_path):
+    toml = tmp_path / "short.toml"
+    toml.write_text('base = "landing-1.2"\nduration = 0.5\n')
+    out = tmp_path / "e.h5"
+    code, text, err = _cli(capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "unilateral", "-o", str(out), "--channels", "z1.*")
+    assert code == 0, err
+    assert "closure iterations" in text and out.exists()
+    code, _, err = _cli(capsys, "analytic", str(toml), "--method", "pem", "--contact", "unilateral", "-o", str(tmp_path / "p.h5"))
+    assert code == 2 and 'method = "pem" is linear (bilateral contact); accepted method = "eqlin"' in err
+    assert not (tmp_path / "p.h5").exists() and err.count("\n") == 1
+    code, _, err = _cli(capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "glued", "-o", str(tmp_path / "q.h5"))
+    assert code == 2 and "contact = 'glued': accepted one of linear, unilateral" in err
+    # an oleo case's linear closed form says it is the twin's
+    oleo = tmp_path / "oleo.toml"
+    oleo.write_text('base = "taxi-60-oleo"\nduration = 0.5\n')
+    code, text, _ = _cli(capsys, "analytic", str(oleo), "--method", "pem", "-o", str(tmp_path / "t.h5"), "--channels", "z1.disp")
+    assert code == 0 and "(its linear twin)" in text
+
+
+def test_validate_measures_how_far_each_form_is(capsys, tmp_path):
+    toml = tmp_path / "short.toml"
+    toml.write_text('base = "landing-1.2"\nduration = 1.0\n')
+    code, text, err = _cli(
+        capsys, "validate", str(toml), "--n", "160", "--contact", "unilateral", "--channels", "z1.acc,tyre.force", "-o", str(tmp_path / "v")
+    )
+    assert code == 0, err
+    assert "eqlin:" in text and "variance off by" in text
+    import json
+
+    summary = json.load(open(tmp_path / "v" / "summary.json"))
+    assert summary["contact"] == "unilateral" and summary["methods"] == ["pem", "eqlin"]
+    rows = {(r["channel"], r["method"], r["statistic"]): r for r in summary["results"]}
+    for key, r in rows.items():
+        lo, hi = r["rel_error_ci"]
+        assert lo <= r["rel_error"] <= hi and r["max_rel_error_ci"][0] <= r["max_rel_error"] <= r["max_rel_error_ci"][1], key
+    # the bilateral linear form misses the lift-off the unilateral ensemble has: its mean tyre
+    # force is several standard deviations off, eqlin's is not
+    assert abs(rows[("tyre.force", "pem", "mean")]["max_rel_error"]) > 3 * abs(rows[("tyre.force", "eqlin", "mean")]["max_rel_error"])
+    report = open(tmp_path / "v" / "report.md").read()
+    assert "**How far.**" in report and "| tyre.force | eqlin | var |" in report

@@ -36,10 +36,10 @@ from scipy.stats import t as student
 from mcsim.analytic import analytic_statistics
 from mcsim.analytic.pem import pem_statistics
 from mcsim.analytic.rice import barrier_reference
-from mcsim.case.applicability import ANALYTIC_METHODS, applicability, applicable_methods
+from mcsim.case.applicability import ANALYTIC_METHODS, applicability, applicable_methods, is_nonlinear
 from mcsim.case.config import Case, case_to_toml
 from mcsim.case.grid import output_grid
-from mcsim.engine import make_plan, run_ensemble
+from mcsim.engine import CONTACTS, make_plan, run_ensemble
 from mcsim.ensemble.barriers import check_barriers, derivative_channel, parse_levels
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import channel_long_name, channel_names, channel_unit, product_unit, select_channels
@@ -119,11 +119,64 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
                 "z_threshold": float(threshold),
                 "agrees": bool(finite_ok and max_z < threshold),
             }
+            row.update(_how_far(mc, i, stat, an_val + b, sel))
             pooled = _pooled(mc, i, stat, target, sel, var_se, errs.get(stat), n_pooled)
             if pooled is not None:
                 row.update(pooled)
                 row["agrees"] = bool(row["agrees"] and pooled["pooled_agrees"])
             out.append(row)
+    return out
+
+
+_LARGE = 0.1  # a variance's relative error is measured where it exceeds this fraction of its peak
+
+
+def _how_far(mc, i: int, stat: str, target, sel) -> dict:
+    """How far the closed form is from the ensemble, not only whether (docs/validation.md).
+
+    Variance: the relative error ``sum (target - MC) / sum MC`` over the compared times where
+    the ensemble variance exceeds :data:`_LARGE` of its peak (a time average weighted by the
+    variance), and the largest pointwise ``target / MC - 1`` there with its time and the 95 %
+    interval the chi-square band gives. Mean: the same in units of the channel's peak standard
+    deviation (a mean near zero has no relative error). The averages' 95 % intervals come from
+    the run's independent batches (Student t over their estimates; none without batches)."""
+    values, lo, hi = (mc.var, mc.var_lo, mc.var_hi) if stat == "var" else (mc.mean, mc.mean_lo, mc.mean_hi)
+    peak_var = float(np.max(mc.var[i][sel])) if np.any(sel) else 0.0
+    if not peak_var > 0:
+        return {"rel_error": None}
+    where = sel & (mc.var[i] >= _LARGE * peak_var) if stat == "var" else sel
+    x, tgt = values[i][where], target[where]
+    if stat == "var":
+        avg = float(np.sum(tgt - x) / np.sum(x))
+        point = tgt / x - 1.0
+        band = (tgt / hi[i][where] - 1.0, tgt / lo[i][where] - 1.0)
+    else:
+        sd = math.sqrt(peak_var)
+        avg = float(np.mean(tgt - x) / sd)
+        point = (tgt - x) / sd
+        band = ((tgt - hi[i][where]) / sd, (tgt - lo[i][where]) / sd)
+    k = int(np.argmax(np.abs(point)))
+    out = {
+        "rel_error": avg,
+        "rel_error_ci": None,
+        "max_rel_error": float(point[k]),
+        "max_rel_error_ci": [float(band[0][k]), float(band[1][k])],
+        "max_rel_error_t": float(mc.t[where][k]),
+        "error_unit": "of the variance" if stat == "var" else "peak standard deviations",
+    }
+    if getattr(mc, "batch_mean", None) is not None and mc.batch_mean.shape[0] >= 2:
+        batches = mc.batch_var if stat == "var" else mc.batch_mean
+        est = np.array(
+            [
+                np.sum(tgt - bv[i][where]) / np.sum(bv[i][where])
+                if stat == "var"
+                else np.mean(tgt - bv[i][where]) / math.sqrt(peak_var)
+                for bv in batches
+            ]
+        )
+        K = est.size
+        half = float(student.isf(0.025, K - 1) * np.std(est, ddof=1) / math.sqrt(K))
+        out["rel_error_ci"] = [avg - half, avg + half]
     return out
 
 
@@ -159,6 +212,12 @@ def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> di
     return {"pooled_t": t_stat, "pooled_threshold": threshold, "batches": K, "pooled_agrees": bool(t_stat < threshold)}
 
 
+def _figure_label(method: str, an) -> str:
+    if "linear_twin" in an.attrs:
+        return f"{method} (linear twin)"
+    return f"{method} ({an.attrs['contact']} contact)" if method == "eqlin" else method
+
+
 def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
 
     plt = pyplot()
@@ -183,7 +242,7 @@ def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
                 continue
             if method == "published" and np.nanmax(np.abs(ref)) > 1e3 * np.nanmax(np.abs(val[i])):
                 continue  # off the scale; its numbers are in the report
-            ax.plot(an.t, ref, ["k--", "C3:", "C2-."][k % 3], lw=1.0, label=method)
+            ax.plot(an.t, ref, ["k--", "C3:", "C2-.", "C1-"][k % 4], lw=1.0, label=_figure_label(method, an))
         ax.set_ylabel(f"{name} ({units[name]})")
         ax.legend(fontsize=7)
     for k, (method, an) in enumerate(analytics.items()):
@@ -223,8 +282,14 @@ def validate(
     levels="1s,2s,3s",
     rate_dt: float | None = None,
     compare_from: float = 0.0,
+    contact: str = "linear",
 ) -> dict:
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``.
+
+    ``contact``: the Monte Carlo's tyre contact. On a nonlinear case (an oleo strut, or
+    unilateral contact) the ensemble is compared with the Gaussian closure (eqlin, with the same
+    contact) and with the linear closed forms of its linear twin (bilateral contact), each with
+    how far it is (:func:`_how_far`).
 
     ``references``: ``(label, source)`` pairs, each an external closed form (an HDF5 or CSV file,
     or a callable; :mod:`mcsim.validation.references`) compared like the built-in methods; their
@@ -244,9 +309,13 @@ def validate(
         model = build_model(case)
         compare_from = check_float("compare_from", compare_from, lo=0.0, hi=case.duration, hi_open=True, unit="s, before the end")
         chosen, external, crossings = _compared_channels(case, model, channels, references, crossings, levels, compare_from)
-        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings])
+        if contact not in CONTACTS:
+            raise MCSimError(f"contact = {contact!r}: accepted one of {', '.join(CONTACTS)}")
+        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings], contact)
         barriers, rate_dt = _barriers(case, analytics, crossings, levels, rate_dt)
-        plan = make_plan(case, n=n, seed=seed, channels=chosen, batches=_batches(n), crossings=barriers, rate_dt=rate_dt)
+        plan = make_plan(
+            case, n=n, seed=seed, channels=chosen, batches=_batches(n), crossings=barriers, rate_dt=rate_dt, contact=contact
+        )
         mc = run_ensemble(plan, workers=workers, progress=progress)
         analytics.update(external)
         exact = plan.propagation == "maps" and model.time_invariant  # the random part by the exact exponential
@@ -265,6 +334,7 @@ def validate(
             "n": n,
             "seed": seed,
             "engine_method": plan.method,
+            "contact": contact,
             "methods": list(analytics),
             "references": {label: ref.attrs["reference_source"] for label, ref in external.items()},
             "family_alpha": FAMILY_ALPHA,
@@ -300,16 +370,23 @@ def _compared_channels(case, model, channels, references, crossings, levels, com
     return chosen, external, crossings
 
 
-def _analytic_statistics(case, chosen, cov_pairs) -> tuple[dict, list]:
-    """Every analytical method that applies, by name, and the notes on those that do not."""
-    methods = applicable_methods(case)
-    notes = [f"{m}: {applicability(case, m)}" for m in ANALYTIC_METHODS if m not in methods]
+def _analytic_statistics(case, chosen, cov_pairs, contact: str = "linear") -> tuple[dict, list]:
+    """Every analytical method that applies, by name, and the notes on those that do not; the
+    linear ones with bilateral contact, eqlin with the run's."""
+    methods = applicable_methods(case, contact)
+    notes = [f"{m}: {applicability(case, m)}" for m in ANALYTIC_METHODS if m not in methods and applicability(case, m)]
     analytics = {}
     for m in methods:
         try:
-            analytics[m] = analytic_statistics(case, m, channels=chosen, cov_pairs=cov_pairs)
+            analytics[m] = analytic_statistics(
+                case, m, channels=chosen, cov_pairs=cov_pairs, contact=contact if m == "eqlin" else "linear"
+            )
         except MCSimError as exc:
             notes.append(f"{m}: {exc}")
+    if is_nonlinear(case, contact):
+        gear = "the oleo strut's linear twin (its tangent at the static closure)" if case.gear.model == "oleo" else "the linear gear"
+        twin = f"{gear} with bilateral contact"
+        notes.append(f"{', '.join(m for m in analytics if m != 'eqlin')}: {twin}; eqlin: the Gaussian closure with {contact} contact")
     return analytics, notes
 
 
@@ -436,6 +513,32 @@ def integrator_summary(rows) -> tuple[dict, int]:
     return max(rows, key=lambda r: r["var_bias_of_peak"]), sum(r["negligible"] for r in rows)
 
 
+def _how_far_lines(summary) -> list[str]:
+    rows = [r for r in summary["results"] if r.get("rel_error") is not None]
+    if not rows:
+        return []
+
+    def ci(v):
+        return f"[{v[0]:+.4f}, {v[1]:+.4f}]" if v else "-"
+
+    lines = [
+        "",
+        "**How far.** Variance: the closed form's relative error, `sum (closed - MC) / sum MC` over the times "
+        f"where the ensemble variance exceeds {_LARGE:g} of its peak, with its 95 % interval from the batches, and "
+        "the largest pointwise `closed / MC - 1` with the time and its chi-square interval. Mean: the same in "
+        "peak standard deviations.",
+        "",
+        "| channel | method | statistic | average error (95 %) | largest error (95 %) | at t (s) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['channel']} | {r['method']} | {r['statistic']} | {r['rel_error']:+.4f} {ci(r['rel_error_ci'])} | "
+            f"{r['max_rel_error']:+.4f} {ci(r['max_rel_error_ci'])} | {r['max_rel_error_t']:.3f} |"
+        )
+    return lines
+
+
 def _report(case, summary, chosen, crossings=()) -> str:
     lines = [
         f"# Validation of {case.name}",
@@ -467,6 +570,7 @@ def _report(case, summary, chosen, crossings=()) -> str:
             f"| {r['channel']} | {r['method']} | {r['statistic']} | {r['coverage']:.3f} | "
             f"{r['max_abs_z']:.3g} | {r['rms_z']:.3g} | {pooled} | {'yes' if r['agrees'] else 'NO'} |"
         )
+    lines += _how_far_lines(summary)
     if summary["integrator"]:
         rows = summary["integrator"]
         worst, below = integrator_summary(rows)

@@ -7,9 +7,9 @@ in one line, naming the case key to change.
 
 from __future__ import annotations
 
-__all__ = ["ANALYTIC_METHODS", "applicability", "applicable_methods", "modal_reason"]
+__all__ = ["ANALYTIC_METHODS", "applicability", "applicable_methods", "is_nonlinear", "modal_reason"]
 
-ANALYTIC_METHODS = ("exact", "published", "pem")
+ANALYTIC_METHODS = ("exact", "published", "pem", "eqlin")
 
 
 def _frozen(case):
@@ -61,11 +61,31 @@ def _moving_aircraft(case):
     return None
 
 
+def _eqlin_psd(case):
+    if case.profile.psd.kind != "gaussian":
+        kind = case.profile.psd.kind
+        return f"case '{case.name}' has profile.psd.kind = \"{kind}\": method = \"eqlin\" is implemented for the Gaussian PSD"
+    return None
+
+
+def _no_residual(case):
+    if case.runway.residual_flexibility:
+        return f"case '{case.name}' has runway.residual_flexibility: method = \"eqlin\" is not implemented with it yet"
+    return None
+
+
 _REQUIRES = {
     "exact": (_gaussian, _homogeneous, _frozen, _constant_speed, _moving_aircraft),
     "published": (_gaussian, _homogeneous, _frozen, _moving_aircraft),
     "pem": (),  # any linear case, any motion, coupling, PSD and modulation
+    "eqlin": (_eqlin_psd, _no_residual),  # any motion, coupling and modulation; the nonlinear elements linearised
 }
+
+
+def is_nonlinear(case, contact: str = "linear") -> bool:
+    """The case has an element the linear closed forms replace by a linear twin: the oleo strut,
+    or the unilateral tyre."""
+    return case.gear.model == "oleo" or contact == "unilateral"
 
 
 def applicability(case, method: str) -> str | None:
@@ -79,9 +99,12 @@ def applicability(case, method: str) -> str | None:
     return None
 
 
-def applicable_methods(case) -> list[str]:
-    """The analytical methods whose assumptions the case meets, in :data:`ANALYTIC_METHODS` order."""
-    return [m for m in ANALYTIC_METHODS if applicability(case, m) is None]
+def applicable_methods(case, contact: str = "linear") -> list[str]:
+    """The analytical methods whose assumptions the case meets, in :data:`ANALYTIC_METHODS` order;
+    on a nonlinear case (:func:`is_nonlinear`) the linear ones are its linear twin's, and eqlin
+    is listed only there (elsewhere it gives pem's numbers)."""
+    found = [m for m in ANALYTIC_METHODS if applicability(case, m) is None]
+    return found if is_nonlinear(case, contact) else [m for m in found if m != "eqlin"]
 
 
 def modal_reason(case, *, variable_speed: bool = False) -> str | None:

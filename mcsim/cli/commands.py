@@ -527,7 +527,11 @@ def _write_run(result, output: str, plot: str | None, ckpt: str, n: int) -> None
     type=str,
     default="exact",
     show_default=True,
-    help="exact or published (frozen coupling, constant speed, Gaussian PSD), or pem (any case)",
+    help="exact or published (frozen coupling, constant speed, Gaussian PSD), pem (any case; an oleo "
+    "case's linear twin), or eqlin (Gaussian closure of the oleo strut and the unilateral tyre)",
+)
+@click.option(
+    "--contact", type=str, default="linear", show_default=True, help="linear or unilateral (the tyre cannot pull; eqlin only)"
 )
 @click.option("-o", "--output", required=True, help="HDF5 file (the simulator's layout)")
 @click.option("--channels", multiple=True, help="channels or patterns, comma-separated (default: as mcsim run)")
@@ -535,7 +539,7 @@ def _write_run(result, output: str, plot: str | None, ckpt: str, n: int) -> None
 @click.option("--cov", "cov", multiple=True, help="equal-time covariance pairs a:b, comma-separated")
 @click.option("--cov2", "cov2", multiple=True, help="two-time covariance pairs a:b, comma-separated")
 @click.option("--cov2-dt", type=float, default=0.1, show_default=True, help="coarse grid of the two-time covariance (s)")
-def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
+def analytic_cmd(case, method, contact, output, channels, output_dt, cov, cov2, cov2_dt):
     """Analytical mean and variance of CASE: closed forms or the pseudo-excitation method."""
     import time
 
@@ -552,14 +556,23 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
         t0 = time.perf_counter()
         with _warnings_as_lines():
             res = analytic_statistics(
-                c, method, channels=chosen, output_dt=output_dt, cov_pairs=_split(cov), cov2_pairs=_split(cov2), cov2_dt=cov2_dt
+                c,
+                method,
+                channels=chosen,
+                output_dt=output_dt,
+                cov_pairs=_split(cov),
+                cov2_pairs=_split(cov2),
+                cov2_dt=cov2_dt,
+                contact=contact,
             )
         if not (np.all(np.isfinite(res.mean)) and np.all(np.isfinite(res.var))):
             raise RunFailure(f"{method} statistics of {c.name} are not finite; no result was written")
         res.to_hdf5(output)
+    closure = f", {res.attrs['iterations']} closure iterations" if method == "eqlin" else ""
+    twin = " (its linear twin)" if "linear_twin" in res.attrs else ""
     click.echo(
-        f"{method} statistics of {c.name}: {len(res.channels)} channels x {res.t.size} times in "
-        f"{time.perf_counter() - t0:.2f} s -> {output}"
+        f"{method} statistics of {c.name}{twin}: {len(res.channels)} channels x {res.t.size} times in "
+        f"{time.perf_counter() - t0:.2f} s{closure} -> {output}"
     )
 
 
@@ -589,7 +602,14 @@ def analytic_cmd(case, method, output, channels, output_dt, cov, cov2, cov2_dt):
     show_default=True,
     help="compare means and variances from this time on (s): a stationary closed form after the transient",
 )
-def validate_cmd(case, n, seed, output, channels, workers, references, labels, crossings, levels, rate_dt, compare_from):
+@click.option(
+    "--contact",
+    type=str,
+    default="linear",
+    show_default=True,
+    help="linear or unilateral: the Monte Carlo's tyre contact (eqlin follows it; the linear forms stay bilateral)",
+)
+def validate_cmd(case, n, seed, output, channels, workers, references, labels, crossings, levels, rate_dt, compare_from, contact):
     """Is the closed form true? Monte Carlo against every analytical method that applies."""
     import os
 
@@ -624,11 +644,13 @@ def validate_cmd(case, n, seed, output, channels, workers, references, labels, c
                 levels=levels,
                 rate_dt=rate_dt,
                 compare_from=compare_from,
+                contact=contact,
             )
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         click.echo(
             f"{m:>9}: {sum(r['agrees'] for r in rs)} of {len(rs)} comparisons agree (max |z| {max(r['max_abs_z'] for r in rs):.3g})"
+            + _how_far(rs)
         )
     if summary["integrator"]:
         worst, below = integrator_summary(summary["integrator"])
@@ -651,6 +673,18 @@ def validate_cmd(case, n, seed, output, channels, workers, references, labels, c
                 band = f"[{r['p_lo']:.3g}, {r['p_hi']:.3g}]"
                 click.echo(f"first passage {r['channel']} >= {r['level']:.4g}: MC {r['p_mc']:.3g} {band}; {misses}")
     click.echo(f"wrote {os.path.join(out, 'summary.json')}, report.md and figures in {summary['wall_time']:.1f} s")
+
+
+def _how_far(rows) -> str:
+    """The largest time-averaged variance error of a method, with its interval: how wrong, not
+    only whether."""
+    rs = [r for r in rows if r["statistic"] == "var" and r.get("rel_error") is not None]
+    if not rs:
+        return ""
+    r = max(rs, key=lambda r: abs(r["rel_error"]))
+    ci = r.get("rel_error_ci")
+    band = f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else ""
+    return f"; variance off by {100 * r['rel_error']:+.2f} %{band} on average ({r['channel']})"
 
 
 @cli.command("converge")
