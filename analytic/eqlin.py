@@ -50,7 +50,7 @@ from mcsim.kernels.step_maps import segment_points
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import default_channels, output_map, parse_pairs
 from mcsim.model.coupled import build_model, linear_twin
-from mcsim.model.gaussian import capped_expectations, gauss_legendre, normal_cdf, strut_expectations
+from mcsim.model.gaussian import capped_expectations, gauss_legendre, linearised_coefficients, normal_cdf, strut_expectations
 from mcsim.support.blas import with_pinned_blas
 from mcsim.support.errors import MCSimError
 from mcsim.support.io import provenance
@@ -99,16 +99,23 @@ def _stage_arrays(cl: _Closure):
     b, db = m.contact_vector(t)
     mb = m.tyre_input(t)
     hm, hmd = twin.mean_input(t)
-    d = twin.force_vector(t)
-    F = np.zeros(t.shape + (m.n,))
-    F[..., twin.runway_slice] = twin.moving_load * d[..., twin.runway_slice]
-    F[..., : twin.n_vehicle] = (twin.case.forward_speed(t) ** 2)[..., None] * twin.lift_vector
-    load = F @ twin.mass_inv.T
+    load = _load_acceleration(twin, t)
 
     def flat(a):
         return np.ascontiguousarray(np.reshape(a, (n_steps, s) + np.shape(a)[3:]), dtype=float)
 
     return tuple(flat(a) for a in (kt, ct, mb, b, db, hm, hmd, load))
+
+
+def _load_acceleration(twin, t) -> np.ndarray:
+    """``M^-1`` times the loads at times ``t`` (any shape): the moving gear load on the runway and
+    the lift on the vehicle (:meth:`~mcsim.model.coupled.AircraftRunwayModel.deterministic_force`
+    without the road, which the closure's tyre force carries)."""
+    d = twin.force_vector(t)
+    F = np.zeros(np.shape(t) + (twin.n,))
+    F[..., twin.runway_slice] = twin.moving_load * d[..., twin.runway_slice]
+    F[..., : twin.n_vehicle] = (twin.case.forward_speed(t) ** 2)[..., None] * twin.lift_vector
+    return F @ twin.mass_inv.T
 
 
 def _strut_tuple(cl: _Closure):
@@ -131,16 +138,19 @@ def _coefficients(cl: _Closure, strut, mu, sd):
     ``(3, ...)`` of ``s``, ``s'``, ``F_t``: the linearised coefficients beyond the twin's."""
     oleo, law, _, _, K_tw, c_tw, _, _, W_g, gl_x, gl_w = strut
     shape = mu.shape[1:]
-    gain, dk, dc = np.ones(shape), np.zeros(shape), np.zeros(shape)
-    flat_mu, flat_sd = mu.reshape(3, -1), sd.reshape(3, -1)
-    g, k, c = gain.reshape(-1), dk.reshape(-1), dc.reshape(-1)
-    for j in range(g.size):  # compiled scalars: about a microsecond each
-        if cl.unilateral:
-            g[j] = capped_expectations(flat_mu[2, j], flat_sd[2, j], W_g)[2]
-        if oleo:
-            _, k_eq, c_eq = strut_expectations(flat_mu[0, j], flat_sd[0, j], flat_mu[1, j], flat_sd[1, j], law, gl_x, gl_w)
-            k[j], c[j] = k_eq - K_tw, c_eq - c_tw
-    return gain, dk, dc
+    out = linearised_coefficients(
+        np.ascontiguousarray(mu.reshape(3, -1)),
+        np.ascontiguousarray(sd.reshape(3, -1)),
+        oleo,
+        cl.unilateral,
+        law,
+        K_tw,
+        c_tw,
+        W_g,
+        gl_x,
+        gl_w,
+    )
+    return tuple(a.reshape(shape) for a in out)
 
 
 def _at_stages(cl: _Closure, history: np.ndarray) -> np.ndarray:
@@ -293,8 +303,24 @@ def eqlin_statistics(
     rows = _internal_rows(cl, us)
     rows[:, 2] = parts.tyre
 
+    twin_rows = []
+
     def moments(linearised, point_gain, out_coeffs):
-        nodes = _ComposedNodes(lin, names, tab, inputs, envelope, cov_rows, [], coarse, workers, linearised, point_gain)
+        nodes = _ComposedNodes(
+            lin,
+            names,
+            tab,
+            inputs,
+            envelope,
+            cov_rows,
+            [],
+            coarse,
+            workers,
+            linearised,
+            point_gain,
+            twin_rows[0] if twin_rows else None,
+        )
+        twin_rows[:] = [nodes.L]
         nodes.L = parts.linearised(nodes.L, *out_coeffs)
         var, cross, _ = nodes(groups, w)
         sd = np.sqrt(np.maximum(np.einsum("kca,kab,kcb->ck", rows, nodes.S, rows), 0.0))
@@ -381,11 +407,7 @@ def _output_means(cl: _Closure, arrays, strut, Y, sd, MK0, MC0, us):
         if oleo:
             EF = strut_expectations(s[k], sd[0, k], v[k], sd[1, k], law, gl_x, gl_w)[0]
             e[k] = EF - W_s - K_tw * (s[k] - s_g) - c_tw * v[k]
-    d = twin.force_vector(t)
-    F = np.zeros((t.size, n))
-    F[:, twin.runway_slice] = twin.moving_load * d[:, twin.runway_slice]
-    F[:, : twin.n_vehicle] = (twin.case.forward_speed(t) ** 2)[:, None] * twin.lift_vector
-    acc = F @ twin.mass_inv.T - mb * Feff[:, None] + np.outer(e, mup) - q @ MK0.T - qd @ MC0.T
+    acc = _load_acceleration(twin, t) - mb * Feff[:, None] + np.outer(e, mup) - q @ MK0.T - qd @ MC0.T
     return np.stack([s if oleo else np.zeros(t.size), v if oleo else np.zeros(t.size), Ft]), acc
 
 

@@ -157,10 +157,13 @@ class _ComposedNodes:
     """All nodes of a batch through the composed step maps (:mod:`mcsim.kernels.step_maps`), in blocks
     of nodes on parallel threads (single-threaded BLAS each: the products are small)."""
 
-    def __init__(self, model, names, tab, inputs, envelope, cov_rows, cov2_rows, coarse, workers, linearised=None, point_gain=None):
+    def __init__(
+        self, model, names, tab, inputs, envelope, cov_rows, cov2_rows, coarse, workers, linearised=None, point_gain=None, rows=None
+    ):
         """``linearised``, ``point_gain``: a statistical linearisation's coefficients at every stage
         time (:func:`mcsim.kernels.step_maps.interval_maps`) and its tyre gain at the interval
-        points (the inputs pass through the tyre), or None."""
+        points (the inputs pass through the tyre), or None. ``rows``: the output rows ``L`` of an
+        earlier instance on the same model, grid and channels (they do not depend on the maps)."""
         case = model.case
         N = 2 * model.n
         dt, stride, n_steps = inputs.grid.dt, inputs.grid.stride, inputs.grid.n_steps
@@ -181,7 +184,15 @@ class _ComposedNodes:
         M[:, :, N + 1 :: 2] = G * (ct * V * e)[:, None, :]
         self.M, self.x, self.x_end = M, np.ascontiguousarray(x), np.array([x[-1, -1]])
         # outputs y = L [y; E; i W E] at each output time (t = 0 and the interval ends)
-        t_out = np.arange(n_seg + 1) * stride * dt
+        L = rows if rows is not None else self._output_rows(model, names, np.arange(n_seg + 1) * stride * dt, envelope)
+        self.L, self.N, self.P = L, N, P
+        self.cov_rows, self.cov2_rows, self.coarse, self.workers = cov_rows, cov2_rows, coarse, workers
+        self.sel = sorted({c for p in cov2_rows for c in p})
+
+    @staticmethod
+    def _output_rows(model, names, t_out, envelope) -> np.ndarray:
+        case = model.case
+        N = 2 * model.n
         x_o, V_o = case.contact_position(t_out), case.forward_speed(t_out)
         e_o, de_o = envelope(x_o)
         L = np.zeros((t_out.size, len(names), N + 2))
@@ -190,9 +201,7 @@ class _ComposedNodes:
             L[k, :, :N] = rows.C
             L[k, :, N] = rows.D * e_o[k] + rows.E * V_o[k] * de_o[k]
             L[k, :, N + 1] = rows.E * V_o[k] * e_o[k]
-        self.L, self.N, self.P = L, N, P
-        self.cov_rows, self.cov2_rows, self.coarse, self.workers = cov_rows, cov2_rows, coarse, workers
-        self.sel = sorted({c for p in cov2_rows for c in p})
+        return L
 
     def _block(self, groups, root, S, two):
         """Add the second moments ``sum_j Re(Z_j Z_j^H)`` at every output time to ``S``, and the

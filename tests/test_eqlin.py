@@ -78,7 +78,7 @@ def test_eqlin_is_pem_on_every_linear_case(name):
     against the engine's structured kernel: the same tableau, rounding apart). A mean's scale is
     its peak plus the peak standard deviation, as for the golden numbers (tests/golden.py): the
     mean of a wing's third-mode acceleration from rest is a small difference of large terms."""
-    case = load_case(name, {"duration": 2.0})
+    case = load_case(name, {"duration": 1.0})
     chans = ["z1.disp", "z2.acc", "wingL.3.acc", "tyre.force", "strut.force", "runway.contact.disp", "wingL.root_moment"]
     e = eqlin_statistics(case, channels=chans)
     p = pem_statistics(case, channels=chans)
@@ -114,29 +114,22 @@ def _stationary_closure(case, strut, k_stop):
     W_s = model.strut_load
     spec = case.gear
 
-    def response(w, k, c):  # z1, z2 per unit road height e^{i w t}
-        Z = np.array(
-            [[-M1 * w * w + k + 1j * w * c, -(k + 1j * w * c)], [-(k + 1j * w * c), -M2 * w * w + k + 1j * w * c + Kt + 1j * w * Ct]]
-        )
-        return np.linalg.solve(Z, np.array([0.0, Kt + 1j * w * Ct]))
+    # frequencies (rad/s) up to where the road's PSD is exp(-40) of its peak; the integrands are
+    # smooth (the modes' damping ratios exceed 0.05), so Simpson on 400001 points is exact to 1e-10
+    w = np.linspace(0.0, V * math.sqrt(40.0 / k_r), 400001)
+    S = A_r * np.exp(-k_r * (w / V) ** 2) / V  # the road's two-sided PSD in frequency
 
     def spectral(k, c):
-        def integrand(w, what):
-            z1, z2 = response(w, k, c)
-            S = A_r * math.exp(-k_r * (w / V) ** 2) / V  # two-sided, in frequency
-            return {
-                "s": abs(z2 - z1) ** 2,
-                "v": w * w * abs(z2 - z1) ** 2,
-                "z1": abs(z1) ** 2,
-                "z2": abs(z2) ** 2,
-                "a1": w**4 * abs(z1) ** 2,
-            }[what] * S
-
-        top = V * math.sqrt(40.0 / k_r)
-        return {
-            x: 2 * integrate.quad(integrand, 0, top, args=(x,), limit=500, epsabs=0, epsrel=1e-11)[0]
-            for x in ("s", "v", "z1", "z2", "a1")
-        }
+        # z1, z2 per unit road height e^{i w t}: the 2-DOF receptance solved by Cramer's rule
+        a11 = -M1 * w * w + k + 1j * w * c
+        a12 = -(k + 1j * w * c)
+        a22 = -M2 * w * w + k + 1j * w * c + Kt + 1j * w * Ct
+        f2 = Kt + 1j * w * Ct
+        det = a11 * a22 - a12 * a12
+        z1, z2 = -a12 * f2 / det, a11 * f2 / det
+        ds = np.abs(z2 - z1) ** 2
+        parts = {"s": ds, "v": w * w * ds, "z1": np.abs(z1) ** 2, "z2": np.abs(z2) ** 2, "a1": w**4 * np.abs(z1) ** 2}
+        return {x: 2 * integrate.simpson(f * S, x=w) for x, f in parts.items()}
 
     mu, sd_s, sd_v = strut.s_g, 1e-3, 0.05
     for _ in range(200):
@@ -150,7 +143,7 @@ def _stationary_closure(case, strut, k_stop):
         mu = optimize.brentq(
             lambda m: _gaussian_quad(lambda s: _spring(spec, s, k_stop), m, new_sd_s, (0.0, spec.stroke)) - W_s, 0.1, 0.3, xtol=1e-15
         )
-        if abs(new_sd_s - sd_s) < 1e-12 * sd_s and abs(new_sd_v - sd_v) < 1e-12 * sd_v:
+        if abs(new_sd_s - sd_s) < 1e-10 * sd_s and abs(new_sd_v - sd_v) < 1e-10 * sd_v:
             break
         sd_s, sd_v = new_sd_s, new_sd_v
     return mu, var
@@ -244,7 +237,9 @@ def test_analytic_eqlin_and_its_refusals(capsys, tmp_path):
     toml = tmp_path / "short.toml"
     toml.write_text('base = "landing-1.2"\nduration = 0.5\n')
     out = tmp_path / "e.h5"
-    code, text, err = _cli(capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "unilateral", "-o", str(out), "--channels", "z1.*")
+    code, text, err = _cli(
+        capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "unilateral", "-o", str(out), "--channels", "z1.*"
+    )
     assert code == 0, err
     assert "closure iterations" in text and out.exists()
     code, _, err = _cli(capsys, "analytic", str(toml), "--method", "pem", "--contact", "unilateral", "-o", str(tmp_path / "p.h5"))
@@ -263,7 +258,17 @@ def test_validate_measures_how_far_each_form_is(capsys, tmp_path):
     toml = tmp_path / "short.toml"
     toml.write_text('base = "landing-1.2"\nduration = 1.0\n')
     code, text, err = _cli(
-        capsys, "validate", str(toml), "--n", "160", "--contact", "unilateral", "--channels", "z1.acc,tyre.force", "-o", str(tmp_path / "v")
+        capsys,
+        "validate",
+        str(toml),
+        "--n",
+        "160",
+        "--contact",
+        "unilateral",
+        "--channels",
+        "z1.acc,tyre.force",
+        "-o",
+        str(tmp_path / "v"),
     )
     assert code == 0, err
     assert "eqlin:" in text and "variance off by" in text

@@ -52,6 +52,25 @@ def test_force_law_its_gradients_and_stops_equal_the_formula():
     assert strut.force(strut.closure_under(1.0e6))[0] == pytest.approx(1.0e6, rel=1e-12)
 
 
+def test_the_kernels_gas_table_equals_the_law_to_rounding_level():
+    """The kernels read the gas force from a cubic Hermite table (mcsim.model.oleo.GAS_TABLE_NODES);
+    against the formula over the whole stroke, both stops and either damper sign: below 1e-10
+    of the force (4.9e-11 measured, near the stroke where the gas spring is steepest)."""
+    from mcsim.model.oleo import gas_force_from_table
+
+    strut = OleoStrut(dataclasses.replace(DESIGN, orifice_damping_extension=3e6), 1.4e6)
+    gas, slope = strut.gas_table()
+    law = np.array(strut.parameters)
+    rng = np.random.default_rng(4)
+    s = np.concatenate([rng.uniform(-0.01, DESIGN.stroke + 0.01, 20000), np.linspace(0.0, DESIGN.stroke, 101)])
+    v = rng.normal(0.0, 0.5, s.size)
+    F_law = own_force(strut.spec, s, v, strut.k_stop)
+    got = np.array([gas_force_from_table(a, b, law, gas, slope) for a, b in zip(s, v)])
+    assert np.max(np.abs(got[:, 0] - F_law) / np.abs(F_law)) < 1e-10
+    codes = got[:, 1].astype(int)
+    assert np.array_equal(codes, np.where(s < 0, TOP_OUT, np.where(s > DESIGN.stroke, BOTTOMING, 0)))
+
+
 def test_builtin_design_has_the_papers_stiffness_at_the_static_closure():
     model = build_model(load_case("landing-1.2-oleo"))  # touchdown: the closure under the weight
     paper = load_case("landing-1.2").aircraft

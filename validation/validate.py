@@ -51,7 +51,16 @@ from mcsim.support.plotting import pyplot, save_png
 from . import rice_check
 from .references import compared_times, reference_statistics
 
-__all__ = ["DEFAULT_CHANNELS", "applicable_methods", "compare", "integrator_bias", "integrator_summary", "validate"]
+__all__ = [
+    "DEFAULT_CHANNELS",
+    "applicable_methods",
+    "compare",
+    "error_measures",
+    "integrator_bias",
+    "integrator_summary",
+    "validate",
+    "validation_batches",
+]
 
 DEFAULT_CHANNELS = [
     f"{c}.{s}"
@@ -119,7 +128,7 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
                 "z_threshold": float(threshold),
                 "agrees": bool(finite_ok and max_z < threshold),
             }
-            row.update(_how_far(mc, i, stat, an_val + b, sel))
+            row.update(error_measures(mc, i, stat, an_val + b, sel))
             pooled = _pooled(mc, i, stat, target, sel, var_se, errs.get(stat), n_pooled)
             if pooled is not None:
                 row.update(pooled)
@@ -131,7 +140,7 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
 _LARGE = 0.1  # a variance's relative error is measured where it exceeds this fraction of its peak
 
 
-def _how_far(mc, i: int, stat: str, target, sel) -> dict:
+def error_measures(mc, i: int, stat: str, target, sel) -> dict:
     """How far the closed form is from the ensemble, not only whether (docs/validation.md).
 
     Variance: the relative error ``sum (target - MC) / sum MC`` over the compared times where
@@ -289,7 +298,7 @@ def validate(
     ``contact``: the Monte Carlo's tyre contact. On a nonlinear case (an oleo strut, or
     unilateral contact) the ensemble is compared with the Gaussian closure (eqlin, with the same
     contact) and with the linear closed forms of its linear twin (bilateral contact), each with
-    how far it is (:func:`_how_far`).
+    how far it is (:func:`error_measures`).
 
     ``references``: ``(label, source)`` pairs, each an external closed form (an HDF5 or CSV file,
     or a callable; :mod:`mcsim.validation.references`) compared like the built-in methods; their
@@ -314,7 +323,7 @@ def validate(
         analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings], contact)
         barriers, rate_dt = _barriers(case, analytics, crossings, levels, rate_dt)
         plan = make_plan(
-            case, n=n, seed=seed, channels=chosen, batches=_batches(n), crossings=barriers, rate_dt=rate_dt, contact=contact
+            case, n=n, seed=seed, channels=chosen, batches=validation_batches(n), crossings=barriers, rate_dt=rate_dt, contact=contact
         )
         mc = run_ensemble(plan, workers=workers, progress=progress)
         analytics.update(external)
@@ -445,7 +454,7 @@ def _crossing_comparisons(case, mc, analytics: dict, crossings, barriers):
 BATCHES = 20  # independent sub-ensembles of a validation run, for the pooled test
 
 
-def _batches(n: int) -> int:
+def validation_batches(n: int) -> int:
     """As many batches as :data:`BATCHES`, fewer for a small ensemble (each at least 3 chunks)."""
     k = min(BATCHES, -(-n // 16) // 3)
     return k if k >= 2 else 0

@@ -64,7 +64,7 @@ def _moving_aircraft(case):
 def _eqlin_psd(case):
     if case.profile.psd.kind != "gaussian":
         kind = case.profile.psd.kind
-        return f"case '{case.name}' has profile.psd.kind = \"{kind}\": method = \"eqlin\" is implemented for the Gaussian PSD"
+        return f'case \'{case.name}\' has profile.psd.kind = "{kind}": method = "eqlin" is implemented for the Gaussian PSD'
     return None
 
 

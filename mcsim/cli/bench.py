@@ -285,6 +285,23 @@ def path_rates(case, n: int, workers=None, block=64) -> dict:
     return out
 
 
+def oleo_rates(n: int = 512, workers=None, duration: float = 5.0, rounds: int = 3) -> dict:
+    """The stage kernel's realisations per second on taxi-60 with the oleo strut and with the
+    paper's linear gear (same step, contact, channels), interleaved in this process, best of
+    ``rounds``: the cost of the strut's force law and its stop bookkeeping."""
+    cases = {gear: load_case(name, {"duration": duration}) for gear, name in (("linear", "taxi-60"), ("oleo", "taxi-60-oleo"))}
+    best = dict.fromkeys(cases, 0.0)
+    for case in cases.values():  # compile and prepare
+        run_ensemble(make_plan(case, n=64, seed=2, propagation="stages"), workers=workers, progress=False)
+    for _ in range(rounds):
+        for gear, case in cases.items():
+            plan = make_plan(case, n=n, seed=1, propagation="stages")
+            t0 = time.perf_counter()
+            run_ensemble(plan, workers=workers, progress=False)
+            best[gear] = max(best[gear], n / (time.perf_counter() - t0))
+    return {"linear": best["linear"], "oleo": best["oleo"], "oleo_vs_linear": best["oleo"] / best["linear"], "duration": duration}
+
+
 def np_scaling(base, modes=(3, 30, 300, 1000), n=256, duration=2.0, workers=None):
     """Engine seconds per realisation (for ``duration`` of simulated time) per runway mode count,
     by the path it chooses and by the stage kernel: ``{n_p: (auto, stages, chosen path)}``."""
@@ -372,12 +389,12 @@ def pem_study(cases=None, baseline_duration=20.0) -> dict:
     ``baseline_duration`` seconds."""
     from mcsim.analytic.pem import pem_statistics
 
-    from ..case.builtin import builtin_case_names
+    from ..case.builtin import paper_case_names
 
     pem_statistics(load_case("taxi-60", {"duration": 0.2}))  # compile the kernels first
     out = {"pem_seconds": {}, "pem_nodes": {}}
     iso = {"profile": {"psd": {"kind": "iso8608", "road_class": "C"}}}
-    runs = [(name, {}) for name in (cases or builtin_case_names())]
+    runs = [(name, {}) for name in (cases or paper_case_names())]
     if cases is None:  # the Gauss-Legendre quadrature of the ISO 8608 roads, short and long
         runs += [(f"{name}/iso-C", iso) for name in ("taxi-60", "landing-1.2")]
     for label, over in runs:
@@ -424,13 +441,14 @@ def run_bench(
     res["speedup_vs_solve_ivp"] = res["engine_rate"] / res["solve_ivp_rate"]
     res["speedup_vs_numpy_rk4"] = res["engine_rate"] / res["numpy_rk4_rate"]
     if paths:
-        from ..case.builtin import builtin_case_names
+        from ..case.builtin import paper_case_names
 
         res["paths_n"] = paths_n
-        res["paths"] = {name: path_rates(load_case(name), paths_n, workers) for name in builtin_case_names()}
+        res["paths"] = {name: path_rates(load_case(name), paths_n, workers) for name in paper_case_names()}
         frozen = load_case("taxi-60", {"runway": {"coupling": "frozen"}})
         res["paths"]["taxi-60/frozen"] = path_rates(frozen, paths_n, workers)
         res["numpy_exact_lti_rate"] = numpy_exact_lti_rate(frozen)
+    res["oleo_stages"] = oleo_rates(workers=workers)
     if scaling:
         cost = np_scaling("taxi-60", workers=workers)
         res["cost_per_realisation_s"] = {str(k): v[0] for k, v in cost.items()}
@@ -477,6 +495,12 @@ def format_table(res: dict) -> str:
         lines.append(
             f"  (c) NumPy exact-LTI cell propagation, frozen taxi-60, block 512: {res['numpy_exact_lti_rate']:7.0f} realisations/s"
             f"   maps are {frozen / res['numpy_exact_lti_rate']:.2f} x faster"
+        )
+    if "oleo_stages" in res:
+        o = res["oleo_stages"]
+        lines.append(
+            f"  stage kernel with the oleo strut, taxi-60-oleo ({o['duration']:g} s runs): {o['oleo']:7.0f} realisations/s, "
+            f"linear gear {o['linear']:7.0f}: {o['oleo_vs_linear']:.2f} x"
         )
     if "cost_ratio_vs_np3" in res:
         lines.append("  cost per realisation (2 s runs) by runway modes n_p (the chosen path; the stage kernel):")

@@ -650,7 +650,7 @@ def validate_cmd(case, n, seed, output, channels, workers, references, labels, c
         rs = [r for r in summary["results"] if r["method"] == m]
         click.echo(
             f"{m:>9}: {sum(r['agrees'] for r in rs)} of {len(rs)} comparisons agree (max |z| {max(r['max_abs_z'] for r in rs):.3g})"
-            + _how_far(rs)
+            + _how_far_text(rs)
         )
     if summary["integrator"]:
         worst, below = integrator_summary(summary["integrator"])
@@ -675,7 +675,7 @@ def validate_cmd(case, n, seed, output, channels, workers, references, labels, c
     click.echo(f"wrote {os.path.join(out, 'summary.json')}, report.md and figures in {summary['wall_time']:.1f} s")
 
 
-def _how_far(rows) -> str:
+def _how_far_text(rows) -> str:
     """The largest time-averaged variance error of a method, with its interval: how wrong, not
     only whether."""
     rs = [r for r in rows if r["statistic"] == "var" and r.get("rel_error") is not None]

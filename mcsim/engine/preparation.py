@@ -134,6 +134,7 @@ def _strut_fields(model: AircraftRunwayModel) -> dict:
         "oleo": oleo is not None,
         "strut_direction": np.ascontiguousarray(Minv[:, model.Z1] - Minv[:, model.Z2]),
         "strut_law": np.array(oleo.parameters if oleo is not None else np.zeros(10), dtype=float),
+        **dict(zip(("strut_gas", "strut_gas_slope"), oleo.gas_table() if oleo is not None else (np.zeros(2), np.zeros(2)))),
         "strut_s_g": float(oleo.s_g) if oleo is not None else 0.0,
         "strut_load": float(model.strut_load),
     }

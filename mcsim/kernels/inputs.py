@@ -62,6 +62,8 @@ class KernelModel(NamedTuple):
     oleo: bool  # an oleo-pneumatic strut (mcsim.model.oleo): its force beyond the linear twin in the matrices
     strut_direction: np.ndarray  # M_v^-1 (e_z1 - e_z2) (nv,)
     strut_law: np.ndarray  # the scalars of mcsim.model.oleo.strut_force after s and v (10,)
+    strut_gas: np.ndarray  # the gas force at uniform closures on [0, stroke] (mcsim.model.oleo.GAS_TABLE_NODES)
+    strut_gas_slope: np.ndarray  # ... and its slope there: a cubic Hermite table
     strut_s_g: float  # the closure at the coordinates' origin (the equilibrium under gravity)
     strut_load: float  # the weight above the strut, W_s
 

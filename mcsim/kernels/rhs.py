@@ -17,7 +17,7 @@ from numba import njit
 
 from ..case.kinematics import contact_kinematics_kernel
 from ..model.channels import CH_ACC, CH_DISP, CH_STRUT, CH_TYRE, CH_VEL, CH_WEIGHTED
-from ..model.oleo import strut_force
+from ..model.oleo import gas_force_from_table
 from ..model.residual import reduced_tyre, residual_at_scalar
 from ..support.hermite import hermite_weights
 from ..support.status import STATUS_NONFINITE, STATUS_OK
@@ -123,12 +123,12 @@ def _limit_tyre_force(f, gear_load, unilateral, r, lifted):
 def _strut_extra(km, y, qv, qdv, Fs, stop):
     """The oleo strut's force beyond its linear twin per realisation into ``Fs`` (rows ``qv``,
     ``qdv`` of ``y`` hold the vehicle's ``q`` and ``q'``), the stops it reaches into ``stop``."""
-    law = km.strut_law
+    law, gas, slope = km.strut_law, km.strut_gas, km.strut_gas_slope
     kt, ct, sg, load = km.strut_stiffness, km.strut_damping, km.strut_s_g, km.strut_load
     for r in range(Fs.size):
         s = sg + y[qv + 1, r] - y[qv, r]
         v = y[qdv + 1, r] - y[qdv, r]
-        f, _, _, code = strut_force(s, v, law[0], law[1], law[2], law[3], law[4], law[5], law[6], law[7], law[8], law[9])
+        f, code = gas_force_from_table(s, v, law, gas, slope)
         Fs[r] = f - load - (kt * (s - sg) + ct * v)
         stop[r] |= code
 

@@ -29,7 +29,14 @@ from numba import njit
 
 from .oleo import strut_force
 
-__all__ = ["normal_cdf", "spring_expectations", "damper_expectations", "strut_expectations", "capped_expectations"]
+__all__ = [
+    "normal_cdf",
+    "spring_expectations",
+    "damper_expectations",
+    "strut_expectations",
+    "capped_expectations",
+    "linearised_coefficients",
+]
 
 _SQRT2 = math.sqrt(2.0)
 _INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -128,6 +135,22 @@ def capped_expectations(mu, sd, cap):
     excess = (mu - cap) * Q + sd * ph  # E[(F - cap)+]
     below2 = mu * mu * P - 2.0 * mu * sd * ph + sd * sd * (P - a * ph)  # E[F^2; F < cap]
     return mu - excess, below2 + cap * cap * Q, P
+
+
+@njit(cache=True, nogil=True)
+def linearised_coefficients(mu, sd, oleo, unilateral, law, K_twin, c_twin, cap, gl_x, gl_w):
+    """The statistically linearised coefficients at ``m`` points from the means and deviations
+    ``(3, m)`` of ``s``, ``s'`` and ``F_t``: the tyre gain ``P(F_t < cap)`` (1 for bilateral
+    contact) and the strut's ``E[dF/ds] - K_twin``, ``E[dF/ds'] - c_twin`` (0 for the linear gear)."""
+    m = mu.shape[1]
+    gain, dk, dc = np.ones(m), np.zeros(m), np.zeros(m)
+    for j in range(m):
+        if unilateral:
+            gain[j] = capped_expectations(mu[2, j], sd[2, j], cap)[2]
+        if oleo:
+            _, k, c = strut_expectations(mu[0, j], sd[0, j], mu[1, j], sd[1, j], law, gl_x, gl_w)
+            dk[j], dc[j] = k - K_twin, c - c_twin
+    return gain, dk, dc
 
 
 def gauss_legendre() -> tuple[np.ndarray, np.ndarray]:

@@ -27,10 +27,16 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["OleoStrut", "strut_force", "strut_forces", "TOP_OUT", "BOTTOMING"]
+__all__ = ["OleoStrut", "strut_force", "strut_forces", "gas_force_from_table", "TOP_OUT", "BOTTOMING", "GAS_TABLE_NODES"]
 
 TOP_OUT = 1  # stop codes (bits): the strut at full extension ...
 BOTTOMING = 2  # ... or at the end of its stroke
+# The kernels read the gas force from a cubic Hermite table of its values and slopes at this many
+# uniform closures on [0, stroke] instead of evaluating the power law (one log and one exp) at
+# every stage of every realisation: that alone cost as much as the rest of the stage kernel. The
+# table's error is below 1e-10 of the force on the built-in design (tests/test_oleo.py), far
+# below the integrators' errors.
+GAS_TABLE_NODES = 8193
 
 
 @njit(cache=True, nogil=True)
@@ -59,6 +65,28 @@ def strut_force(s, v, area, volume, p0, n, p_atm, c_comp, c_ext, c_lin, stroke, 
 
 
 @njit(cache=True, nogil=True)
+def gas_force_from_table(s, v, law, gas, slope):
+    """``(F, stop)`` of :func:`strut_force` with the gas force read from its Hermite table
+    (:data:`GAS_TABLE_NODES` values ``gas`` and slopes ``slope`` on ``[0, stroke]``). Written
+    without branches (clamps, comparisons as numbers): five times faster in the kernels' loops
+    than the same law with them."""
+    stroke, k_stop, c_comp, c_ext, c_lin = law[8], law[9], law[5], law[6], law[7]
+    n = gas.size
+    dx = stroke / (n - 1)
+    sg = min(max(s, 0.0), stroke)
+    u = sg / dx
+    i = min(int(u), n - 2)
+    x = u - i
+    x2 = x * x
+    x3 = x2 * x
+    f = (2.0 * x3 - 3.0 * x2 + 1.0) * gas[i] + (x3 - 2.0 * x2 + x) * dx * slope[i]
+    f += (3.0 * x2 - 2.0 * x3) * gas[i + 1] + (x3 - x2) * dx * slope[i + 1]
+    f += k_stop * (s - sg)  # the stops: s - sg is s below full extension, s - stroke beyond the stroke
+    c = c_ext + (c_comp - c_ext) * (v >= 0.0)
+    return f + c * v * abs(v) + c_lin * v, TOP_OUT * (s < 0.0) + BOTTOMING * (s > stroke)
+
+
+@njit(cache=True, nogil=True)
 def strut_forces(s, v, area, volume, p0, n, p_atm, c_comp, c_ext, c_lin, stroke, k_stop, f, k, c):
     """:func:`strut_force` over arrays ``s``, ``v`` into ``f``, ``k``, ``c``."""
     for i in range(s.size):
@@ -84,6 +112,12 @@ class OleoStrut:
     def parameters(self) -> tuple:
         """The scalars :func:`strut_force` takes after ``s`` and ``v``."""
         return (self.area, self.volume, self.p0, self.n, self.p_atm, self.c_comp, self.c_ext, self.c_lin, self.stroke, self.k_stop)
+
+    def gas_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gas force and its slope at :data:`GAS_TABLE_NODES` uniform closures on the stroke."""
+        s = np.linspace(0.0, self.stroke, GAS_TABLE_NODES)
+        F, k, _ = self.force(s, np.zeros_like(s))
+        return np.ascontiguousarray(F), np.ascontiguousarray(k)
 
     def gas_pressure(self, s: float) -> float:
         return self.p0 * (self.volume / (self.volume - self.area * s)) ** self.n
