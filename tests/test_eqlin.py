@@ -285,3 +285,18 @@ def test_validate_measures_how_far_each_form_is(capsys, tmp_path):
     assert abs(rows[("tyre.force", "pem", "mean")]["max_rel_error"]) > 3 * abs(rows[("tyre.force", "eqlin", "mean")]["max_rel_error"])
     report = open(tmp_path / "v" / "report.md").read()
     assert "**How far.**" in report and "| tyre.force | eqlin | var |" in report
+
+
+@pytest.mark.parametrize("name", ["taxi-60-oleo", "takeoff-2.0-oleo", "landing-1.2-oleo"])
+def test_every_oleo_variant_runs_in_monte_carlo_and_eqlin(name):
+    case = load_case(name, {"duration": 0.6})
+    chans = ["z1.disp", "strut.force", "tyre.force"]
+    mc = run_ensemble(make_plan(case, n=64, seed=2, channels=chans), workers=2, progress=False)
+    e = eqlin_statistics(case, channels=chans)
+    assert mc.n_realizations == 64 and e.attrs["iterations"] >= 2
+    assert np.all(np.isfinite(e.var)) and set(e.probability) == {"liftoff", "topout", "bottoming"}
+    # the strut force's mean: eqlin within a few standard errors of the ensemble's, late on
+    i = chans.index("strut.force")
+    late = mc.t > 0.3
+    se = np.sqrt(mc.var[i, late] / 64)
+    assert np.max(np.abs(e.mean[i, late] - mc.mean[i, late]) / se) < 6

@@ -219,7 +219,10 @@ def _kernel_error(case, chans, seed=7):
     return worst
 
 
-@pytest.mark.parametrize("name, duration", [("taxi-60-oleo", 1.0), ("landing-1.2-oleo", 0.3)])
+@pytest.mark.parametrize(
+    "name, duration",
+    [("taxi-60-oleo", 1.0), pytest.param("landing-1.2-oleo", 0.3, marks=pytest.mark.slow)],  # the landing: 70 s of DOP853
+)
 def test_trajectories_equal_an_independent_integration_over_the_same_trace(name, duration):
     """Equal to the integrator's error: small, and falling as the step is halved (the orifice's
     ``s'|s'|`` has a jump in its second derivative at ``s' = 0``, so RK6 shows about third order
