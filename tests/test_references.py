@@ -89,21 +89,69 @@ def test_a_reference_five_percent_off_in_variance_is_rejected_at_n_2000(tmp_path
 def test_interpolation_error_is_estimated_off_the_grid(pem):
     case = load_case("taxi-60", CASE)
     from mcsim.case.grid import output_grid
+    from mcsim.validation import references
 
     t = output_grid(case).t
-    coarse = pem.t[::10]
 
     def formula(times):
         return {"z1.disp": (None, np.interp(times, pem.t, pem.var[pem.channel("z1.disp")]))}
 
     on_grid = reference_statistics(formula, t, label="f", channel_names=CHANNELS)
     assert np.all(on_grid.var_err == 0) and np.all(np.isnan(on_grid.mean))
-    # a reference given on a coarse grid: cubic through its points, |cubic - linear| as the error
-    from mcsim.validation import references
+    assert on_grid.attrs["interpolation"] == "none (the run's grid)"
+    # a reference off the run's grid (every 0.05 s, shifted by half an output step): a cubic
+    # through its points, |cubic - linear| as its error, exact at the times it shares with the run
+    fine = analytic_statistics(case, "pem", channels=["z1.disp"], output_dt=0.005)
+    exact = fine.var[0]
+    pick = np.r_[0, np.arange(1, fine.t.size, 10), fine.t.size - 1]
+    hit, placed = references._on_grid(fine.t[pick], t, 1e-9)
+    assert not placed and np.sum(hit >= 0) == 2  # only the two ends fall on the grid
+    value, err, refused = references._interpolate(fine.t[pick], exact[pick], t, hit)
+    truth = exact[::2]
+    ok = ~refused
+    assert np.max(err) > 0 and np.all(np.abs(value[ok] - truth[ok]) <= err[ok] + 1e-12 * np.max(truth))
+    assert np.all(np.isnan(value[refused]))
+    # a statistic that jumps within one step is not interpolated there; a resolved one nowhere
+    jump = np.where(fine.t[pick] < 0.3, 0.0, 1.0)
+    _, _, gone = references._interpolate(fine.t[pick], jump, t, hit)
+    assert np.all(gone == ((t > 0.255) & (t < 0.305)))
+    smooth = np.sin(fine.t[pick])
+    assert not np.any(references._interpolate(fine.t[pick], smooth, t, hit)[2])
 
-    exact = pem.var[pem.channel("z1.disp")]
-    cubic, err = references._interpolate(coarse, exact[::10], t, same_grid=False)
-    assert np.max(err) > 0 and np.max(np.abs(cubic - exact)) <= np.max(err)  # the estimate bounds the actual error
+
+def test_a_coarse_reference_from_rest_is_compared_at_its_own_times(tmp_path):
+    """The quarter car from rest, its variances written every 0.05 s while the run writes every
+    0.01 s: interpolated, the variances rising within the first reference step were rejected
+    (|z| 8.2 and 12.7 on z1.vel, z2.vel); compared at the file's own times they agree on 4 of 4,
+    the same file 5 % off is still rejected, and the file shifted off the run's grid is
+    interpolated, refused inside the steps it does not resolve, and agrees."""
+    mod, toml = _example()
+    case = load_case(toml, {"duration": 3.0})
+    channels = ["z1.disp", "z1.vel", "z2.disp", "z2.vel"]
+    fine = analytic_statistics(case, "pem", channels=channels, output_dt=0.005)
+
+    def write(name, factor=1.0, shift=0):
+        pick = list(range(shift, fine.t.size, 10))
+        pick = sorted({0, *pick, fine.t.size - 1})
+        path = tmp_path / name
+        with open(path, "w") as fh:
+            fh.write("t," + ",".join(f"{c}.var" for c in channels) + "\n")
+            for k in pick:
+                row = [repr(factor * float(fine.var[fine.channel(c), k])) for c in channels]
+                fh.write(f"{float(fine.t[k])!r}," + ",".join(row) + "\n")
+        return str(path)
+
+    refs = [("coarse", write("coarse.csv")), ("off", write("off.csv", 1.05)), ("shifted", write("shifted.csv", shift=1))]
+    s = validate(case, n=2000, seed=3, out_dir=str(tmp_path / "v"), channels=channels, references=refs)
+    rows = {(r["method"], r["channel"]): r for r in s["results"] if r["statistic"] == "var"}
+    assert all(rows[("coarse", c)]["agrees"] for c in channels), [rows[("coarse", c)] for c in channels]
+    assert not all(rows[("off", c)]["agrees"] for c in channels)
+    assert all(rows[("shifted", c)]["agrees"] for c in channels)
+    grids = s["reference_grids"]
+    assert grids["coarse"].startswith("none: compared at its own 61 times")
+    assert grids["shifted"].startswith("cubic spline off the run's grid") and " 0 (channel" not in grids["shifted"]
+    report = (tmp_path / "v" / "report.md").read_text()
+    assert "compared at its own 61 times" in report and "refused where the statistic changes" in report
 
 
 @pytest.mark.parametrize(

@@ -9,8 +9,13 @@ A reference gives, for some channels, the mean and/or the variance as functions 
 * from Python, a callable ``f(t) -> {channel: (mean, var)}`` (either may be None) on the run's
   output times.
 
-Times need not match the run's grid: values are interpolated by a cubic spline inside the
-reference's range, with ``|cubic - linear|`` as the interpolation error the comparisons carry.
+Times need not match the run's grid. A reference whose times all fall on the run's output grid
+(the same grid, or a coarser multiple of it) is compared at its own times and nowhere else:
+nothing is interpolated. One whose times fall off the grid is interpolated by a cubic spline
+inside its range, with ``|cubic - linear|`` as the interpolation error the comparisons carry, and
+refused inside any step over which the statistic changes by more than :data:`STEP_CHANGE` of its
+range (the interpolation cannot know what happens there); ``attrs["interpolation"]`` says
+which was done.
 Every way a reference can be unusable is refused in one line that names the reference: a missing
 or malformed file, a non-numeric, complex or non-finite value, a negative variance (beyond
 rounding), times that are not increasing or do not cover the run (or its compared part), an
@@ -317,20 +322,39 @@ def reference_statistics(source, t: np.ndarray, *, label: str, channel_names, t_
     channels = [c for c in channel_names if any((c, s) in values for s in _STATISTICS)]
     arrays = {s: np.full((len(channels), t.size), np.nan) for s in _STATISTICS}
     errors = {s: np.zeros((len(channels), t.size)) for s in _STATISTICS}
-    same_grid = t_ref.size == t.size and np.allclose(t_ref, t, rtol=0.0, atol=eps)
+    hit, placed = _on_grid(t_ref, t, eps)
+    mode = "same" if np.all(hit >= 0) else ("own" if placed else "interpolated")
+    refused = 0
     for i, ch in enumerate(channels):
         for s in _STATISTICS:
-            if (ch, s) in values:
-                arrays[s][i], errors[s][i] = _interpolate(t_ref, values[(ch, s)], t, same_grid)
-                if s == "var" and not same_grid:  # a spline may overshoot below zero where a variance starts
+            if (ch, s) not in values:
+                continue
+            v = np.asarray(values[(ch, s)], dtype=float)
+            if mode == "interpolated":
+                arrays[s][i], errors[s][i], gone = _interpolate(t_ref, v, t, hit)
+                refused += int(np.sum(gone))
+                if s == "var":  # a spline may overshoot below zero where a variance starts
                     arrays[s][i] = np.maximum(arrays[s][i], 0.0)
+            else:  # at the reference's own times only: nothing interpolated
+                on = hit >= 0
+                arrays[s][i][on] = v[hit[on]]
+    n_own = int(np.sum(hit >= 0))
     attrs = {
         "schema": SCHEMA,
         "method": label,
         "reference_kind": kind,
         "reference_source": str(where),
         "reference_times": int(t_ref.size),
-        "interpolation": "none (the run's grid)" if same_grid else "cubic spline; error estimate |cubic - linear|",
+        "interpolation": {
+            "same": "none (the run's grid)",
+            "own": f"none: compared at its own {n_own} times, which fall on the run's grid",
+            "interpolated": (
+                f"cubic spline off the run's grid (error estimate |cubic - linear|; exact at its {n_own} times on the grid); "
+                f"{refused} (channel, statistic, time) values refused where the statistic changes by more than "
+                f"{STEP_CHANGE:g} of its range within one reference step"
+            ),
+        }[mode],
+        "compared_times": n_own if mode == "own" else int(t.size),
     }
     if t_from > 0:
         attrs["compared_from"] = float(t_from)
@@ -350,15 +374,48 @@ def reference_statistics(source, t: np.ndarray, *, label: str, channel_names, t_
     )
 
 
-def _interpolate(t_ref, values, t, same_grid: bool):
-    """``(values on t, error estimate)``: a cubic spline through the reference's points, with
-    ``|cubic - linear|`` as the estimate of its error (0 on the run's own grid; linear and no
-    estimate below four points, where a reference is a constant or a line)."""
-    if same_grid:
-        return np.asarray(values, dtype=float).copy(), np.zeros(t.size)
+STEP_CHANGE = 0.25  # of a statistic's range: a change this large in one reference step is not resolved
+
+
+def _on_grid(t_ref, t, eps: float) -> tuple[np.ndarray, bool]:
+    """``(hit, placed)``: for every run time the index of the reference time at it (to
+    ``eps``), -1 where none; ``placed``: every reference time inside the run's span is one of
+    the run's times (a reference written on a coarser multiple of the run's grid)."""
+    k = np.clip(np.searchsorted(t_ref, t), 1, t_ref.size - 1)
+    near = np.where(np.abs(t_ref[k - 1] - t) <= np.abs(t_ref[k] - t), k - 1, k)
+    hit = np.where(np.abs(t_ref[near] - t) <= eps, near, -1)
+    inside = (t_ref >= t[0] - eps) & (t_ref <= t[-1] + eps)
+    return hit, bool(np.all(np.isin(np.flatnonzero(inside), hit)))
+
+
+def _interpolate(t_ref, values, t, hit):
+    """``(values on t, error estimate, refused)`` of a reference whose times are off the run's
+    grid: a cubic spline through its points, with the largest ``|cubic - linear|`` in each
+    reference step as the estimate of its error over the step (linear and no estimate below
+    four points, where a reference is a constant or a line); exact, with no error, at the run
+    times that are reference times (``hit >= 0``).
+
+    The estimate holds only where the reference resolves the statistic: where it changes by
+    more than :data:`STEP_CHANGE` of its range between two reference times (a variance rising
+    from rest within the first step) neither interpolant nor their difference says what happens
+    inside, so run times strictly inside such a step are refused (NaN: not compared) and
+    counted in ``refused``."""
     linear = np.interp(t, t_ref, values)
     if t_ref.size < 4:
-        return linear, np.zeros(t.size)
-
-    cubic = CubicSpline(t_ref, values)(np.clip(t, t_ref[0], t_ref[-1]))
-    return cubic, np.abs(cubic - linear)
+        value, err = linear, np.zeros(t.size)
+    else:
+        value = CubicSpline(t_ref, values)(np.clip(t, t_ref[0], t_ref[-1]))
+        err = np.abs(value - linear)
+    k = np.clip(np.searchsorted(t_ref, t, side="right") - 1, 0, t_ref.size - 2)
+    # the largest difference in each step stands for the whole step: pointwise it vanishes
+    # wherever the two interpolants cross, which the cubic's error does not
+    widest = np.zeros(t_ref.size - 1)
+    np.maximum.at(widest, k, err)
+    err = widest[k]
+    span = float(np.max(values) - np.min(values))
+    step = np.abs(np.diff(values)) > STEP_CHANGE * span if span > 0 else np.zeros(values.size - 1, dtype=bool)
+    refused = step[k] & (hit < 0)
+    on = hit >= 0
+    value[on], err[on] = np.asarray(values)[hit[on]], 0.0
+    value[refused], err[refused] = np.nan, 0.0
+    return value, err, refused

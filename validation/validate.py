@@ -114,8 +114,11 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
             target = (an_val + b)[sel]  # what the discretised ensemble estimates
             z = (mc_val[sel] - target) / se[sel]
             inside = (lo[sel] <= target) & (target <= hi[sel])
-            # a variance must be finite and not negative beyond rounding
+            # a variance must be finite and not negative beyond rounding; an external reference
+            # is NaN only where it is deliberately not compared (off its own times)
             inw = an_val[window]
+            if errs:
+                inw = inw[np.isfinite(inw)]
             finite_ok = bool(np.all(np.isfinite(inw)) and (stat == "mean" or np.all(inw >= -1e-9 * np.max(np.abs(inw)))))
             max_z = float(np.max(np.abs(z)))
             row = {
@@ -346,6 +349,7 @@ def validate(
             "contact": contact,
             "methods": list(analytics),
             "references": {label: ref.attrs["reference_source"] for label, ref in external.items()},
+            "reference_grids": {label: ref.attrs["interpolation"] for label, ref in external.items()},
             "family_alpha": FAMILY_ALPHA,
             "compared_from": float(compare_from),
             "results": results,
@@ -564,9 +568,11 @@ def _report(case, summary, chosen, crossings=()) -> str:
         ok = sum(r["agrees"] for r in rs)
         covs = [r["coverage"] for r in rs if r["statistic"] == "var"]
         source = summary.get("references", {}).get(m)
+        grid = summary.get("reference_grids", {}).get(m)
         lines.append(
             f"- **{m}**{f' (reference {source})' if source else ''}: {ok} of {len(rs)} (channel, statistic) comparisons agree"
-            + (f"; median variance coverage {np.median(covs):.3f}." if covs else ".")
+            + (f"; median variance coverage {np.median(covs):.3f}" if covs else "")
+            + (f"; interpolation: {grid}." if grid else ".")
         )
     lines += [
         "",

@@ -73,7 +73,8 @@ def write(path: str, factor: float = 1.0, t_start: float = 10.0, t_end: float = 
         if factor != 1.0:
             fh.write(f"# every variance multiplied by {factor:g} (a wrong closed form)\n")
         fh.write("t," + ",".join(columns) + "\n")
-        for t in np.linspace(t_start, t_end, 11):
+        # every output time of the run (0.01 s): a reference is compared at its own times only
+        for t in np.linspace(t_start, t_end, 1001):
             fh.write(f"{t:g}," + ",".join(f"{factor * v:.12e}" for v in columns.values()) + "\n")
 
 
