@@ -10,10 +10,11 @@ Consumes the model of :mod:`mcsim` (``mcsim.build_model``) and defines no physic
   ``method="published"`` (the paper's eq. 37 factor);
 * :func:`pem_statistics` - the pseudo-excitation method for any motion, moving coupling, any PSD and
   modulated profiles;
-* :func:`analytic_statistics` - any of them, in the simulator's layout and channel names.
+* :func:`analytic_statistics` - any of them, in the simulator's layout and channel names;
+* :func:`control_reference` - the exact variance of a nonlinear run's control twin.
 """
 
-from .api import analytic_statistics
+from .api import analytic_statistics, control_reference
 from .closed_form import CLOSED_FORMS, causal_block, covariance, mean, phi, variance
 from .modal import ModalSystem, modal_system
 from .pem import pem_statistics
@@ -22,6 +23,7 @@ from .result import AnalyticResult
 __all__ = [
     "AnalyticResult",
     "analytic_statistics",
+    "control_reference",
     "CLOSED_FORMS",
     "causal_block",
     "covariance",

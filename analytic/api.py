@@ -11,6 +11,8 @@ from mcsim.case.applicability import ANALYTIC_METHODS, applicability
 from mcsim.case.config import Case, case_to_toml
 from mcsim.case.grid import output_grid
 from mcsim.engine import CONTACTS
+from mcsim.engine.preparation import control_twin_plan, model_of
+from mcsim.ensemble.control import ControlReference
 from mcsim.model.channels import default_channels, parse_pairs
 from mcsim.model.coupled import build_model
 from mcsim.model.receptance import residual_note
@@ -123,3 +125,19 @@ def analytic_statistics(
         **provenance(),
     }
     return AnalyticResult(t=t, channels=names, mean=mu, var=var, cov=cov, cov2=cov2, cov2_t=cov2_t, attrs=attrs)
+
+
+def control_reference(plan) -> ControlReference:
+    """The exact variance of ``plan``'s control twin (:mod:`mcsim.ensemble.control`) on its
+    outputs: pem on the twin, integrated by the tableau the twin's maps compose (their random part
+    is that tableau's solution), or by rk6 where the maps are the exact exponential."""
+    twin_plan = control_twin_plan(plan)
+    model = model_of(twin_plan.case_toml)
+    integrator = "rk6" if model.time_invariant else plan.method
+    res = pem_statistics(model.case, channels=list(plan.channels), output_dt=plan.output_dt, integrator=integrator)
+    ac = model.case.aircraft
+    twin = (
+        f"the case's linear gear (strut_stiffness = {ac.strut_stiffness:.9g} N/m, strut_damping = "
+        f"{ac.strut_damping:.9g} N s/m), bilateral contact, by the composed maps"
+    )
+    return ControlReference(var=np.ascontiguousarray(res.var.T), plan_json=plan.to_json(), twin=twin, method=f"pem ({integrator})")

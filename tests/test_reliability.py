@@ -435,8 +435,9 @@ def test_all_failed_or_non_finite_runs_exit_non_zero_and_write_nothing(capsys, t
     real = worker.integrate
 
     def failing(plan, indices, inputs=None):
-        Y, status, lifted, liftoff, steps = real(plan, indices, inputs)
-        return Y, np.full_like(status, STATUS_NONFINITE), lifted, liftoff, steps
+        Y, rec, steps = real(plan, indices, inputs)
+        rec.status[:] = STATUS_NONFINITE
+        return Y, rec, steps
 
     monkeypatch.setattr(worker, "integrate", failing)
     out = tmp_path / "r.h5"
@@ -445,9 +446,9 @@ def test_all_failed_or_non_finite_runs_exit_non_zero_and_write_nothing(capsys, t
     assert not os.path.exists(out) and not os.path.exists(str(out) + ".ckpt")
 
     def nan_outputs(plan, indices, inputs=None):
-        Y, status, lifted, liftoff, steps = real(plan, indices, inputs)
+        Y, rec, steps = real(plan, indices, inputs)
         Y[:, 0, :] = np.inf  # a channel overflowing while the status says ok
-        return Y, status, lifted, liftoff, steps
+        return Y, rec, steps
 
     monkeypatch.setattr(worker, "integrate", nan_outputs)
     code, _, err = cli(capsys, "run", tiny, "--n", 32, "-o", out, "-q")

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.stats import norm
 from scipy.stats import t as student
 
-from mcsim.analytic import analytic_statistics
+from mcsim.analytic import analytic_statistics, control_reference
 from mcsim.analytic.pem import pem_statistics
 from mcsim.analytic.rice import barrier_reference
 from mcsim.case.applicability import ANALYTIC_METHODS, applicability, applicable_methods, is_nonlinear
@@ -98,6 +98,10 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
         live = window & (np.abs(var_se) > 1e-12 * max(np.nanmax(np.abs(var_se)), 1e-300))
         b_mean, b_var = (bias[0][i], bias[1][i]) if bias is not None else (0.0, 0.0)
         se_mean, se_var = _standard_errors(var_se, N)
+        if mc.control is not None:  # control-variate estimates: their own standard errors
+            se_mean, se_var = mc.control["se_mean"][i], mc.control["se_var"][i]
+            live = window & (mc.control["var_plain"][i] > 1e-12 * max(float(np.max(mc.control["var_plain"][i])), 1e-300))
+            live &= (se_mean > 0) & (se_var > 0)
         # an external reference off the run's grid carries its interpolation error
         errs = {"mean": an.mean_err[j], "var": an.var_err[j]} if getattr(an, "mean_err", np.zeros(0)).size else {}
         if errs:
@@ -213,8 +217,11 @@ def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> di
     T = np.empty(K)
     allowance = np.empty(K)
     for b in range(K):
-        se_mean, se_var = _standard_errors(var_se, int(counts[b]))
-        se = (se_mean if stat == "mean" else se_var)[sel]
+        if getattr(mc, "control", None) is not None:  # a batch's control-variate error, from the whole run's
+            se = mc.control["se_mean" if stat == "mean" else "se_var"][i][sel] * math.sqrt(mc.n_realizations / counts[b])
+        else:
+            se_mean, se_var = _standard_errors(var_se, int(counts[b]))
+            se = (se_mean if stat == "mean" else se_var)[sel]
         T[b] = float(np.mean((values[b][sel] - target) / se))
         allowance[b] = float(np.mean(err[sel] / se)) if err is not None else 0.0
     spread = float(np.std(T, ddof=1)) / math.sqrt(K)
@@ -295,6 +302,7 @@ def validate(
     rate_dt: float | None = None,
     compare_from: float = 0.0,
     contact: str = "linear",
+    control_variate: str = "auto",
 ) -> dict:
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``.
 
@@ -314,6 +322,10 @@ def validate(
 
     ``compare_from``: compare the mean and variance from this time on (s), for stationary closed
     forms after the run's transient; references then need to cover only ``[compare_from, T]``.
+
+    ``control_variate``: "auto" estimates a nonlinear run's statistics with its linear twin as
+    the control (:mod:`mcsim.ensemble.control`; the comparisons then use its standard errors),
+    "off" the plain ones.
     """
     with outputs() as declared:
         declared.folder(out_dir, "output folder")  # checked before any work
@@ -326,9 +338,18 @@ def validate(
         analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings], contact)
         barriers, rate_dt = _barriers(case, analytics, crossings, levels, rate_dt)
         plan = make_plan(
-            case, n=n, seed=seed, channels=chosen, batches=validation_batches(n), crossings=barriers, rate_dt=rate_dt, contact=contact
+            case,
+            n=n,
+            seed=seed,
+            channels=chosen,
+            batches=validation_batches(n),
+            crossings=barriers,
+            rate_dt=rate_dt,
+            contact=contact,
+            control_variate=control_variate,
         )
-        mc = run_ensemble(plan, workers=workers, progress=progress)
+        reference = control_reference(plan) if plan.control_variate == "twin" else None
+        mc = run_ensemble(plan, workers=workers, progress=progress, control_reference=reference)
         analytics.update(external)
         exact = plan.propagation == "maps" and model.time_invariant  # the random part by the exact exponential
         bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n, exact_variance=exact)
@@ -357,6 +378,7 @@ def validate(
             "crossings": crossing_rows,
             "first_passage": passage_rows,
             "notes": notes,
+            "control_variate": _control_summary(mc),
             "wall_time": None,
         }
         _write_folder(out_dir, case, summary, chosen, crossings, mc, analytics, bias, crossing_refs, t0)
@@ -401,6 +423,18 @@ def _analytic_statistics(case, chosen, cov_pairs, contact: str = "linear") -> tu
         twin = f"{gear} with bilateral contact"
         notes.append(f"{', '.join(m for m in analytics if m != 'eqlin')}: {twin}; eqlin: the Gaussian closure with {contact} contact")
     return analytics, notes
+
+
+def _control_summary(mc) -> dict | None:
+    """The control twin and, per channel, the median variance reduction of the mean and the variance."""
+    vrf = mc.variance_reduction()
+    if not vrf:
+        return None
+    return {
+        "twin": mc.attrs["control_twin"],
+        "twin_variance": mc.attrs["control_twin_variance"],
+        "variance_reduction": {c: {"mean": a, "var": b} for c, (a, b) in vrf.items()},
+    }
 
 
 def _barriers(case, analytics, crossings, levels, rate_dt):
@@ -563,6 +597,19 @@ def _report(case, summary, chosen, crossings=()) -> str:
         + (f"; compared from t = {summary['compared_from']:g} s on." if summary.get("compared_from") else "."),
         "",
     ]
+    cv = summary.get("control_variate")
+    if cv:
+        vrf = cv["variance_reduction"]
+        lines += [
+            f"The ensemble's means and variances are control-variate estimates: the control is {cv['twin']} on the "
+            f"same roughness, its exact variance by {cv['twin_variance']}. Variance reduction factor (the plain "
+            "estimator's variance over the control-variate one's, median over time), per channel:",
+            "",
+            "| channel | of the mean | of the variance |",
+            "|---|---|---|",
+            *(f"| {c} | {v['mean']:.3g} | {v['var']:.3g} |" for c, v in vrf.items()),
+            "",
+        ]
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         ok = sum(r["agrees"] for r in rs)

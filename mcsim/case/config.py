@@ -878,7 +878,16 @@ def case_to_dict(case: Case) -> dict:
             "modulation": section(case.profile.modulation),
         },
         "aero": section(case.aero),
-    } | ({} if case.gear == GearSpec() else {"gear": section(case.gear)})  # the paper's gear: no section
+    } | _gear_section(case, section)
+
+
+def _gear_section(case: Case, section) -> dict:
+    """``{"gear": ...}``, or nothing for the paper's gear on a base that has it too: the section
+    is written wherever omitting it would load the base's gear back (a linear strut on an oleo
+    base), and nowhere else, so the linear built-ins' text is what it always was."""
+    if case.gear == GearSpec() and "gear" not in builtin_case_dict(case.base):
+        return {}
+    return {"gear": section(case.gear)}
 
 
 _SECTIONS = (

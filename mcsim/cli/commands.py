@@ -321,6 +321,17 @@ def _crossing_options(what: str, windows: str):
     return decorate
 
 
+def _control_option(what: str):
+    """``--control-variate``, as ``mcsim run`` and ``mcsim validate`` take it."""
+    return click.option(
+        "--control-variate",
+        type=str,
+        default="auto",
+        show_default=True,
+        help=f"auto: follow the linear twin beside each realisation {what} and use it as a control variate; off: plain estimates",
+    )
+
+
 def _barriers(case, crossings, levels) -> list:
     """``(channel, level)`` pairs of ``--crossings`` at ``--levels``; levels in standard
     deviations from the pseudo-excitation method (only computed when asked)."""
@@ -393,6 +404,7 @@ def _split(values):
     "count level crossings and first passage of these .disp/.vel channels at every step (comma-separated)",
     "whole output intervals; default one",
 )
+@_control_option("of a nonlinear run")
 @click.option("--plot", default=None, help="also write a PNG: mean and variance with 95% bands of a few channels")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar")
 def run_cmd(
@@ -419,6 +431,7 @@ def run_cmd(
     crossings,
     levels,
     rate_dt,
+    control_variate,
     plot,
     quiet,
 ):
@@ -466,7 +479,9 @@ def run_cmd(
                 crossings=_barriers(the_case, _split(crossings), levels),
                 rate_dt=rate_dt,
                 propagation=propagation,
+                control_variate=control_variate,
             )
+            reference = _control_reference(plan)
         check_disk("output file", output, run_budget(plan, workers).output)
         preparation = time.perf_counter() - prep_start  # the model, guards and, for maps, the maps
         result = run_ensemble(
@@ -478,6 +493,7 @@ def run_cmd(
             checkpoint_every=checkpoint_every,
             progress=False if quiet else None,
             notify=lambda text: click.echo(f"mcsim: note: {text}", err=True),
+            control_reference=reference,
         )
         problem = result.untrustworthy()
         if problem:
@@ -493,8 +509,28 @@ def run_cmd(
         f"{plan.n} realisations of {result.attrs['case']} ({result.n_failed} failed) in "
         f"{wall:.2f} s after {preparation:.2f} s of preparation ({plan.propagation}), {plan.n / max(wall, 1e-9):.1f} per second; "
         f"{len(plan.channels)} channels x "
-        f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}%{_stops_text(result)} -> {output}"
+        f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}%{_stops_text(result)}{control_text(result)} "
+        f"-> {output}"
     )
+
+
+def _control_reference(plan):
+    """The control twin's exact variance where the plan follows one (pem on the twin)."""
+    if plan.control_variate != "twin":
+        return None
+    from ..analytic import control_reference
+
+    return control_reference(plan)
+
+
+def control_text(result) -> str:
+    """The control variates' variance reduction of the variance, least and most, for the output line."""
+    vrf = result.variance_reduction()
+    if not vrf:
+        return ""
+    lo = min(vrf, key=lambda c: vrf[c][1])
+    hi = max(vrf, key=lambda c: vrf[c][1])
+    return f"; control twin: variance reduction {vrf[lo][1]:.3g}x ({lo}) to {vrf[hi][1]:.3g}x ({hi})"
 
 
 def _stops_text(result) -> str:
@@ -609,7 +645,10 @@ def analytic_cmd(case, method, contact, output, channels, output_dt, cov, cov2, 
     show_default=True,
     help="linear or unilateral: the Monte Carlo's tyre contact (eqlin follows it; the linear forms stay bilateral)",
 )
-def validate_cmd(case, n, seed, output, channels, workers, references, labels, crossings, levels, rate_dt, compare_from, contact):
+@_control_option("of a nonlinear case")
+def validate_cmd(
+    case, n, seed, output, channels, workers, references, labels, crossings, levels, rate_dt, compare_from, contact, control_variate
+):
     """Is the closed form true? Monte Carlo against every analytical method that applies."""
     import os
 
@@ -645,7 +684,13 @@ def validate_cmd(case, n, seed, output, channels, workers, references, labels, c
                 rate_dt=rate_dt,
                 compare_from=compare_from,
                 contact=contact,
+                control_variate=control_variate,
             )
+    cv = summary.get("control_variate")
+    if cv:
+        vrf = {c: v["var"] for c, v in cv["variance_reduction"].items()}
+        lo, hi = min(vrf, key=vrf.get), max(vrf, key=vrf.get)
+        click.echo(f"control twin: variance reduction of the variances {vrf[lo]:.3g}x ({lo}) to {vrf[hi]:.3g}x ({hi})")
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         click.echo(

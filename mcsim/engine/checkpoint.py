@@ -144,6 +144,11 @@ def _state_labels(plan) -> dict:
         "batch_count": ("1", "successful realisations per batch"),
         "batch_mean": (units, "running mean of each batch, (K, n_out, n_ch)"),
         "batch_m2": ([product_unit(u, u) for u in units], "running sum of squared deviations of each batch"),
+        # a control twin's (mcsim.ensemble.control): Y, X in the channels' units, U, W squared
+        "control_mean": ("1", "running means of (Y, X, U, W), (4, n_out, n_ch), in channel units and their squares"),
+        "control_co": ("1", "running co-moments of (Y, X, U, W), (10, n_out, n_ch), pairs as mcsim.ensemble.control.PAIRS"),
+        "control_batch_count": ("1", "successful realisations per batch"),
+        "control_batch_mean": ("1", "running means of (Y, X, U, W) of each batch, (K, 4, n_out, n_ch)"),
     }
 
 

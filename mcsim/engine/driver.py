@@ -58,6 +58,7 @@ def run_ensemble(
     progress: bool | None = None,
     stop_after_blocks: int | None = None,
     notify=None,
+    control_reference=None,
 ):
     """Run the ensemble of ``plan`` and return its :class:`~mcsim.ensemble.results.EnsembleResult`.
 
@@ -80,7 +81,11 @@ def run_ensemble(
     notify : callable, optional
         ``notify(text)`` once, after the first block, when the run is estimated to take more than
         a minute and no progress bar shows it (the CLI prints it as ``mcsim: note:``).
+    control_reference : ControlReference, optional
+        The control twin's exact variance, for a plan with ``control_variate = "twin"``
+        (:func:`mcsim.analytic.control_reference`); required there, refused elsewhere.
     """
+    _check_control_reference(plan, control_reference)
     backend = checkpoint if checkpoint is None or isinstance(checkpoint, CheckpointBackend) else HDF5Checkpoint(checkpoint)
     prep = prepare(plan, warn=False)
     acc = _moments(plan, prep)
@@ -110,7 +115,24 @@ def run_ensemble(
     if not finished:
         return None
     total = run.so_far()
-    return EnsembleResult.from_moments(plan, prep, acc, wall_time=total["wall_time"], steps=int(total["steps_total"]))
+    return EnsembleResult.from_moments(
+        plan, prep, acc, wall_time=total["wall_time"], steps=int(total["steps_total"]), control=control_reference
+    )
+
+
+def _check_control_reference(plan, reference) -> None:
+    if plan.control_variate != "twin":
+        if reference is not None:
+            raise MCSimError("control_reference: this plan follows no control twin (control_variate = 'off')")
+        return
+    if reference is None:
+        raise MCSimError(
+            "control_reference: the plan follows a control twin; pass the twin's exact variance "
+            "(mcsim.analytic.control_reference(plan)), or plan with control_variate = 'off'"
+        )
+    t = prepare(plan, warn=False).inputs.t
+    if reference.var.shape != (t.size, len(plan.channels)) or reference.plan_json != plan.to_json():
+        raise MCSimError("control_reference: computed for another plan; accepted the one of this plan")
 
 
 def _moments(plan, prep) -> EnsembleMoments:
@@ -124,6 +146,7 @@ def _moments(plan, prep) -> EnsembleMoments:
         n_total=plan.n,
         n_trajectories=plan.trajectories,
         n_batches=plan.batches,
+        n_control=len(plan.channels) if plan.control_variate == "twin" else 0,
     )
 
 

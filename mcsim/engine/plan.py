@@ -23,7 +23,7 @@ from ..support.errors import MCSimError, check_float, check_int
 from .composed_maps import PROPAGATIONS, choose_propagation, maps_bytes
 from .preparation import model_of, prepare
 
-__all__ = ["RunPlan", "make_plan", "CONTACTS", "RK_METHODS", "RunBudget", "run_budget"]
+__all__ = ["RunPlan", "make_plan", "CONTACTS", "CONTROL_VARIATES", "RK_METHODS", "RunBudget", "run_budget", "control_applies"]
 
 CONTACTS = ("linear", "unilateral")
 MAX_REALISATIONS = 10**10  # beyond any ensemble study; the status array alone would be 10 GB
@@ -54,9 +54,13 @@ class RunPlan:
     crossings: tuple = ()  # barriers ((channel, level), ...) followed at every step (mcsim.ensemble.barriers)
     rate_stride: int = 1  # output intervals per crossing-rate window
     propagation: str = "stages"  # "maps" (composed maps, linear contact) or "stages" (mcsim.engine.composed_maps)
+    control_variate: str = "off"  # "twin": the control twin beside each realisation (mcsim.ensemble.control)
 
     def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+        d = dataclasses.asdict(self)
+        if d["control_variate"] == "off":  # a run without control variates records what it always did
+            del d["control_variate"]
+        return json.dumps(d, sort_keys=True)
 
     @property
     def n_blocks(self) -> int:
@@ -134,9 +138,38 @@ def _check_crossings(crossings, rate_dt, method: str, model, grid) -> dict:
     return {"crossings": barriers, "rate_stride": stride}
 
 
+def control_applies(model, method: str, contact: str, grid, n_channels: int) -> str | None:
+    """Why a run has no control twin (:mod:`mcsim.ensemble.control`), or None where it has one:
+    a nonlinear run (oleo strut or unilateral contact) with a fixed-step method whose linear twin
+    the composed maps can propagate."""
+    if contact == "linear" and model.case.gear.model == "linear":
+        return "a linear run (its own statistics are exact already: nothing to control)"
+    if method not in FIXED_METHODS:
+        return f"an adaptive method ({method}); the twin follows a fixed tableau"
+    twin, why = choose_propagation(
+        "auto",
+        method_fixed=True,
+        contact="linear",
+        crossings=(),
+        n_state=2 * model.n,
+        n_intervals=grid.n_steps // grid.stride,
+        n_channels=n_channels,
+    )
+    return None if twin == "maps" else f"the twin's maps do not apply ({why})"
+
+
+def _control_variate(asked, model, method: str, contact: str, grid, n_channels: int) -> str:
+    if asked not in CONTROL_VARIATES:
+        raise MCSimError(f"control_variate = {asked!r}: accepted one of {', '.join(CONTROL_VARIATES)}")
+    if asked == "off" or control_applies(model, method, contact, grid, n_channels) is not None:
+        return "off"
+    return "twin"
+
+
 # what a caller asks of make_plan besides the case, n and seed: RunPlan's own fields (their
 # defaults are RunPlan's, but for these, which the plan holds resolved) and the rate window
-_ASKED = {"channels": None, "output_dt": None, "crossings": (), "propagation": "auto"}
+_ASKED = {"channels": None, "output_dt": None, "crossings": (), "propagation": "auto", "control_variate": "off"}
+CONTROL_VARIATES = ("auto", "off")
 _SETTINGS = frozenset(f.name for f in dataclasses.fields(RunPlan)) - {"case_toml", "n", "seed", "rate_stride"}
 
 
@@ -159,6 +192,11 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
     ``propagation``: "auto" takes the composed maps wherever they apply (linear contact, a
     fixed-step method, no barriers, at most :data:`~mcsim.engine.composed_maps.MAPS_MAX_STATE` states),
     else the stage kernel; "stages" forces the stage kernel; "maps" refuses a run they cannot do.
+
+    ``control_variate``: "auto" follows the control twin beside every realisation of a nonlinear
+    run where it applies (:func:`control_applies`; the plan then holds "twin", and
+    :func:`~mcsim.engine.run_ensemble` needs the twin's exact variance,
+    :func:`mcsim.analytic.control_reference`); "off" (the default) never.
     """
     unknown = sorted(set(settings) - _SETTINGS)
     if unknown:
@@ -201,6 +239,7 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
     )
     if propagation == "maps" and chosen_propagation != "maps":
         raise MCSimError(f"propagation = 'maps': the composed maps do not apply ({why}); accepted 'auto' or 'stages'")
+    control = _control_variate(asked["control_variate"], model, method, contact, grid, len(chosen))
     plan = RunPlan(
         case_toml=case_to_toml(case),
         n=n,
@@ -219,6 +258,7 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
         max_steps=check_int("max_steps", max_steps, 1),
         batches=_check_batches(batches, n),
         propagation=chosen_propagation,
+        control_variate=control,
         **checked,
     )
     prepare(plan)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, eigs
 
-from ..case.config import loads_case
+from ..case.config import case_to_toml, loads_case
 from ..case.grid import OutputGrid, output_grid
 from ..ensemble.barriers import N_SERIES, CrossingProgram, crossing_program
 from ..kernels import (
@@ -33,7 +33,7 @@ from ..kernels import (
 from ..kernels.step_maps import runway_recursion
 from ..kernels.tableaus import FIXED_METHODS, max_stable_step
 from ..model.channels import output_map
-from ..model.coupled import AircraftRunwayModel, build_model, frozen_variant
+from ..model.coupled import AircraftRunwayModel, build_model, control_twin, frozen_variant
 from ..model.receptance import residual_note
 from ..roughness.profiles import case_sampler
 from ..support.blas import with_pinned_blas
@@ -43,6 +43,8 @@ from .composed_maps import composed_maps
 __all__ = [
     "MCSimWarning",  # defined in mcsim.support.errors, re-exported for earlier imports
     "WorkerInputs",
+    "ControlTwin",
+    "control_twin_plan",
     "Prepared",
     "deterministic_response",
     "prepare",
@@ -151,6 +153,17 @@ def _pair_fields(model: AircraftRunwayModel) -> dict:
 
 
 @dataclass(frozen=True)
+class ControlTwin:
+    """The control twin a nonlinear run propagates beside each realisation: its composed maps,
+    its static gear load, and its exact mean on the channels (the maps' deterministic response:
+    the random part has mean zero), the centre of the second moments."""
+
+    maps: ComposedMaps
+    gear_load: float
+    center: np.ndarray  # (n_out, n_ch)
+
+
+@dataclass(frozen=True)
 class WorkerInputs:
     """What a worker needs beyond the plan: plain arrays, named tuples and the profile sampler."""
 
@@ -167,6 +180,7 @@ class WorkerInputs:
     first_step: float  # the adaptive stepper's first step: the case's dt
     crossings: CrossingProgram  # the barriers the kernel follows (none: an empty program)
     composed: ComposedMaps | None = None  # propagation = "maps" (mcsim.engine.composed_maps)
+    control: ControlTwin | None = None  # control_variate = "twin" (mcsim.ensemble.control)
 
     @property
     def t(self) -> np.ndarray:
@@ -290,6 +304,11 @@ def _prepared(plan) -> Prepared:
         tab = FIXED_METHODS[plan.method]
         mean, tyre = _deterministic_response(model, km, tab, grid, sampler, q0, qd0, recursion, names)
         ensemble = composed_maps(model, names, tab, grid, sampler, mean, tyre, workers=os.cpu_count() or 1)
+    control = None
+    if plan.control_variate == "twin":
+        twin = _prepared(control_twin_plan(plan)).inputs
+        center = np.ascontiguousarray(twin.composed.mean[:, : len(names)])
+        control = ControlTwin(maps=twin.composed, gear_load=float(twin.model.gear_load), center=center)
     inputs = WorkerInputs(
         model=km,
         program=program,
@@ -304,8 +323,29 @@ def _prepared(plan) -> Prepared:
         first_step=case.dt,
         crossings=cross,
         composed=ensemble,
+        control=control,
     )
     return Prepared(model=model, inputs=inputs, warnings=notes)
+
+
+def control_twin_plan(plan):
+    """The plan of ``plan``'s control twin (:func:`mcsim.model.coupled.control_twin`): the same
+    channels, grid, tableau and seed, bilateral contact, by the composed maps, nothing else kept."""
+    twin = control_twin(model_of(plan.case_toml).case)
+    return dataclasses.replace(
+        plan,
+        case_toml=case_to_toml(twin),
+        contact="linear",
+        cov_pairs=(),
+        cov2_pairs=(),
+        cov2_dt=0.0,
+        trajectories=0,
+        batches=0,
+        crossings=(),
+        rate_stride=1,
+        propagation="maps",
+        control_variate="off",
+    )
 
 
 def _deterministic_response(model, km, tab, grid, sampler, q0, qd0, runway, names):

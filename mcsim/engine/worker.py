@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kernels
+from ..ensemble.control import control_chunk
 from ..ensemble.stats import CHUNK, chunk_moments
 from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
 from ..support.status import STATUS_NONFINITE, STATUS_OK
@@ -29,11 +30,12 @@ class BlockResult:
 _local = threading.local()
 
 
-def _buffer(shape) -> np.ndarray:
+def _buffer(shape, name: str = "Y") -> np.ndarray:
     """A per-thread output buffer, reused across blocks (a fresh one costs its page faults)."""
-    buf = getattr(_local, "Y", None)
+    buf = getattr(_local, name, None)
     if buf is None or buf.shape != shape:
-        buf = _local.Y = np.empty(shape)
+        buf = np.empty(shape)
+        setattr(_local, name, buf)
     return buf
 
 
@@ -96,7 +98,16 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
     bad = np.empty(B, dtype=np.int8)
     kernels.nonfinite_realisations(Y, bad)
     rec.status[(rec.status == STATUS_OK) & (bad != 0)] = STATUS_NONFINITE
+    if prep.control is not None:  # the control twin on the same traces, by its maps
+        twin = kernels.recording(_buffer((n_out, prep.control.center.shape[1] + 1, B), "X"))
+        kernels.integrate_composed(prep.control.maps, road, prep.control.gear_load, twin)
+        _local.twin = twin.Y
     return Y, rec, steps
+
+
+def twin_outputs() -> np.ndarray:
+    """The control twin's outputs of this thread's last :func:`integrate` ``(n_out, n_ch + 1, B)``."""
+    return _local.twin
 
 
 def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
@@ -106,12 +117,14 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     Y, rec, steps = integrate(plan, idx, prep)
     status = rec.status
     ok = status == STATUS_OK
+    X = twin_outputs() if prep.control is not None else None
     chunks = []
     for a in range(0, len(idx), CHUNK):
         z = min(a + CHUNK, len(idx))
-        chunks.append(
-            chunk_moments(Y, a, z, ok, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped)
-        )
+        ch = chunk_moments(Y, a, z, ok, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped)
+        if X is not None:
+            ch.control = control_chunk(Y, X, a, z, ok, prep.control.center)
+        chunks.append(ch)
     keep = idx < plan.trajectories
     traj = np.ascontiguousarray(np.transpose(Y[:, :, keep], (2, 1, 0)))
     return BlockResult(block=b, chunks=chunks, status=status, trajectories=traj, steps=steps)

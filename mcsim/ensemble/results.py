@@ -25,11 +25,26 @@ from ..support.io import attach, dimension, hdf5_output, label, provenance
 from ..support.plotting import pyplot, save_png
 from ..support.status import Status
 from .barriers import N_SERIES, CrossingStatistics
+from .control import control_estimates, control_interval
 from .stats import mean_interval, variance_interval
 
-__all__ = ["Statistics", "EnsembleResult", "STOPS"]
+__all__ = ["Statistics", "EnsembleResult", "STOPS", "CONTROL_ARRAYS"]
 
 STOPS = ("topout", "bottoming")  # an oleo strut's stops, in the order of their bits (mcsim.model.oleo)
+
+# the group "control" of a run with control variates: (unit kind, meaning); mean and var are the
+# control-variate estimates then, these the plain ones beside them and what the controls gave
+CONTROL_ARRAYS = {
+    "mean_plain": ("mean", "the plain ensemble mean (no control)"),
+    "var_plain": ("var", "the plain ensemble variance (no control)"),
+    "se_mean": ("mean", "standard error of the control-variate mean"),
+    "se_var": ("var", "standard error of the control-variate variance"),
+    "se_mean_plain": ("mean", "standard error of the plain mean, sqrt(var(Y) / N)"),
+    "se_var_plain": ("var", "standard error of the plain variance from the fourth moment, sqrt(var((Y - mu)^2) / N)"),
+    "vrf_mean": ("1", "variance reduction factor of the mean: plain estimator's variance / control-variate one's"),
+    "vrf_var": ("1", "variance reduction factor of the variance"),
+    "twin_correlation": ("1", "correlation of each channel with the control twin's over the realisations"),
+}
 
 
 class Statistics:
@@ -213,10 +228,11 @@ class EnsembleResult(Statistics):
     crossings: CrossingStatistics | None = None  # level crossings and first passage (mcsim.ensemble.barriers)
     stop_fraction: np.ndarray | None = None  # (2, n_t) an oleo strut at its top-out and bottoming stops at t
     stopped_fraction: np.ndarray | None = None  # (2,) ... at some time
+    control: dict | None = None  # control variates (mcsim.ensemble.control): CONTROL_ARRAYS, each (n_ch, n_t)
     attrs: dict = field(default_factory=dict)
 
     @classmethod
-    def from_moments(cls, plan, prep, acc, *, wall_time: float = 0.0, steps: int = 0):
+    def from_moments(cls, plan, prep, acc, *, wall_time: float = 0.0, steps: int = 0, control=None):
 
         grid = prep.inputs.grid
         t = grid.t
@@ -226,6 +242,28 @@ class EnsembleResult(Statistics):
         var = acc.var[:, :n_ch].T.copy()
         mlo, mhi = mean_interval(mean, var, n)
         vlo, vhi = variance_interval(var, n)
+        batch_mean = np.transpose(acc.batch_mean[:, :, :n_ch], (0, 2, 1)).copy() if plan.batches else None
+        batch_var = np.transpose(acc.batch_var[:, :, :n_ch], (0, 2, 1)).copy() if plan.batches else None
+        controlled = None
+        if plan.control_variate == "twin" and n > 3:
+            est = control_estimates(acc.control, prep.inputs.control.center, control.var)
+            controlled = {
+                "mean_plain": mean,
+                "var_plain": var,
+                "se_mean": est.se_mean,
+                "se_var": est.se_var,
+                "se_mean_plain": est.se_mean_plain,
+                "se_var_plain": est.se_var_plain,
+                "vrf_mean": est.vrf_mean,
+                "vrf_var": est.vrf_var,
+                "twin_correlation": est.correlation,
+            }
+            mean, var = est.mean, est.var
+            mlo, mhi = control_interval(mean, est.se_mean, n)
+            vlo, vhi = control_interval(var, est.se_var, n)
+            vlo = np.maximum(vlo, 0.0)
+            if plan.batches:
+                batch_mean, batch_var = est.batch_mean, est.batch_var
         cov = {f"{a}|{b}": acc.cov[k].copy() for k, (a, b) in enumerate(plan.cov_pairs)}
         cov2 = {f"{a}|{b}": acc.cov2[k].copy() for k, (a, b) in enumerate(plan.cov2_pairs)}
         attrs = {
@@ -246,6 +284,8 @@ class EnsembleResult(Statistics):
             "steps_total": steps,
             **provenance(),
         }
+        if controlled is not None:
+            attrs |= {"control_variate": "twin", "control_twin": control.twin, "control_twin_variance": control.method}
         return cls(
             t=t.copy(),
             channels=list(plan.channels),
@@ -264,13 +304,28 @@ class EnsembleResult(Statistics):
             cov2=cov2,
             trajectories=acc.trajectories[:, :n_ch].copy() if plan.trajectories else None,
             batch_count=acc.batch_count.copy() if plan.batches else None,
-            batch_mean=np.transpose(acc.batch_mean[:, :, :n_ch], (0, 2, 1)).copy() if plan.batches else None,
-            batch_var=np.transpose(acc.batch_var[:, :, :n_ch], (0, 2, 1)).copy() if plan.batches else None,
+            batch_mean=batch_mean,
+            batch_var=batch_var,
             crossings=_crossing_statistics(plan, acc, t, grid.dt, attrs) if plan.crossings else None,
             stop_fraction=acc.stops / max(n, 1) if prep.model.oleo is not None else None,
             stopped_fraction=acc.stopped / max(n, 1) if prep.model.oleo is not None else None,
+            control=controlled,
             attrs=attrs,
         )
+
+    def variance_reduction(self) -> dict:
+        """Per channel, the median over time of the control variates' variance reduction factor
+        of the mean and of the variance, where the plain variance exceeds a tenth of its 90th
+        percentile over time (``{}`` without control variates)."""
+        if self.control is None:
+            return {}
+        out = {}
+        for i, ch in enumerate(self.channels):
+            v = self.control["var_plain"][i]
+            top = float(np.percentile(v, 90))  # not the peak: a start from rest can spike once
+            live = v >= 0.1 * top if top > 0 else np.ones(v.size, dtype=bool)
+            out[ch] = tuple(float(np.median(self.control[k][i][live])) for k in ("vrf_mean", "vrf_var"))
+        return out
 
     @property
     def n_failed(self) -> int:
@@ -328,6 +383,13 @@ class EnsembleResult(Statistics):
                 label(attach(ds, batch, f["channels"], f["t"]), u, what).attrs["coordinates"] = "channel_units"
         if self.crossings is not None:
             self.crossings.write(f.create_group("crossings"))
+        if self.control is not None:
+            g = f.create_group("control")
+            units = [channel_unit(c) for c in self.channels]
+            for name, (kind, what) in CONTROL_ARRAYS.items():
+                u = units if kind == "mean" else [product_unit(x, x) for x in units] if kind == "var" else kind
+                ds = g.create_dataset(name, data=self.control[name], fletcher32=True)
+                label(attach(ds, f["channels"], f["t"]), u, what)
         f.attrs["lifted_fraction"] = self.lifted_fraction
         if self.stop_fraction is not None:  # an oleo strut's stops
             for k, name in enumerate(STOPS):
@@ -345,6 +407,7 @@ class EnsembleResult(Statistics):
         kw["trajectories"] = f["trajectories"][...] if "trajectories" in f else None
         for name in ("batch_count", "batch_mean", "batch_var"):
             kw[name] = f[name][...] if name in f else None
+        kw["control"] = {name: f["control"][name][...] for name in CONTROL_ARRAYS} if "control" in f else None
         kw["lifted_fraction"] = float(kw["attrs"].pop("lifted_fraction", 0.0))
         if f"{STOPS[0]}_fraction" in f:
             kw["stop_fraction"] = np.stack([f[f"{name}_fraction"][...] for name in STOPS])

@@ -20,6 +20,7 @@ import numpy as np
 from ..kernels import chunk_moments_kernel
 from ..model.oleo import BOTTOMING, TOP_OUT
 from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
+from .control import ControlChunk, ControlFold
 
 __all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
 
@@ -39,6 +40,7 @@ class ChunkMoments:
     lifted: int  # realisations that lifted off at some time
     stops: np.ndarray  # (2, n_out) realisations at an oleo strut's top-out and bottoming stop at each output
     stopped: np.ndarray  # (2,) realisations that reached each stop at some time
+    control: ControlChunk | None = None  # beside a control twin (mcsim.ensemble.control)
 
 
 def _stop_counts(bits: np.ndarray) -> np.ndarray:
@@ -111,6 +113,7 @@ class EnsembleMoments:
     n_total: int
     n_trajectories: int = 0
     n_batches: int = 0  # independent sub-ensembles: chunk c folds into batch c mod n_batches
+    n_control: int = 0  # channels a control twin follows (0: none)
     count: int = 0
     chunks_done: int = 0
     mean: np.ndarray = field(init=False)
@@ -126,8 +129,10 @@ class EnsembleMoments:
     batch_count: np.ndarray = field(init=False)  # (K,)
     batch_mean: np.ndarray = field(init=False)  # (K, n_out, n_ch)
     batch_m2: np.ndarray = field(init=False)  # (K, n_out, n_ch)
+    control: ControlFold = field(init=False)
 
     def __post_init__(self):
+        self.control = ControlFold(self.n_out if self.n_control else 0, self.n_control, self.n_batches if self.n_control else 0)
         self.mean = np.zeros((self.n_out, self.n_ch))
         self.m2 = np.zeros((self.n_out, self.n_ch))
         self.co = np.zeros((len(self.cov_rows), self.n_out))
@@ -148,6 +153,8 @@ class EnsembleMoments:
             k = self.chunks_done % self.n_batches
             _merge(self.batch_mean[k], self.batch_m2[k], int(self.batch_count[k]), ch)
             self.batch_count[k] += ch.count
+        if self.n_control:
+            self.control.fold(ch.control, self.chunks_done % self.n_batches if self.n_batches else None)
         self.chunks_done += 1
         self.lifted += ch.lifted
         self.liftoff += ch.liftoff
@@ -204,18 +211,24 @@ class EnsembleMoments:
         "batch_mean",
         "batch_m2",
     )
-    SCALARS = ("count", "chunks_done", "lifted")
+    ARRAYS += tuple(f"control_{k}" for k in ControlFold.ARRAYS)  # empty without a control twin
+    SCALARS = ("count", "chunks_done", "lifted", "control_count")
+
+    def _holder(self, k: str):
+        """``(object, attribute)`` holding state entry ``k``."""
+        return (self.control, k[len("control_") :]) if k.startswith("control_") else (self, k)
 
     def state(self) -> dict:
-        out = {k: getattr(self, k) for k in self.ARRAYS}
-        out.update({k: int(getattr(self, k)) for k in self.SCALARS})
+        out = {k: getattr(*self._holder(k)) for k in self.ARRAYS}
+        out.update({k: int(getattr(*self._holder(k))) for k in self.SCALARS})
         return out
 
     def load_state(self, state: dict) -> None:
         for k in self.ARRAYS:
+            obj, name = self._holder(k)
             arr = np.asarray(state[k])
-            if arr.shape != getattr(self, k).shape:
-                raise ValueError(f"checkpoint array {k} has shape {arr.shape}, expected {getattr(self, k).shape}")
-            setattr(self, k, arr.astype(getattr(self, k).dtype, copy=True))
+            if arr.shape != getattr(obj, name).shape:
+                raise ValueError(f"checkpoint array {k} has shape {arr.shape}, expected {getattr(obj, name).shape}")
+            setattr(obj, name, arr.astype(getattr(obj, name).dtype, copy=True))
         for k in self.SCALARS:
-            setattr(self, k, int(state[k]))
+            setattr(*self._holder(k), int(state[k]))

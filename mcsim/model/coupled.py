@@ -56,6 +56,7 @@ __all__ = [
     "AircraftRunwayModel",
     "build_model",
     "linear_twin",
+    "control_twin",
     "frozen_variant",
     "ContactWeights",
     "Matrices",
@@ -700,6 +701,18 @@ def frozen_variant(model: AircraftRunwayModel) -> AircraftRunwayModel:
 def build_model(case: Case) -> AircraftRunwayModel:
     """Assemble the model of ``case`` (wing and runway modal analyses included)."""
     return AircraftRunwayModel(case)
+
+
+def control_twin(case: Case) -> Case:
+    """The twin a nonlinear run's control variates follow (:mod:`mcsim.ensemble.control`): the
+    case's own linear gear (``aircraft.strut_stiffness``, ``strut_damping``), run with bilateral
+    contact. Unlike :func:`linear_twin` (the tangent at rest, whose damping is the orifice's
+    slope there, ``c_l``) it damps like the orifice does in motion: the built-in oleo variants
+    were sized so that their statistically linearised damping is the paper's ``C_s``
+    (docs/model.md), and the closer the twin, the larger the variance reduction."""
+    if case.gear.model == "linear":
+        return case
+    return dataclasses.replace(case, gear=dataclasses.replace(case.gear, model="linear"))
 
 
 def linear_twin(case: Case) -> Case:

@@ -1,0 +1,195 @@
+"""Control variates: a nonlinear run's statistics from its linear twin on the same roughness.
+
+Beside every realisation ``Y`` of a nonlinear run (the oleo strut, unilateral contact) the
+engine propagates its *control twin* ``X`` (:func:`mcsim.model.coupled.control_twin`: the case's
+linear gear with bilateral contact) on the same runway trace, by the composed maps, at a few
+per cent of the nonlinear kernel's cost. The twin's mean ``mu`` and variance ``s2`` are known
+exactly (pem on the twin, with the tableau the maps use), so with ``U = (Y - mu)^2`` and
+``W = (X - mu)^2`` per channel and time
+
+    mean:   m = mean(Y) - b1 (mean(X) - mu),       b1 = cov(Y, X) / var(X)
+    second: q = mean(U) - b2 (mean(W) - s2),       b2 = cov(U, W) / var(W)
+    var:    v = q - (m - mu)^2 + se(m)^2
+
+(the last term undoes the bias of squaring an estimated offset). Both coefficients come from
+the ensemble itself; their estimation is accounted for by Lavenberg and Welch's factor
+``(N - 2) / (N - 3)`` on the residual variances, so ``se(m)^2 = (1 - r1^2) var(Y) / N x (N - 2) /
+(N - 3)`` (``r1`` the correlation of Y and X), ``se(q)^2`` likewise with ``r2`` of U and W, and
+``se(v)^2 = se(q)^2 + 4 d^2 se(m)^2 - 4 d cov(q, m)`` with ``d = m - mu`` (delta method). The
+variance reduction factor of a statistic is the plain estimator's variance over this one's:
+``var(Y) / N / se(m)^2`` for the mean, ``var(U) / N / se(v)^2`` for the variance (the plain
+estimator's own spread, not the Gaussian formula: the responses are not Gaussian).
+
+Memory does not grow with N: per chunk the means of ``(Y, X, U, W)`` and their ten co-moments,
+folded in index order by Chan's rule like the plain moments (:mod:`mcsim.ensemble.stats`), so
+the estimates are bitwise the same for any block size, thread count, Dask or resume point. Each
+batch keeps the means of the four, and its estimates use the whole ensemble's coefficients.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "PAIRS",
+    "ControlChunk",
+    "control_chunk",
+    "ControlFold",
+    "ControlReference",
+    "ControlEstimates",
+    "control_estimates",
+    "control_interval",
+]
+
+# co-moment pairs of the variables (Y, X, U, W) = 0, 1, 2, 3
+PAIRS = ((0, 0), (1, 1), (2, 2), (3, 3), (0, 1), (2, 3), (0, 2), (0, 3), (1, 2), (1, 3))
+_P = {p: k for k, p in enumerate(PAIRS)}
+
+
+@dataclass
+class ControlChunk:
+    count: int
+    mean: np.ndarray  # (4, n_out, n_ch): Y, X, U, W
+    co: np.ndarray  # (10, n_out, n_ch): sums of products of deviations, PAIRS
+
+
+def control_chunk(Y, X, a: int, b: int, ok: np.ndarray, center: np.ndarray) -> ControlChunk:
+    """Two-pass moments of the successful realisations ``a..b-1`` of a block: ``Y`` the
+    run's channels ``(n_out, n_ch, B)``, ``X`` the twin's, ``center`` the twin's exact mean
+    ``(n_out, n_ch)``."""
+    sel = np.flatnonzero(ok[a:b].astype(bool)) + a
+    n_out, n_ch = center.shape
+    if sel.size == 0:
+        return ControlChunk(0, np.zeros((4, n_out, n_ch)), np.zeros((len(PAIRS), n_out, n_ch)))
+    y = Y[:, :n_ch, sel]
+    x = X[:, :n_ch, sel]
+    v = np.stack([y, x, (y - center[:, :, None]) ** 2, (x - center[:, :, None]) ** 2])
+    mean = v.mean(axis=-1)
+    d = v - mean[..., None]
+    co = np.stack([np.einsum("ijk,ijk->ij", d[i], d[j]) for i, j in PAIRS])
+    return ControlChunk(int(sel.size), mean, co)
+
+
+@dataclass
+class ControlFold:
+    """The running fold of :class:`ControlChunk` in index order, and each batch's means."""
+
+    n_out: int
+    n_ch: int
+    n_batches: int
+    count: int = 0
+    mean: np.ndarray = field(init=False)
+    co: np.ndarray = field(init=False)
+    batch_count: np.ndarray = field(init=False)
+    batch_mean: np.ndarray = field(init=False)  # (K, 4, n_out, n_ch)
+
+    def __post_init__(self):
+        self.mean = np.zeros((4, self.n_out, self.n_ch))
+        self.co = np.zeros((len(PAIRS), self.n_out, self.n_ch))
+        self.batch_count = np.zeros(self.n_batches, dtype=np.int64)
+        self.batch_mean = np.zeros((self.n_batches, 4, self.n_out, self.n_ch))
+
+    def fold(self, ch: ControlChunk, batch: int | None) -> None:
+        if ch.count == 0:
+            return
+        if batch is not None:
+            nb = int(self.batch_count[batch]) + ch.count
+            self.batch_mean[batch] += (ch.mean - self.batch_mean[batch]) * (ch.count / nb)
+            self.batch_count[batch] = nb
+        n = self.count + ch.count
+        delta = ch.mean - self.mean
+        w = self.count * ch.count / n
+        for k, (i, j) in enumerate(PAIRS):
+            self.co[k] += ch.co[k] + delta[i] * delta[j] * w
+        self.mean += delta * (ch.count / n)
+        self.count = n
+
+    ARRAYS = ("mean", "co", "batch_count", "batch_mean")  # the checkpoint's, with count
+
+
+@dataclass(frozen=True)
+class ControlReference:
+    """The control twin's exact variance on a plan's outputs (:func:`mcsim.analytic.control_reference`)."""
+
+    var: np.ndarray  # (n_out, n_ch)
+    plan_json: str  # the plan it was computed for
+    twin: str  # what the twin is, for the result's provenance
+    method: str  # how its variance was computed
+
+
+@dataclass
+class ControlEstimates:
+    """Control-variate estimates, ``(n_ch, n_t)`` each, and the batches' ``(K, n_ch, n_t)``."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    se_mean: np.ndarray
+    se_var: np.ndarray
+    se_mean_plain: np.ndarray  # the plain estimators' own standard errors: sqrt(var(Y) / N), sqrt(var(U) / N)
+    se_var_plain: np.ndarray
+    vrf_mean: np.ndarray  # plain estimator's variance / this one's (1 where neither varies)
+    vrf_var: np.ndarray
+    correlation: np.ndarray  # of Y and X
+    batch_mean: np.ndarray | None
+    batch_var: np.ndarray | None
+
+
+def _ratio(num, den):
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> ControlEstimates:
+    """The estimates of the module docstring from the fold, the twin's exact mean ``mu`` and
+    variance ``s2`` (both ``(n_out, n_ch)``); results transposed to ``(n_ch, n_t)``."""
+    N = fold.count
+    S = {p: fold.co[k] / (N - 1) for k, p in enumerate(PAIRS)}
+    my, mx, mu_u, mw = fold.mean
+    b1 = _ratio(S[(0, 1)], S[(1, 1)])
+    b2 = _ratio(S[(2, 3)], S[(3, 3)])
+    factor = (N - 2) / (N - 3) if N > 3 else math.inf
+    r1 = np.clip(_ratio(S[(0, 1)] ** 2, S[(0, 0)] * S[(1, 1)]), 0.0, 1.0)
+    r2 = np.clip(_ratio(S[(2, 3)] ** 2, S[(2, 2)] * S[(3, 3)]), 0.0, 1.0)
+    m = my - b1 * (mx - mu)
+    q = mu_u - b2 * (mw - s2)
+    v_m = S[(0, 0)] * (1.0 - r1) / N * factor
+    v_q = S[(2, 2)] * (1.0 - r2) / N * factor
+    # covariance of the two estimates: of their residuals Y - b1 X and U - b2 W
+    c_qm = (S[(0, 2)] - b1 * S[(1, 2)] - b2 * S[(0, 3)] + b1 * b2 * S[(1, 3)]) / N
+    d = m - mu
+    var = np.maximum(q - d * d + v_m, 0.0)
+    v_v = np.maximum(v_q + 4.0 * d * d * v_m - 4.0 * d * c_qm, 0.0)
+    p_m, p_v = np.maximum(S[(0, 0)], 0.0) / N, np.maximum(S[(2, 2)], 0.0) / N
+    # where the twin is the run (a start at rest), the control leaves no error at all
+    vrf_mean = np.where(v_m > 0, _ratio(p_m, v_m), np.where(p_m > 0, np.inf, 1.0))
+    vrf_var = np.where(v_v > 0, _ratio(p_v, v_v), np.where(p_v > 0, np.inf, 1.0))
+    bm = bv = None
+    if fold.n_batches:
+        by, bx, bu, bw = np.moveaxis(fold.batch_mean, 1, 0)  # (K, n_out, n_ch) each
+        bm = by - b1 * (bx - mu)
+        bv = np.maximum(bu - b2 * (bw - s2) - (bm - mu) ** 2, 0.0)
+        bm, bv = np.transpose(bm, (0, 2, 1)).copy(), np.transpose(bv, (0, 2, 1)).copy()
+    return ControlEstimates(
+        mean=m.T.copy(),
+        var=var.T.copy(),
+        se_mean=np.sqrt(v_m).T.copy(),
+        se_var=np.sqrt(v_v).T.copy(),
+        se_mean_plain=np.sqrt(p_m).T.copy(),
+        se_var_plain=np.sqrt(p_v).T.copy(),
+        vrf_mean=vrf_mean.T.copy(),
+        vrf_var=vrf_var.T.copy(),
+        correlation=np.sqrt(r1).T * np.sign(S[(0, 1)]).T,
+        batch_mean=bm,
+        batch_var=bv,
+    )
+
+
+def control_interval(value, se, n: int, level: float = 0.95):
+    """Student-t interval ``value -+ t_{(1+level)/2, n-2} se`` (one coefficient estimated)."""
+    from scipy.stats import t as student
+
+    half = student.ppf(0.5 + level / 2, max(n - 2, 1)) * se
+    return value - half, value + half
