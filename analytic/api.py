@@ -12,7 +12,7 @@ from mcsim.case.config import Case, case_to_toml
 from mcsim.case.grid import output_grid
 from mcsim.engine import CONTACTS
 from mcsim.engine.preparation import control_twin_plan, model_of
-from mcsim.ensemble.control import ControlReference
+from mcsim.ensemble.control import ControlReference, control_key
 from mcsim.model.channels import default_channels, parse_pairs
 from mcsim.model.coupled import build_model
 from mcsim.model.receptance import residual_note
@@ -140,4 +140,4 @@ def control_reference(plan) -> ControlReference:
         f"the case's linear gear (strut_stiffness = {ac.strut_stiffness:.9g} N/m, strut_damping = "
         f"{ac.strut_damping:.9g} N s/m), bilateral contact, by the composed maps"
     )
-    return ControlReference(var=np.ascontiguousarray(res.var.T), plan_json=plan.to_json(), twin=twin, method=f"pem ({integrator})")
+    return ControlReference(var=np.ascontiguousarray(res.var.T), key=control_key(plan), twin=twin, method=f"pem ({integrator})")

@@ -127,6 +127,15 @@ def entries() -> dict:
 
     out["mc/landing-1.2-oleo-unilateral-dopri54"] = Entry(mc_oleo_adaptive, random=True)
 
+    def mc_control(path):
+        from mcsim.analytic import control_reference
+
+        case = load_case("taxi-60-oleo", {"duration": 1.0})
+        plan = make_plan(case, n=48, seed=7, channels=["z1.acc", "tyre.force", "wingL.root_moment"], control_variate="auto", batches=3)
+        run_ensemble(plan, workers=2, control_reference=control_reference(plan)).to_hdf5(path)
+
+    out["mc/taxi-60-oleo-control"] = Entry(mc_control, random=True)
+
     def mc_extras(path):
         plan = make_plan(
             load_case("taxi-60", {"duration": 4.0}),

@@ -198,6 +198,9 @@ def test_a_linear_run_has_no_control_and_bad_input_is_one_line(tmp_path, capsys)
     other = _plan(load_case("taxi-60-oleo", {"duration": 0.3}), 16)
     with pytest.raises(MCSimError, match="computed for another plan"):
         run_ensemble(oleo, progress=False, control_reference=control_reference(other))
+    # one reference serves any size and seed of the same case, channels, grid and tableau
+    bigger = dataclasses.replace(oleo, n=32, seed=9)
+    assert run_ensemble(bigger, progress=False, control_reference=control_reference(oleo)).n_realizations == 32
     out = tmp_path / "x.h5"
     code, _, err = _cli(capsys, "run", "taxi-60-oleo", "--n", "16", "-o", str(out), "--control-variate", "maybe")
     assert code == 2
@@ -232,3 +235,13 @@ def test_a_linear_strut_on_an_oleo_base_stays_linear(tmp_path):
     user = load_case(path)
     plan = make_plan(dataclasses.replace(user, duration=0.2), n=16, seed=1)
     assert plan.propagation == "maps" and loads_case(plan.case_toml).gear.model == "linear"
+
+
+def test_converge_shows_the_width_against_n_for_both_estimators():
+    from mcsim.validation.converge import control_study
+
+    study = control_study(load_case("taxi-60-oleo", {"duration": 1.0}), counts=(64, 128, 256, 512), channels=CHANNELS)
+    for key in ("plain", "control"):
+        assert -0.7 < study["slope"][key] < -0.3, study["slope"]  # both converge as N^-1/2
+    assert min(study["reduction"]) > 3  # the control divides the width
+    assert control_study(load_case("taxi-60", {"duration": 0.5}), counts=(64, 128)) is None

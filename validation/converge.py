@@ -10,6 +10,8 @@
   variance), ``tyre.force`` and ``z2.disp`` (variance) at the end of the run as n_p grows,
   without and with residual flexibility, relative to the largest n_p with it: without, they
   settle only as the runway's static bowl (about 0.75 m wide) is resolved.
+* **control variates** (a nonlinear case: the oleo strut): the confidence width of the variance
+  against N for the plain and the control-variate estimators (:func:`control_study`).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import os
 
 import numpy as np
 
-from mcsim.analytic import analytic_statistics, mean, modal_system
+from mcsim.analytic import analytic_statistics, control_reference, mean, modal_system
 from mcsim.case.applicability import applicability
 from mcsim.case.config import Case
 from mcsim.engine import make_plan, run_ensemble
@@ -30,7 +32,7 @@ from mcsim.support.errors import MCSimError, check_int
 from mcsim.support.io import atomic_directory, outputs
 from mcsim.support.plotting import pyplot, save_png
 
-__all__ = ["n_study", "dt_study", "np_study", "residual_study", "converge"]
+__all__ = ["n_study", "control_study", "dt_study", "np_study", "residual_study", "converge"]
 
 N_CHANNELS = ["z1.disp", "z2.disp", "z2.acc", "tyre.force", "wingL.1.disp", "runway.1.disp"]
 
@@ -63,6 +65,41 @@ def n_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), replications=4, s
         "reference": ref.attrs["method"],
         "replications": replications,
         "seed": seed,
+    }
+
+
+def control_study(case: Case, *, counts=(125, 250, 500, 1000, 2000), seed=3000, channels=N_CHANNELS, workers=None) -> dict | None:
+    """On a nonlinear case (the oleo strut), the 95 % confidence half-width of the variance
+    relative to it against N, for the plain estimator (its own spread, from the fourth moment)
+    and the control-variate one (:mod:`mcsim.ensemble.control`): the median over the channels of
+    each channel's median over the times where its variance exceeds a tenth of its 90th
+    percentile; with the fitted slopes (both about -0.5: the control divides the width, it does
+    not change the rate). None where no control twin applies."""
+    probe = make_plan(case, n=2, seed=seed, channels=channels, control_variate="auto")
+    if probe.control_variate != "twin":
+        return None
+    reference = control_reference(probe)  # one for every N: it depends on the case and the grid only
+    widths: dict = {"plain": [], "control": []}
+    for n in counts:
+        plan = make_plan(case, n=n, seed=seed, channels=channels, control_variate="auto")
+        res = run_ensemble(plan, workers=workers, progress=False, control_reference=reference)
+        per = {"plain": [], "control": []}
+        for i in range(len(channels)):
+            v = res.control["var_plain"][i]
+            live = v > 0.1 * np.percentile(v, 90)
+            for key, se in (("plain", "se_var_plain"), ("control", "se_var")):
+                per[key].append(float(np.median(1.96 * res.control[se][i][live] / v[live])))
+        for key in widths:
+            widths[key].append(float(np.median(per[key])))
+    slopes = {k: float(np.polyfit(np.log(counts), np.log(w), 1)[0]) for k, w in widths.items()}
+    return {
+        "counts": list(counts),
+        "relative_half_width": widths,
+        "slope": slopes,
+        "reduction": [p / c for p, c in zip(widths["plain"], widths["control"])],
+        "channels": list(channels),
+        "seed": seed,
+        "twin": reference.twin,
     }
 
 
@@ -235,9 +272,29 @@ def converge(
         N = n_study(case, counts=counts, replications=replications, workers=workers)
         D = dt_study(case)
         P = np_study(case, modes=modes, workers=workers)
-        out = {"case": case.name, "n_study": N, "dt_study": D, "np_study": P}
+        C = control_study(case, counts=counts, workers=workers)
+        out = {"case": case.name, "n_study": N, "dt_study": D, "np_study": P, "control_study": C}
         with atomic_directory(out_dir) as tmp:
             with open(os.path.join(tmp, "converge.json"), "w") as fh:
                 json.dump(out, fh, indent=2)
             _plots(tmp, N, D, P, case.name)
+            if C is not None:
+                _control_plot(tmp, C, case.name)
         return out
+
+
+def _control_plot(tmp: str, C: dict, case_name: str) -> None:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    c = np.array(C["counts"])
+    for key, label in (("plain", "plain Monte Carlo"), ("control", "control variates (linear twin)")):
+        w = np.array(C["relative_half_width"][key])
+        ax.loglog(c, w, "o-", label=f"{label}, fitted slope {C['slope'][key]:.3f}")
+    w0 = C["relative_half_width"]["plain"][0]
+    ax.loglog(c, w0 * (c / c[0]) ** -0.5, "k--", label="N^-1/2")
+    ax.set_title(f"{case_name}: 95 % half-width of the variance, median over channels", fontsize=9)
+    ax.set_xlabel("N")
+    ax.set_ylabel("half-width / variance (1)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_png(fig, os.path.join(tmp, "width_vs_n.png"), dpi=100)

@@ -739,7 +739,8 @@ def _how_far_text(rows) -> str:
 @click.option("--replications", type=int, default=4, show_default=True, help="independent ensembles per N")
 @click.option("--workers", type=int, default=None, help="threads (default: all cores)")
 def converge_cmd(case, output, max_n, replications, workers):
-    """Error against N (with the N^-1/2 line), against dt (the order) and against n_p."""
+    """Error against N (with the N^-1/2 line), against dt (the order) and against n_p; on an
+    oleo case also the confidence width against N with and without control variates."""
     from mcsim.validation.converge import converge
 
     from ..support.errors import check_int
@@ -779,7 +780,14 @@ def converge_cmd(case, output, max_n, replications, workers):
                 for r in rows
             )
         )
-    click.echo(f"wrote {out}/converge.json and three figures")
+    C = res["control_study"]
+    if C is not None:
+        click.echo(
+            f"control study: variance half-width {100 * C['relative_half_width']['plain'][-1]:.2f}% plain, "
+            f"{100 * C['relative_half_width']['control'][-1]:.2f}% with the linear twin at N = {C['counts'][-1]} "
+            f"(slopes {C['slope']['plain']:.3f}, {C['slope']['control']:.3f})"
+        )
+    click.echo(f"wrote {out}/converge.json and {3 if C is None else 4} figures")
 
 
 @cli.command("paper")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 import time
 
+from ..ensemble.control import control_key
 from ..ensemble.results import EnsembleResult
 from ..ensemble.stats import CHUNK, EnsembleMoments
 from ..support import interrupts
@@ -131,7 +132,7 @@ def _check_control_reference(plan, reference) -> None:
             "(mcsim.analytic.control_reference(plan)), or plan with control_variate = 'off'"
         )
     t = prepare(plan, warn=False).inputs.t
-    if reference.var.shape != (t.size, len(plan.channels)) or reference.plan_json != plan.to_json():
+    if reference.var.shape != (t.size, len(plan.channels)) or reference.key != control_key(plan):
         raise MCSimError("control_reference: computed for another plan; accepted the one of this plan")
 
 

@@ -42,6 +42,7 @@ __all__ = [
     "ControlEstimates",
     "control_estimates",
     "control_interval",
+    "control_key",
 ]
 
 # co-moment pairs of the variables (Y, X, U, W) = 0, 1, 2, 3
@@ -115,7 +116,7 @@ class ControlReference:
     """The control twin's exact variance on a plan's outputs (:func:`mcsim.analytic.control_reference`)."""
 
     var: np.ndarray  # (n_out, n_ch)
-    plan_json: str  # the plan it was computed for
+    key: str  # what it depends on: control_key of the plans it serves
     twin: str  # what the twin is, for the result's provenance
     method: str  # how its variance was computed
 
@@ -193,3 +194,11 @@ def control_interval(value, se, n: int, level: float = 0.95):
 
     half = student.ppf(0.5 + level / 2, max(n - 2, 1)) * se
     return value - half, value + half
+
+
+def control_key(plan) -> str:
+    """What a control twin's exact variance depends on: the case, channels, output grid and
+    tableau of ``plan`` (not its size, seed or blocks: one reference serves every such run)."""
+    import json
+
+    return json.dumps([plan.case_toml, list(plan.channels), plan.output_dt, plan.method])
