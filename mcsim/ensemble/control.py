@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..kernels import control_moments_kernel
+
 __all__ = [
     "PAIRS",
     "ControlChunk",
@@ -60,18 +62,12 @@ class ControlChunk:
 def control_chunk(Y, X, a: int, b: int, ok: np.ndarray, center: np.ndarray) -> ControlChunk:
     """Two-pass moments of the successful realisations ``a..b-1`` of a block: ``Y`` the
     run's channels ``(n_out, n_ch, B)``, ``X`` the twin's, ``center`` the twin's exact mean
-    ``(n_out, n_ch)``."""
-    sel = np.flatnonzero(ok[a:b].astype(bool)) + a
+    ``(n_out, n_ch)`` (:func:`mcsim.kernels.control_moments_kernel`)."""
     n_out, n_ch = center.shape
-    if sel.size == 0:
-        return ControlChunk(0, np.zeros((4, n_out, n_ch)), np.zeros((len(PAIRS), n_out, n_ch)))
-    y = Y[:, :n_ch, sel]
-    x = X[:, :n_ch, sel]
-    v = np.stack([y, x, (y - center[:, :, None]) ** 2, (x - center[:, :, None]) ** 2])
-    mean = v.mean(axis=-1)
-    d = v - mean[..., None]
-    co = np.stack([np.einsum("ijk,ijk->ij", d[i], d[j]) for i, j in PAIRS])
-    return ControlChunk(int(sel.size), mean, co)
+    mean = np.empty((4, n_out, n_ch))
+    co = np.empty((len(PAIRS), n_out, n_ch))
+    count = control_moments_kernel(Y, X, a, b, np.ascontiguousarray(ok, dtype=np.bool_), center, mean, co)
+    return ControlChunk(int(count), mean, co)
 
 
 @dataclass
@@ -138,6 +134,9 @@ class ControlEstimates:
     batch_var: np.ndarray | None
 
 
+_ROUNDING = 1e-24  # of a variance's peak over time: a standard deviation at 1e-12 of its scale
+
+
 def _ratio(num, den):
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
@@ -148,6 +147,16 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
     variance ``s2`` (both ``(n_out, n_ch)``); results transposed to ``(n_ch, n_t)``."""
     N = fold.count
     S = {p: fold.co[k] / (N - 1) for k, p in enumerate(PAIRS)}
+    # where a channel has no variance beyond rounding (a start at rest) there is nothing to
+    # control: its correlations would be rounding noise, so they are set to none
+    for v, pairs in ((0, ((0, 0), (0, 1), (0, 2), (0, 3))), (1, ((1, 1), (0, 1), (1, 2), (1, 3)))):
+        flat = S[(v, v)] <= _ROUNDING * np.max(S[(v, v)], axis=0, keepdims=True)
+        for p in pairs:
+            S[p] = np.where(flat, 0.0, S[p])
+    for v in (2, 3):
+        flat = S[(v, v)] <= _ROUNDING * np.max(S[(v, v)], axis=0, keepdims=True)
+        for p in ((v, v), (2, 3), (0, v), (1, v)):
+            S[p] = np.where(flat, 0.0, S[p])
     my, mx, mu_u, mw = fold.mean
     b1 = _ratio(S[(0, 1)], S[(1, 1)])
     b2 = _ratio(S[(2, 3)], S[(3, 3)])

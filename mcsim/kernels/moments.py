@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["nonfinite_realisations", "chunk_moments_kernel"]
+__all__ = ["nonfinite_realisations", "chunk_moments_kernel", "control_moments_kernel"]
 
 
 @njit(cache=True, nogil=True)
@@ -88,4 +88,59 @@ def chunk_moments_kernel(Y, a, b, ok, cov_rows, cov2_rows, coarse, mean, m2, co,
                     if ok[r]:
                         s += (Y[oi, p, r] - mean[oi, p]) * (Y[oj, q, r] - mean[oj, q])
                 co2[k, i, j] = s
+    return cnt
+
+
+@njit(cache=True, nogil=True)
+def control_moments_kernel(Y, X, a, b, ok, center, mean, co):
+    """Two-pass moments over realisations ``a..b-1`` whose ``ok`` is set of ``(Y, X, U, W)``
+    per output and channel (:mod:`mcsim.ensemble.control`): ``Y`` the run's outputs, ``X`` its
+    control twin's (both (n_out, >= n_ch, B)), ``U = (Y - center)^2``, ``W = (X - center)^2``.
+    Fills ``mean`` (4, n_out, n_ch) and ``co`` (10, n_out, n_ch), the sums of products of
+    deviations in the order of ``PAIRS``; returns the count. Sequential in the realisation index."""
+    n_out, n_ch = center.shape
+    cnt = 0
+    for r in range(a, b):
+        if ok[r]:
+            cnt += 1
+    mean[:, :, :] = 0.0
+    co[:, :, :] = 0.0
+    if cnt == 0:
+        return 0
+    v = np.empty(4)
+    m = np.empty(4)
+    d = np.empty(4)
+    for o in range(n_out):
+        for c in range(n_ch):
+            for i in range(4):
+                m[i] = 0.0
+            for r in range(a, b):
+                if ok[r]:
+                    y, x = Y[o, c, r], X[o, c, r]
+                    m[0] += y
+                    m[1] += x
+                    m[2] += (y - center[o, c]) * (y - center[o, c])
+                    m[3] += (x - center[o, c]) * (x - center[o, c])
+            for i in range(4):
+                m[i] /= cnt
+                mean[i, o, c] = m[i]
+            for r in range(a, b):
+                if ok[r]:
+                    y, x = Y[o, c, r], X[o, c, r]
+                    v[0], v[1] = y, x
+                    v[2] = (y - center[o, c]) * (y - center[o, c])
+                    v[3] = (x - center[o, c]) * (x - center[o, c])
+                    for i in range(4):
+                        d[i] = v[i] - m[i]
+                    # PAIRS: (0,0) (1,1) (2,2) (3,3) (0,1) (2,3) (0,2) (0,3) (1,2) (1,3)
+                    co[0, o, c] += d[0] * d[0]
+                    co[1, o, c] += d[1] * d[1]
+                    co[2, o, c] += d[2] * d[2]
+                    co[3, o, c] += d[3] * d[3]
+                    co[4, o, c] += d[0] * d[1]
+                    co[5, o, c] += d[2] * d[3]
+                    co[6, o, c] += d[0] * d[2]
+                    co[7, o, c] += d[0] * d[3]
+                    co[8, o, c] += d[1] * d[2]
+                    co[9, o, c] += d[1] * d[3]
     return cnt
