@@ -107,14 +107,18 @@ def test_the_estimator_on_a_small_exact_example():
         ch = control_chunk(Y[None, None, :], X[None, None, :], a, min(a + 16, N), np.ones(N, dtype=bool), np.full((1, 1), 2.0))
         fold.fold(ch, None)
     est = control_estimates(fold, np.full((1, 1), 2.0), np.full((1, 1), 9.0))
-    b1 = np.cov(Y, X)[0, 1] / np.var(X, ddof=1)
-    assert est.mean[0, 0] == pytest.approx(Y.mean() - b1 * (X.mean() - 2.0), rel=1e-12)
-    U, W = (Y - 2.0) ** 2, (X - 2.0) ** 2
-    b2 = np.cov(U, W)[0, 1] / np.var(W, ddof=1)
-    m = Y.mean() - b1 * (X.mean() - 2.0)
-    r1 = np.corrcoef(Y, X)[0, 1] ** 2
-    se_m2 = np.var(Y, ddof=1) * (1 - r1) / N * (N - 2) / (N - 3)
-    v = U.mean() - b2 * (W.mean() - 9.0) - (m - 2.0) ** 2 + se_m2
+    # the two-control regression of the module docstring, by NumPy
+    Z = np.column_stack([X - 2.0, (X - 2.0) ** 2])
+    U = (Y - 2.0) ** 2
+    Szz = np.cov(Z.T)
+    b = np.linalg.solve(Szz, [np.cov(Z[:, k], Y)[0, 1] for k in range(2)])
+    c = np.linalg.solve(Szz, [np.cov(Z[:, k], U)[0, 1] for k in range(2)])
+    shift = Z.mean(axis=0) - [0.0, 9.0]
+    m = Y.mean() - b @ shift
+    assert est.mean[0, 0] == pytest.approx(m, rel=1e-12)
+    resid = np.var(Y, ddof=1) - b @ [np.cov(Z[:, k], Y)[0, 1] for k in range(2)]
+    se_m2 = resid / N * (N - 2) / (N - 4)
+    v = U.mean() - c @ shift - (m - 2.0) ** 2 + se_m2
     assert est.var[0, 0] == pytest.approx(v, rel=1e-10)
     assert est.se_mean[0, 0] == pytest.approx(math.sqrt(se_m2), rel=1e-10)
     # the exact moments of Y: with X = 2 + 3 Z, Y = 3.15 + 3.6 Z + 0.45 (Z^2 - 1) + e
@@ -122,8 +126,8 @@ def test_the_estimator_on_a_small_exact_example():
     exact_var = 3.6**2 + 2 * 0.45**2 + 0.01
     assert abs(est.mean[0, 0] - exact_mean) < 5 * est.se_mean[0, 0]
     assert abs(est.var[0, 0] - exact_var) < 5 * est.se_var[0, 0]
-    # the control takes the part of Y linear in X: 1 / (1 - r^2) = 13.375 / (0.405 + 0.01) = 32
-    assert est.vrf_mean[0, 0] == pytest.approx(13.375 / 0.415, rel=0.15)
+    # X and its square take all of Y but e: 13.375 / 0.01
+    assert est.vrf_mean[0, 0] == pytest.approx(13.375 / 0.01, rel=0.15)
 
 
 def test_standard_errors_are_the_spread_of_independent_runs():

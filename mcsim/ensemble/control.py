@@ -5,20 +5,24 @@ engine propagates its *control twin* ``X`` (:func:`mcsim.model.coupled.control_t
 linear gear with bilateral contact) on the same runway trace, by the composed maps, at a few
 per cent of the nonlinear kernel's cost. The twin's mean ``mu`` and variance ``s2`` are known
 exactly (pem on the twin, with the tableau the maps use), so with ``U = (Y - mu)^2`` and
-``W = (X - mu)^2`` per channel and time
+``W = (X - mu)^2`` per channel and time both targets are regressed on both controls ``Z = (X - mu, W)``, whose
+means are known (0 and ``s2``):
 
-    mean:   m = mean(Y) - b1 (mean(X) - mu),       b1 = cov(Y, X) / var(X)
-    second: q = mean(U) - b2 (mean(W) - s2),       b2 = cov(U, W) / var(W)
+    mean:   m = mean(Y) - b . (mean(Z) - (0, s2)),   b = S_ZZ^-1 S_ZY
+    second: q = mean(U) - c . (mean(Z) - (0, s2)),   c = S_ZZ^-1 S_ZU
     var:    v = q - (m - mu)^2 + se(m)^2
 
-(the last term undoes the bias of squaring an estimated offset). Both coefficients come from
-the ensemble itself; their estimation is accounted for by Lavenberg and Welch's factor
-``(N - 2) / (N - 3)`` on the residual variances, so ``se(m)^2 = (1 - r1^2) var(Y) / N x (N - 2) /
-(N - 3)`` (``r1`` the correlation of Y and X), ``se(q)^2`` likewise with ``r2`` of U and W, and
-``se(v)^2 = se(q)^2 + 4 d^2 se(m)^2 - 4 d cov(q, m)`` with ``d = m - mu`` (delta method). The
-variance reduction factor of a statistic is the plain estimator's variance over this one's:
-``var(Y) / N / se(m)^2`` for the mean, ``var(U) / N / se(v)^2`` for the variance (the plain
-estimator's own spread, not the Gaussian formula: the responses are not Gaussian).
+(the last term undoes the bias of squaring an estimated offset). ``W`` takes the part of ``Y``
+quadratic in the twin (a stiffening spring); ``X`` the part of ``U`` linear in it, which is
+large where the run's mean sits away from the twin's (``U = d^2 + 2 d (Y - m) + ...``, ``d = m
+- mu``: a landing's strut on its top-out stop). The coefficients come from the ensemble itself;
+their estimation is accounted for by Lavenberg and Welch's factor ``(N - 2) / (N - 4)`` on the
+residual variances, so ``se(m)^2 = (S_YY - b . S_ZY) / N x (N - 2) / (N - 4)``, ``se(q)^2``
+likewise, and ``se(v)^2 = se(q)^2 + 4 d^2 se(m)^2 - 4 d cov(q, m)`` (delta method, ``cov(q, m) =
+(S_YU - b . S_ZU) / N``). The variance reduction factor of a statistic is the plain estimator's
+variance over this one's: ``var(Y) / N / se(m)^2`` for the mean, ``var(U) / N / se(v)^2`` for
+the variance (the plain estimator's own spread, not the Gaussian formula: the responses are not
+Gaussian).
 
 Memory does not grow with N: per chunk the means of ``(Y, X, U, W)`` and their ten co-moments,
 folded in index order by Chan's rule like the plain moments (:mod:`mcsim.ensemble.stats`), so
@@ -137,6 +141,26 @@ class ControlEstimates:
 _ROUNDING = 1e-24  # of a variance's peak over time: a standard deviation at 1e-12 of its scale
 
 
+def _inverse(sxx, sxw, sww):
+    """``S_ZZ^-1`` of the controls ``Z = (X, W)`` per channel and time as ``(a, b, d)`` of the
+    symmetric ``[[a, b], [b, d]]``; where ``S_ZZ`` is singular (one control flat, or the two
+    proportional), the inverse of the one control that varies, or nothing."""
+    det = sxx * sww - sxw * sxw
+    full = (sxx > 0) & (sww > 0) & (det > 1e-12 * sxx * sww)
+    only_x = ~full & (sxx > 0)
+    only_w = ~full & ~only_x & (sww > 0)
+    safe = np.where(full, det, 1.0)
+    a = np.where(full, sww / safe, np.where(only_x, 1.0 / np.where(only_x, sxx, 1.0), 0.0))
+    d = np.where(full, sxx / safe, np.where(only_w, 1.0 / np.where(only_w, sww, 1.0), 0.0))
+    return a, np.where(full, -sxw / safe, 0.0), d
+
+
+def _solve(inv, sx, sw):
+    """``S_ZZ^-1 (s_x, s_w)``: the regression coefficients on the two controls."""
+    a, b, d = inv
+    return a * sx + b * sw, b * sx + d * sw
+
+
 def _ratio(num, den):
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
@@ -158,17 +182,19 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
         for p in ((v, v), (2, 3), (0, v), (1, v)):
             S[p] = np.where(flat, 0.0, S[p])
     my, mx, mu_u, mw = fold.mean
-    b1 = _ratio(S[(0, 1)], S[(1, 1)])
-    b2 = _ratio(S[(2, 3)], S[(3, 3)])
-    factor = (N - 2) / (N - 3) if N > 3 else math.inf
-    r1 = np.clip(_ratio(S[(0, 1)] ** 2, S[(0, 0)] * S[(1, 1)]), 0.0, 1.0)
-    r2 = np.clip(_ratio(S[(2, 3)] ** 2, S[(2, 2)] * S[(3, 3)]), 0.0, 1.0)
-    m = my - b1 * (mx - mu)
-    q = mu_u - b2 * (mw - s2)
-    v_m = S[(0, 0)] * (1.0 - r1) / N * factor
-    v_q = S[(2, 2)] * (1.0 - r2) / N * factor
-    # covariance of the two estimates: of their residuals Y - b1 X and U - b2 W
-    c_qm = (S[(0, 2)] - b1 * S[(1, 2)] - b2 * S[(0, 3)] + b1 * b2 * S[(1, 3)]) / N
+    # both targets regressed on both controls, X - mu and W, whose means are known (0 and s2):
+    # Y's quadratic part follows W, and U = (Y - mu)^2 = d^2 + 2 d (Y - m) + ... follows X where
+    # the run's mean m sits away from the twin's (a landing's strut on its stop)
+    inv = _inverse(S[(1, 1)], S[(1, 3)], S[(3, 3)])
+    b = _solve(inv, S[(0, 1)], S[(0, 3)])
+    c = _solve(inv, S[(1, 2)], S[(2, 3)])
+    factor = (N - 2) / (N - 4) if N > 4 else math.inf  # Lavenberg and Welch, two controls
+    m = my - b[0] * (mx - mu) - b[1] * (mw - s2)
+    q = mu_u - c[0] * (mx - mu) - c[1] * (mw - s2)
+    v_m = np.maximum(S[(0, 0)] - b[0] * S[(0, 1)] - b[1] * S[(0, 3)], 0.0) / N * factor
+    v_q = np.maximum(S[(2, 2)] - c[0] * S[(1, 2)] - c[1] * S[(2, 3)], 0.0) / N * factor
+    # covariance of the two estimates, of their residuals: S_YU - b . S_ZU
+    c_qm = (S[(0, 2)] - b[0] * S[(1, 2)] - b[1] * S[(2, 3)]) / N
     d = m - mu
     var = np.maximum(q - d * d + v_m, 0.0)
     v_v = np.maximum(v_q + 4.0 * d * d * v_m - 4.0 * d * c_qm, 0.0)
@@ -176,11 +202,12 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
     # where the twin is the run (a start at rest), the control leaves no error at all
     vrf_mean = np.where(v_m > 0, _ratio(p_m, v_m), np.where(p_m > 0, np.inf, 1.0))
     vrf_var = np.where(v_v > 0, _ratio(p_v, v_v), np.where(p_v > 0, np.inf, 1.0))
+    r1 = np.clip(_ratio(S[(0, 1)] ** 2, S[(0, 0)] * S[(1, 1)]), 0.0, 1.0)
     bm = bv = None
     if fold.n_batches:
         by, bx, bu, bw = np.moveaxis(fold.batch_mean, 1, 0)  # (K, n_out, n_ch) each
-        bm = by - b1 * (bx - mu)
-        bv = np.maximum(bu - b2 * (bw - s2) - (bm - mu) ** 2, 0.0)
+        bm = by - b[0] * (bx - mu) - b[1] * (bw - s2)
+        bv = np.maximum(bu - c[0] * (bx - mu) - c[1] * (bw - s2) - (bm - mu) ** 2, 0.0)
         bm, bv = np.transpose(bm, (0, 2, 1)).copy(), np.transpose(bv, (0, 2, 1)).copy()
     return ControlEstimates(
         mean=m.T.copy(),
@@ -198,10 +225,10 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
 
 
 def control_interval(value, se, n: int, level: float = 0.95):
-    """Student-t interval ``value -+ t_{(1+level)/2, n-2} se`` (one coefficient estimated)."""
+    """Student-t interval ``value -+ t_{(1+level)/2, n-3} se`` (a mean and two coefficients estimated)."""
     from scipy.stats import t as student
 
-    half = student.ppf(0.5 + level / 2, max(n - 2, 1)) * se
+    half = student.ppf(0.5 + level / 2, max(n - 3, 1)) * se
     return value - half, value + half
 
 
