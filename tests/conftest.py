@@ -8,6 +8,16 @@ def taxi60():
     return build_model(load_case("taxi-60"))
 
 
+def run_cli(capsys, *args):
+    """``mcsim ARGS`` in this process: ``(exit code, stdout, stderr)``."""
+    from mcsim.cli.commands import main
+
+    with pytest.raises(SystemExit) as ex:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return ex.value.code, out.out, out.err
+
+
 def undamped(extra=None):
     """Overrides that remove every damping (strut, tyre, wings, foundation)."""
     over = {

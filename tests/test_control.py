@@ -15,11 +15,11 @@ import math
 import h5py
 import numpy as np
 import pytest
+from conftest import run_cli
 from scipy.stats import norm
 
 from mcsim import load_case
 from mcsim.analytic import control_reference
-from mcsim.cli.commands import main
 from mcsim.engine import make_plan, run_ensemble
 from mcsim.ensemble.control import ControlFold, control_chunk, control_estimates
 from mcsim.ensemble.results import EnsembleResult
@@ -41,13 +41,6 @@ def _run(plan, **kw):
 def taxi():
     case = load_case("taxi-60-oleo", {"duration": 1.5})
     return case, _run(_plan(case, 96, block=32, batches=4), workers=2)
-
-
-def _cli(capsys, *args):
-    with pytest.raises(SystemExit) as ex:
-        main(list(args))
-    out = capsys.readouterr()
-    return ex.value.code, out.out, out.err
 
 
 def _same(a, b):
@@ -206,7 +199,7 @@ def test_a_linear_run_has_no_control_and_bad_input_is_one_line(tmp_path, capsys)
     bigger = dataclasses.replace(oleo, n=32, seed=9)
     assert run_ensemble(bigger, progress=False, control_reference=control_reference(oleo)).n_realizations == 32
     out = tmp_path / "x.h5"
-    code, _, err = _cli(capsys, "run", "taxi-60-oleo", "--n", "16", "-o", str(out), "--control-variate", "maybe")
+    code, _, err = run_cli(capsys, "run", "taxi-60-oleo", "--n", "16", "-o", str(out), "--control-variate", "maybe")
     assert code == 2
     assert "control_variate = 'maybe': accepted one of auto, off" in err and "Traceback" not in err and not out.exists()
 
@@ -215,15 +208,15 @@ def test_the_cli_reports_and_the_file_carries_them(tmp_path, capsys):
     case = tmp_path / "c.toml"
     case.write_text('name = "c"\nbase = "taxi-60-oleo"\nduration = 1.0\n')
     out = tmp_path / "cv.h5"
-    code, line, _ = _cli(capsys, "run", str(case), "--n", "32", "-o", str(out), "-q", "--channels", ",".join(CHANNELS))
+    code, line, _ = run_cli(capsys, "run", str(case), "--n", "32", "-o", str(out), "-q", "--channels", ",".join(CHANNELS))
     assert code == 0 and "control twin: variance reduction" in line
-    assert _cli(capsys, "verify", str(out))[0] == 0
+    assert run_cli(capsys, "verify", str(out))[0] == 0
     with h5py.File(out, "r") as f:
         assert f.attrs["control_variate"] == "twin" and f["control/vrf_var"].shape == (4, 101)
         assert list(f["control/se_var"].attrs["units"][:1]) == ["N^2"]
     back = EnsembleResult.from_hdf5(str(out))
     assert set(back.control) >= {"mean_plain", "var_plain", "vrf_mean", "vrf_var"}
-    assert _cli(capsys, "run", str(case), "--n", "32", "-o", str(tmp_path / "p.h5"), "-q", "--control-variate", "off")[0] == 0
+    assert run_cli(capsys, "run", str(case), "--n", "32", "-o", str(tmp_path / "p.h5"), "-q", "--control-variate", "off")[0] == 0
     with h5py.File(tmp_path / "p.h5", "r") as f:
         assert "control" not in f and "control_variate" not in f.attrs
 

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import run_cli
 from scipy import integrate, optimize
 from scipy.stats import norm
 
@@ -224,40 +225,31 @@ def test_result_file_holds_the_probabilities_and_the_iterations(tmp_path):
 # ---------------------------------------------------------------------------- the command line
 
 
-def _cli(capsys, *args):
-    from mcsim.cli.commands import main
-
-    with pytest.raises(SystemExit) as ex:
-        main(list(args))
-    out = capsys.readouterr()
-    return ex.value.code, out.out, out.err
-
-
 def test_analytic_eqlin_and_its_refusals(capsys, tmp_path):
     toml = tmp_path / "short.toml"
     toml.write_text('base = "landing-1.2"\nduration = 0.5\n')
     out = tmp_path / "e.h5"
-    code, text, err = _cli(
+    code, text, err = run_cli(
         capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "unilateral", "-o", str(out), "--channels", "z1.*"
     )
     assert code == 0, err
     assert "closure iterations" in text and out.exists()
-    code, _, err = _cli(capsys, "analytic", str(toml), "--method", "pem", "--contact", "unilateral", "-o", str(tmp_path / "p.h5"))
+    code, _, err = run_cli(capsys, "analytic", str(toml), "--method", "pem", "--contact", "unilateral", "-o", str(tmp_path / "p.h5"))
     assert code == 2 and 'method = "pem" is linear (bilateral contact); accepted method = "eqlin"' in err
     assert not (tmp_path / "p.h5").exists() and err.count("\n") == 1
-    code, _, err = _cli(capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "glued", "-o", str(tmp_path / "q.h5"))
+    code, _, err = run_cli(capsys, "analytic", str(toml), "--method", "eqlin", "--contact", "glued", "-o", str(tmp_path / "q.h5"))
     assert code == 2 and "contact = 'glued': accepted one of linear, unilateral" in err
     # an oleo case's linear closed form says it is the twin's
     oleo = tmp_path / "oleo.toml"
     oleo.write_text('base = "taxi-60-oleo"\nduration = 0.5\n')
-    code, text, _ = _cli(capsys, "analytic", str(oleo), "--method", "pem", "-o", str(tmp_path / "t.h5"), "--channels", "z1.disp")
+    code, text, _ = run_cli(capsys, "analytic", str(oleo), "--method", "pem", "-o", str(tmp_path / "t.h5"), "--channels", "z1.disp")
     assert code == 0 and "(its linear twin)" in text
 
 
 def test_validate_measures_how_far_each_form_is(capsys, tmp_path):
     toml = tmp_path / "short.toml"
     toml.write_text('base = "landing-1.2"\nduration = 1.0\n')
-    code, text, err = _cli(
+    code, text, err = run_cli(
         capsys,
         "validate",
         str(toml),
