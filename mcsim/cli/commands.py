@@ -235,7 +235,13 @@ def modes_cmd(case, as_json):
     help="one file per trace (x,h,h_mean), or one profiles.csv (x,h_mean,h_00000,...)",
 )
 @click.option("--plot", default=None, help="also write a PNG: traces and Welch PSD against the target")
-def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, csv_layout, plot):
+@click.option("--indices", is_flag=True, help="also the pavement indices of every trace: IRI (ASTM E1926), straightedge gap")
+@click.option("--segment", type=float, default=100.0, show_default=True, help="IRI segment length (m), with --indices")
+@click.option("--straightedge", type=float, default=3.0, show_default=True, help="straightedge length (m), with --indices")
+@click.option("--indices-plot", default=None, help="with --indices: a PNG of their distribution over the traces")
+def profiles_cmd(
+    case, count, seed, output, length, dx, slope, csv_dir, csv_layout, plot, indices, segment, straightedge, indices_plot
+):
     """Sample random runway profiles of CASE's roughness PSD (and modulation)."""
     from ..roughness.profiles import write_profiles
     from ..support.io import Outputs
@@ -246,6 +252,10 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, csv_layo
             out.folder(csv_dir, "CSV folder")
         if plot is not None:
             out.file(plot, "plot file")
+        if indices_plot is not None:
+            out.file(indices_plot, "indices plot file")
+        if not indices and (segment != 100.0 or straightedge != 3.0 or indices_plot is not None):
+            raise MCSimError("--segment, --straightedge and --indices-plot set the pavement indices; accepted with --indices")
         sampler = write_profiles(
             _read_case(out, case),
             output,
@@ -257,11 +267,28 @@ def profiles_cmd(case, count, seed, output, length, dx, slope, csv_dir, csv_layo
             csv_dir=csv_dir,
             plot=plot,
             csv_layout=csv_layout,
+            indices=indices,
+            indices_plot=indices_plot,
+            segment=segment,
+            straightedge_length=straightedge,
         )
     click.echo(
         f"wrote {count} traces x {sampler.n} points (dx = {sampler.dx:.5g} m) to {output}"
+        + (_indices_text(output) if indices else "")
         + (f", CSV in {csv_dir}" if csv_dir else "")
         + (f", figure {plot}" if plot else "")
+    )
+
+
+def _indices_text(path: str) -> str:
+    """The median and range of the traces' IRI and straightedge gap, for the output line."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        v, d, L = f["iri"][...], f["straightedge"][...], float(f.attrs["straightedge_length"])
+    return (
+        f"; IRI median {np.median(v):.3g} m/km ({v.min():.3g} to {v.max():.3g}), "
+        f"{L:g} m straightedge gap median {1e3 * np.median(d):.3g} mm ({1e3 * d.max():.3g} at most)"
     )
 
 

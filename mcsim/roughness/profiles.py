@@ -34,6 +34,7 @@ from ..support.errors import MCSimError
 from ..support.intervals import variance_interval
 from ..support.io import atomic_directory, attach, dimension, hdf5_output, label, outputs, provenance
 from ..support.plotting import pyplot, save_png
+from .indices import IRI_SPEED, STRAIGHTEDGE_CRITERION, STRAIGHTEDGE_LENGTH, iri, straightedge
 from .sampler import ProfileSampler, check_seed
 
 __all__ = ["case_sampler", "write_profiles", "welch_psd", "plot_profiles", "read_csv_header", "csv_header", "SCHEMA", "CSV_LAYOUTS"]
@@ -83,8 +84,17 @@ def write_profiles(
     csv_dir: str | None = None,
     plot: str | None = None,
     csv_layout: str = "per-trace",
+    indices: bool = False,
+    indices_plot: str | None = None,
+    segment: float = 100.0,
+    straightedge_length: float = STRAIGHTEDGE_LENGTH,
 ) -> ProfileSampler:
     """Sample ``count`` traces of ``case``'s roughness and write them (see module docstring).
+
+    ``indices``: also the pavement indices of every trace's runway height ``h_mean + h``
+    (:mod:`mcsim.roughness.indices`: IRI over the whole trace and per ``segment`` m, the largest
+    gap under a straightedge of ``straightedge_length`` m), into the file and the CSV headers;
+    ``indices_plot``: a PNG of their distribution over the traces.
 
     Every output path is checked before any sampling; the outputs are written under temporary
     names and moved into place together at the end, so a failure at any step leaves every
@@ -106,7 +116,13 @@ def write_profiles(
             out.folder(csv_dir, "CSV folder")
         if plot:
             out.file(plot, "plot file")
+        if indices_plot:
+            if not indices:
+                raise MCSimError("indices plot: it draws the pavement indices; accepted with --indices")
+            out.file(indices_plot, "indices plot file")
         sampler = case_sampler(case, x_end=length, dx=dx)
+        if indices:  # refused before any sampling, as every other bad setting
+            check_indices(sampler.x, segment, straightedge_length)
         per_trace = 8.0 * sampler.n * (2 if slope else 1)
         check_memory(f"{min(count, _CHUNK)} traces of {sampler.n} points at a time", 4 * min(count, _CHUNK) * 8.0 * sampler.n_fft)
         check_disk("output file", path, count * per_trace)
@@ -145,12 +161,17 @@ def write_profiles(
                 label(attach(ds, trace, xs), "1", "slope of the random part dh_R/dx (m/m)")
             for name, value in attrs.items():
                 f.attrs[name] = value
+            found = []
             for start in range(0, count, _CHUNK):
                 idx = np.arange(start, min(count, start + _CHUNK))
                 h, hs = sampler.sample(idx, seed)
                 dh[idx[0] : idx[-1] + 1] = h
                 if ds is not None:
                     ds[idx[0] : idx[-1] + 1] = hs
+                if indices:
+                    found.append(_indices_of(sampler.x, mean + h, segment, straightedge_length))
+            if indices:
+                _write_indices(f, found, xs, trace, segment, straightedge_length)
             f.flush()
             seal(f)
         # the CSV and the figure read the new file before anything is moved into place
@@ -159,7 +180,88 @@ def write_profiles(
             _write_csv(csv_dir, written, csv_layout)
         if plot:
             plot_profiles(written, plot)
+        if indices_plot:
+            plot_indices(written, indices_plot)
     return sampler
+
+
+def check_indices(x, segment, straightedge_length) -> None:
+    """The indices' settings against the traces' grid, refused in one line before any sampling."""
+    for name, v in (("segment", segment), ("straightedge length", straightedge_length)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise MCSimError(f"{name} = {v!r} m: accepted a number > 0")
+    probe = np.zeros((1, x.size))
+    iri(x, probe, segment=segment)
+    straightedge(x, probe, length=straightedge_length)
+
+
+def _indices_of(x, heights, segment, length) -> dict:
+    r = iri(x, heights, segment=segment)
+    dev, at = straightedge(x, heights, length=length)
+    return {"iri": r.whole, "iri_segments": r.segments, "start": r.segment_start, "end": r.segment_end, "dev": dev, "at": at}
+
+
+def _write_indices(f, found: list, xs, trace, segment: float, length: float) -> None:
+    """The indices' datasets (module docstring of :mod:`mcsim.roughness.indices`)."""
+    cat = {k: np.concatenate([d[k] for d in found]) for k in ("iri", "iri_segments", "dev", "at")}
+    seg = dimension(
+        f.create_dataset("iri_segment_start", data=found[0]["start"], fletcher32=True), "iri_segment", "m", "start of each IRI segment"
+    )
+    label(attach(f.create_dataset("iri_segment_end", data=found[0]["end"], fletcher32=True), seg), "m", "end of each IRI segment")
+    what = f"International Roughness Index (ASTM E1926) of h_mean + h, {IRI_SPEED * 3.6:g} km/h"
+    label(attach(f.create_dataset("iri", data=cat["iri"], fletcher32=True), trace), "m/km", what + ", whole trace")
+    label(
+        attach(f.create_dataset("iri_segments", data=cat["iri_segments"], fletcher32=True), trace, seg), "m/km", what + ", per segment"
+    )
+    label(
+        attach(f.create_dataset("straightedge", data=cat["dev"], fletcher32=True), trace),
+        "m",
+        f"largest gap under a {length:g} m straightedge resting on h_mean + h at both ends",
+    )
+    label(attach(f.create_dataset("straightedge_x", data=cat["at"], fletcher32=True), trace), "m", "where that gap is")
+    f.attrs["iri_segment_length"] = float(segment)
+    f.attrs["straightedge_length"] = float(length)
+    f.attrs["straightedge_criterion"] = STRAIGHTEDGE_CRITERION
+
+
+def indices_header(f, trace: int | None) -> list:
+    """The CSV header lines of the indices (one trace's, or every trace's in the wide layout)."""
+    if "iri" not in f:
+        return []
+    L = float(f.attrs["straightedge_length"])
+    if trace is not None:
+        return [
+            f"iri: {float(f['iri'][trace]):.6g} m/km (ASTM E1926, whole trace)",
+            f"straightedge_{L:g}m: {float(f['straightedge'][trace]):.6g} m at x = {float(f['straightedge_x'][trace]):.6g} m",
+        ]
+    return [
+        "iri (m/km, ASTM E1926, whole trace, per column): " + ",".join(f"{v:.6g}" for v in f["iri"][...]),
+        f"straightedge_{L:g}m (m, per column): " + ",".join(f"{v:.6g}" for v in f["straightedge"][...]),
+    ]
+
+
+def plot_indices(h5_path: str, png_path: str) -> None:
+    """The distribution of each trace's IRI and straightedge gap, with the 3 mm criterion."""
+    plt = pyplot()
+    with h5py.File(h5_path, "r") as f:
+        values, dev = f["iri"][...], f["straightedge"][...]
+        L, case, count = float(f.attrs["straightedge_length"]), f.attrs["case"], int(f.attrs["count"])
+        segments = f["iri_segments"][...].ravel()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig.suptitle(f"{case}: pavement indices of {count} traces (h_mean + h)", fontsize=10)
+    ax = axes[0]
+    ax.hist(values, bins=max(5, min(40, count // 3)), color="C0", alpha=0.7, label="whole trace")
+    ax.hist(segments[np.isfinite(segments)], bins=40, color="C1", alpha=0.4, label="per segment")
+    ax.set_xlabel("IRI (m/km)")
+    ax.set_ylabel("count")
+    ax.legend(fontsize=8)
+    ax = axes[1]
+    ax.hist(1e3 * dev, bins=max(5, min(40, count // 3)), color="C2", alpha=0.7)
+    ax.axvline(1e3 * STRAIGHTEDGE_CRITERION, color="k", ls="--", label=f"ICAO {1e3 * STRAIGHTEDGE_CRITERION:g} mm")
+    ax.set_xlabel(f"largest gap under a {L:g} m straightedge (mm)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_png(fig, png_path, dpi=100)
 
 
 CSV_FORMAT = "mcsim.profiles.csv/1"
@@ -207,14 +309,14 @@ def _write_csv(csv_dir: str, h5_path: str, layout: str = "per-trace") -> None:
         if layout == "wide":
             columns = "x,h_mean," + ",".join(f"h_{k:05d}" for k in range(count))
             with open(os.path.join(tmp, "profiles.csv"), "w") as fh:
-                _csv_head(fh, csv_header(attrs, count=count), columns)
+                _csv_head(fh, csv_header(attrs, count=count) + indices_header(f, None), columns)
                 step = max(1, 2**22 // max(1, count))  # rows per write: bounded memory
                 for a in range(0, x.size, step):
                     _csv_rows(fh, np.column_stack([x[a : a + step], mean[a : a + step], f["h"][:, a : a + step].T]))
             return
         for k in range(count):
             with open(os.path.join(tmp, f"trace_{k:05d}.csv"), "w") as fh:
-                _csv_head(fh, csv_header(attrs, count=count, trace=k), "x,h,h_mean")
+                _csv_head(fh, csv_header(attrs, count=count, trace=k) + indices_header(f, k), "x,h,h_mean")
                 _csv_rows(fh, np.column_stack([x, f["h"][k], mean]))
 
 
