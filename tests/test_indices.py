@@ -124,3 +124,19 @@ def test_the_indices_figure(tmp_path, capsys):
     )
     assert code == 0, err
     assert_figure(str(png))
+
+
+def test_sampled_traces_have_the_iri_the_closed_form_gives():
+    """ISO 8608 class C traces of 1 km: their mean IRI within 5 standard errors of the Gaussian
+    closed form (the car's response integrated against the PSD): a second method, independent of
+    the stepping."""
+    from mcsim import load_case
+    from mcsim.roughness.indices import expected_iri
+    from mcsim.roughness.profiles import case_sampler
+
+    case = load_case("taxi-60", {"profile": {"psd": {"kind": "iso8608", "road_class": "C"}}})
+    sampler = case_sampler(case, x_end=1000.0)
+    h, _ = sampler.sample(range(200), seed=1)
+    values = iri(sampler.x, h).whole
+    se = values.std(ddof=1) / np.sqrt(values.size)
+    assert abs(values.mean() - expected_iri(sampler.psd, sampler.dx)) < 5 * se

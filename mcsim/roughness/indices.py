@@ -46,6 +46,7 @@ __all__ = [
     "STRAIGHTEDGE_CRITERION",
     "IRIResult",
     "iri",
+    "expected_iri",
     "golden_car_response",
     "straightedge",
 ]
@@ -98,6 +99,39 @@ def golden_car_response(omega) -> np.ndarray:
         z = np.linalg.solve(1j * w * np.eye(4) - A, b)
         out[k] = z[1] - z[3]
     return out
+
+
+def expected_iri(psd, dx: float) -> float:
+    """The IRI (m/km) a long stationary Gaussian profile of two-sided PSD ``psd`` (``Phi(W)``,
+    W in rad/m; :mod:`mcsim.case.psd`) sampled every ``dx`` m has on average, in closed form:
+    ``1000 sqrt(2/pi) sigma_v / V`` with ``sigma_v^2 = int |H(V W)|^2 |A(W)|^2 |L(W)|^2 Phi(W) dW``,
+    ``H`` the golden car's suspension-velocity response (:func:`golden_car_response`), ``A`` the
+    standard's moving average over ``k`` samples (``sin(k W dx / 2) / (k sin(W dx / 2))``), ``L``
+    the linear interpolation between samples (``sinc^2``); the mean of ``|v|`` of a Gaussian is
+    ``sqrt(2/pi)`` its standard deviation. What it leaves out: the start-up transient and the
+    aliases of the sampled profile (both small on a long, finely sampled trace)."""
+    from scipy.integrate import quad
+
+    k = max(1, int(round(IRI_BASELENGTH / dx))) if dx < IRI_BASELENGTH else 1
+    V = IRI_SPEED
+
+    def integrand(W):
+        half = 0.5 * W * dx
+        average = 1.0 if k == 1 or half == 0 else math.sin(k * half) / (k * math.sin(half))
+        linear = np.sinc(W * dx / (2 * math.pi)) ** 2
+        return abs(golden_car_response(V * W)[0]) ** 2 * average**2 * linear**2 * float(psd(W))
+
+    top = min(math.pi / dx, psd.band(1.0 - 1e-10))  # the sampled band, or where Phi has ended
+    try:  # where Phi is smooth (a power law's band, a table's intervals)
+        pieces = [(a, min(b, top)) for a, b in psd.segments() if a < top]
+    except NotImplementedError:  # smooth everywhere
+        pieces = [(0.0, top)]
+    peaks = [7.0 / V, 60.0 / V]  # the body and wheel-hop resonances (rad/s) as wavenumbers
+    var = 0.0
+    for a, b in pieces:
+        inside = [p for p in peaks if a < p < b]
+        var += 2.0 * quad(integrand, a, b, points=inside or None, limit=800, epsrel=1e-9)[0]
+    return 1000.0 * math.sqrt(2.0 / math.pi) * math.sqrt(var) / V
 
 
 @dataclass
