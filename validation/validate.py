@@ -41,6 +41,7 @@ from mcsim.case.config import Case, case_to_toml
 from mcsim.case.grid import output_grid
 from mcsim.engine import CONTACTS, make_plan, run_ensemble
 from mcsim.ensemble.barriers import check_barriers, derivative_channel, parse_levels
+from mcsim.ensemble.exceedance import describe, gaussian_exceedance, parse_exceedances, wilson_interval
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import channel_long_name, channel_names, channel_unit, product_unit, select_channels
 from mcsim.model.coupled import build_model
@@ -303,6 +304,7 @@ def validate(
     compare_from: float = 0.0,
     contact: str = "linear",
     control_variate: str = "auto",
+    exceedances=(),
 ) -> dict:
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``.
 
@@ -326,6 +328,10 @@ def validate(
     ``control_variate``: "auto" estimates a nonlinear run's statistics with its linear twin as
     the control (:mod:`mcsim.ensemble.control`; the comparisons then use its standard errors),
     "off" the plain ones.
+
+    ``exceedances``: response criteria (``"|z1.acc|:0.4g"``; :mod:`mcsim.ensemble.exceedance`)
+    whose probability per time and over the run the ensemble counts, against the Gaussian
+    prediction of every method that gives the channel (:func:`exceedance_rows`).
     """
     with outputs() as declared:
         declared.folder(out_dir, "output folder")  # checked before any work
@@ -333,6 +339,8 @@ def validate(
         model = build_model(case)
         compare_from = check_float("compare_from", compare_from, lo=0.0, hi=case.duration, hi_open=True, unit="s, before the end")
         chosen, external, crossings = _compared_channels(case, model, channels, references, crossings, levels, compare_from)
+        criteria = parse_exceedances(exceedances, channel_names(model)) if exceedances else ()
+        chosen += [c for c, _, _ in criteria if c not in chosen]
         if contact not in CONTACTS:
             raise MCSimError(f"contact = {contact!r}: accepted one of {', '.join(CONTACTS)}")
         analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings], contact)
@@ -347,6 +355,7 @@ def validate(
             rate_dt=rate_dt,
             contact=contact,
             control_variate=control_variate,
+            exceedances=criteria,
         )
         reference = control_reference(plan) if plan.control_variate == "twin" else None
         mc = run_ensemble(plan, workers=workers, progress=progress, control_reference=reference)
@@ -379,6 +388,7 @@ def validate(
             "first_passage": passage_rows,
             "notes": notes,
             "control_variate": _control_summary(mc),
+            "exceedance": exceedance_rows(mc, analytics) if criteria else [],
             "wall_time": None,
         }
         _write_folder(out_dir, case, summary, chosen, crossings, mc, analytics, bias, crossing_refs, t0)
@@ -423,6 +433,54 @@ def _analytic_statistics(case, chosen, cov_pairs, contact: str = "linear") -> tu
         twin = f"{gear} with bilateral contact"
         notes.append(f"{', '.join(m for m in analytics if m != 'eqlin')}: {twin}; eqlin: the Gaussian closure with {contact} contact")
     return analytics, notes
+
+
+def exceedance_rows(mc, analytics: dict) -> list[dict]:
+    """Per criterion and method giving its channel: the ensemble's fraction beyond the level per
+    time against the method's Gaussian prediction (``|z|`` with the binomial standard error of
+    the prediction, Bonferroni over the criteria, methods and times where the prediction is
+    neither 0 nor 1 at the family rate), and over the run the ensemble's fraction (Wilson 95 %)
+    against the largest per-time prediction, a lower bound of the probability over the run."""
+    ex = mc.exceedance
+    n = ex.n
+    rows = []
+    plans = [(k, m, an) for k, _ in enumerate(ex.criteria) for m, an in analytics.items() if ex.criteria[k][0] in an.channels]
+    tests = 0
+    preds = {}
+    for k, m, an in plans:
+        ch, level, absolute = ex.criteria[k]
+        i = an.channel(ch)
+        p = gaussian_exceedance(an.mean[i], an.var[i], level, absolute)
+        live = np.isfinite(p) & (p > 1e-9) & (p < 1 - 1e-9)
+        preds[(k, m)] = (p, live)
+        tests += int(live.sum())
+    threshold = float(norm.isf(FAMILY_ALPHA / (2 * max(tests, 1))))
+    for k, m, _ in plans:
+        p, live = preds[(k, m)]
+        frac = ex.fraction[k]
+        z = np.zeros(frac.size)
+        z[live] = (frac[live] - p[live]) / np.sqrt(p[live] * (1 - p[live]) / n)
+        j = int(np.argmax(np.abs(z))) if np.any(live) else 0
+        lo, hi = wilson_interval(ex.ever[k], n)
+        bound = float(np.nanmax(p)) if np.any(np.isfinite(p)) else 0.0
+        rows.append(
+            {
+                "criterion": describe(ex.criteria[k]),
+                "method": m,
+                "max_abs_z": float(abs(z[j])),
+                "at_t": float(mc.t[j]),
+                "z_threshold": threshold,
+                "tested_times": int(live.sum()),  # where the prediction is neither 0 nor 1
+                "agrees": bool(abs(z[j]) < threshold),
+                "largest_fraction_mc": float(frac.max()),
+                "largest_probability": bound,
+                "over_run_mc": float(ex.ever_fraction[k]),
+                "over_run_mc_ci": [float(lo), float(hi)],
+                "over_run_at_least": bound,
+                "over_run_consistent": bool(hi >= bound),
+            }
+        )
+    return rows
 
 
 def _control_summary(mc) -> dict | None:
@@ -610,6 +668,24 @@ def _report(case, summary, chosen, crossings=()) -> str:
             *(f"| {c} | {v['mean']:.3g} | {v['var']:.3g} |" for c, v in vrf.items()),
             "",
         ]
+    if summary.get("exceedance"):
+        lines += [
+            "**Exceedance** (at the output times): the ensemble's fraction beyond the level against the Gaussian "
+            "prediction per time (|z| with the binomial standard error), and over the run the ensemble's fraction "
+            "(Wilson 95 %) against the largest per-time prediction, a lower bound.",
+            "",
+            "| criterion | method | max abs z (at t, threshold) | agrees | largest fraction: MC / predicted "
+            "| over the run: MC (95 %) / at least |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in summary["exceedance"]:
+            lo, hi = r["over_run_mc_ci"]
+            lines.append(
+                f"| {r['criterion']} | {r['method']} | {r['max_abs_z']:.3g} ({r['at_t']:.3g} s, {r['z_threshold']:.3g}) | "
+                f"{'yes' if r['agrees'] else 'NO'} | {r['largest_fraction_mc']:.4f} / {r['largest_probability']:.4f} | "
+                f"{r['over_run_mc']:.4f} [{lo:.4f}, {hi:.4f}] / {r['over_run_at_least']:.4f} |"
+            )
+        lines.append("")
     for m in summary["methods"]:
         rs = [r for r in summary["results"] if r["method"] == m]
         ok = sum(r["agrees"] for r in rs)

@@ -348,6 +348,35 @@ def _crossing_options(what: str, windows: str):
     return decorate
 
 
+def _exceedance_option(f):
+    """``--exceedance``, as ``mcsim run`` and ``mcsim validate`` take it."""
+    return click.option(
+        "--exceedance",
+        "exceedances",
+        multiple=True,
+        help="response criteria CHANNEL:LEVEL[UNIT] or |CHANNEL|:LEVEL[UNIT] (z1.acc:0.4g), comma-separated: "
+        "the probability of exceeding the level per time and over the run",
+    )(f)
+
+
+def _exceedance_lines(result) -> list[str]:
+    """One line per criterion: the fraction beyond the level over the run and at most at one time."""
+    from ..ensemble.exceedance import describe, wilson_interval
+
+    ex = result.exceedance
+    if ex is None:
+        return []
+    out = []
+    for k, crit in enumerate(ex.criteria):
+        lo, hi = wilson_interval(ex.ever[k], ex.n)
+        j = int(np.argmax(ex.per_time[k]))
+        out.append(
+            f"exceedance {describe(crit)}: over the run {100 * ex.ever_fraction[k]:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}] "
+            f"of the realisations; at one time at most {100 * ex.fraction[k, j]:.2f}% (t = {ex.t[j]:.3g} s)"
+        )
+    return out
+
+
 def _control_option(what: str):
     """``--control-variate``, as ``mcsim run`` and ``mcsim validate`` take it."""
     return click.option(
@@ -432,6 +461,7 @@ def _split(values):
     "whole output intervals; default one",
 )
 @_control_option("of a nonlinear run")
+@_exceedance_option
 @click.option("--plot", default=None, help="also write a PNG: mean and variance with 95% bands of a few channels")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar")
 def run_cmd(
@@ -459,6 +489,7 @@ def run_cmd(
     levels,
     rate_dt,
     control_variate,
+    exceedances,
     plot,
     quiet,
 ):
@@ -507,6 +538,7 @@ def run_cmd(
                 rate_dt=rate_dt,
                 propagation=propagation,
                 control_variate=control_variate,
+                exceedances=_split(exceedances),
             )
             reference = _control_reference(plan)
         check_disk("output file", output, run_budget(plan, workers).output)
@@ -539,6 +571,8 @@ def run_cmd(
         f"{result.t.size} times; lift-off in {100 * result.lifted_fraction:.2f}%{_stops_text(result)}{control_text(result)} "
         f"-> {output}"
     )
+    for line in _exceedance_lines(result):
+        click.echo(line)
 
 
 def _control_reference(plan):
@@ -673,8 +707,23 @@ def analytic_cmd(case, method, contact, output, channels, output_dt, cov, cov2, 
     help="linear or unilateral: the Monte Carlo's tyre contact (eqlin follows it; the linear forms stay bilateral)",
 )
 @_control_option("of a nonlinear case")
+@_exceedance_option
 def validate_cmd(
-    case, n, seed, output, channels, workers, references, labels, crossings, levels, rate_dt, compare_from, contact, control_variate
+    case,
+    n,
+    seed,
+    output,
+    channels,
+    workers,
+    references,
+    labels,
+    crossings,
+    levels,
+    rate_dt,
+    compare_from,
+    contact,
+    control_variate,
+    exceedances,
 ):
     """Is the closed form true? Monte Carlo against every analytical method that applies."""
     import os
@@ -712,7 +761,20 @@ def validate_cmd(
                 compare_from=compare_from,
                 contact=contact,
                 control_variate=control_variate,
+                exceedances=_split(exceedances),
             )
+    for r in summary.get("exceedance", []):
+        lo, hi = r["over_run_mc_ci"]
+        click.echo(
+            f"exceedance {r['criterion']}: {r['method']} "
+            + (
+                f"{'agrees' if r['agrees'] else 'DISAGREES'} per time (max |z| {r['max_abs_z']:.3g} over {r['tested_times']} times)"
+                if r["tested_times"]
+                else "predicts 0 or 1 at every time (nothing to test per time)"
+            )
+            + f"; over the run MC {100 * r['over_run_mc']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}], "
+            f"at least {100 * r['over_run_at_least']:.2f}% by {r['method']}"
+        )
     cv = summary.get("control_variate")
     if cv:
         vrf = {c: v["var"] for c, v in cv["variance_reduction"].items()}

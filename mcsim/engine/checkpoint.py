@@ -149,6 +149,8 @@ def _state_labels(plan) -> dict:
         "control_co": ("1", "running co-moments of (Y, X, U, W), (10, n_out, n_ch), pairs as mcsim.ensemble.control.PAIRS"),
         "control_batch_count": ("1", "successful realisations per batch"),
         "control_batch_mean": ("1", "running means of (Y, X, U, W) of each batch, (K, 4, n_out, n_ch)"),
+        "exceed": ("1", "realisations beyond each exceedance criterion per output time, (n_crit, n_out)"),
+        "exceeded": ("1", "realisations beyond each exceedance criterion at some output time, (n_crit,)"),
     }
 
 

@@ -148,6 +148,7 @@ def _moments(plan, prep) -> EnsembleMoments:
         n_trajectories=plan.trajectories,
         n_batches=plan.batches,
         n_control=len(plan.channels) if plan.control_variate == "twin" else 0,
+        n_exceed=len(plan.exceedances),
     )
 
 

@@ -14,6 +14,7 @@ import numpy as np
 from ..case.config import Case, case_to_toml
 from ..case.grid import DEFAULT_OUTPUT_DT, output_grid
 from ..ensemble.barriers import check_barriers
+from ..ensemble.exceedance import parse_exceedances
 from ..ensemble.stats import CHUNK
 from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
 from ..model.channels import channel_names, default_channels, parse_pairs, select_channels
@@ -55,11 +56,13 @@ class RunPlan:
     rate_stride: int = 1  # output intervals per crossing-rate window
     propagation: str = "stages"  # "maps" (composed maps, linear contact) or "stages" (mcsim.engine.composed_maps)
     control_variate: str = "off"  # "twin": the control twin beside each realisation (mcsim.ensemble.control)
+    exceedances: tuple = ()  # ((channel, level, absolute), ...) counted at the outputs (mcsim.ensemble.exceedance)
 
     def to_json(self) -> str:
         d = dataclasses.asdict(self)
-        if d["control_variate"] == "off":  # a run without control variates records what it always did
-            del d["control_variate"]
+        for key, default in (("control_variate", "off"), ("exceedances", [])):
+            if d[key] == default or d[key] == ():  # a run without them records what it always did
+                del d[key]
         return json.dumps(d, sort_keys=True)
 
     @property
@@ -168,7 +171,7 @@ def _control_variate(asked, model, method: str, contact: str, grid, n_channels: 
 
 # what a caller asks of make_plan besides the case, n and seed: RunPlan's own fields (their
 # defaults are RunPlan's, but for these, which the plan holds resolved) and the rate window
-_ASKED = {"channels": None, "output_dt": None, "crossings": (), "propagation": "auto", "control_variate": "off"}
+_ASKED = {"channels": None, "output_dt": None, "crossings": (), "propagation": "auto", "control_variate": "off", "exceedances": ()}
 CONTROL_VARIATES = ("auto", "off")
 _SETTINGS = frozenset(f.name for f in dataclasses.fields(RunPlan)) - {"case_toml", "n", "seed", "rate_stride"}
 
@@ -192,6 +195,10 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
     ``propagation``: "auto" takes the composed maps wherever they apply (linear contact, a
     fixed-step method, no barriers, at most :data:`~mcsim.engine.composed_maps.MAPS_MAX_STATE` states),
     else the stage kernel; "stages" forces the stage kernel; "maps" refuses a run they cannot do.
+
+    ``exceedances``: criteria ``"z1.acc:0.4g"`` or ``"|z1.acc|:0.4g"`` (or ``(channel, level,
+    absolute)`` triples) whose exceedance is counted at every output, per time and over the run
+    (:mod:`mcsim.ensemble.exceedance`); their channels join the recorded ones.
 
     ``control_variate``: "auto" follows the control twin beside every realisation of a nonlinear
     run where it applies (:func:`control_applies`; the plan then holds "twin", and
@@ -217,6 +224,8 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
     trajectories = check_int("trajectories", trajectories, 0)
     model = model_of(case_to_toml(case))
     chosen = select_channels(model, channels) if channels else default_channels(model)
+    exceedances = parse_exceedances(asked["exceedances"], channel_names(model)) if asked["exceedances"] else ()
+    chosen = list(chosen) + [c for c, _, _ in exceedances if c not in chosen]  # a criterion's channel is recorded too
     grid = output_grid(case, output_dt)  # the one validator of output_dt and cov2_dt
     if cov2_pairs:
         grid.coarse(cov2_dt)
@@ -259,6 +268,7 @@ def make_plan(case: Case, *, n: int, seed: int, rate_dt: float | None = None, **
         batches=_check_batches(batches, n),
         propagation=chosen_propagation,
         control_variate=control,
+        exceedances=exceedances,
         **checked,
     )
     prepare(plan)

@@ -10,6 +10,7 @@ import numpy as np
 
 from .. import kernels
 from ..ensemble.control import control_chunk
+from ..ensemble.exceedance import exceedance_counts
 from ..ensemble.stats import CHUNK, chunk_moments
 from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
 from ..support.status import STATUS_NONFINITE, STATUS_OK
@@ -118,12 +119,15 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     status = rec.status
     ok = status == STATUS_OK
     X = twin_outputs() if prep.control is not None else None
+    rows = [plan.channels.index(c) for c, _, _ in plan.exceedances]
     chunks = []
     for a in range(0, len(idx), CHUNK):
         z = min(a + CHUNK, len(idx))
         ch = chunk_moments(Y, a, z, ok, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped)
         if X is not None:
             ch.control = control_chunk(Y, X, a, z, ok, prep.control.center)
+        if plan.exceedances:
+            ch.exceed, ch.exceeded = exceedance_counts(Y, a, z, ok, rows, plan.exceedances)
         chunks.append(ch)
     keep = idx < plan.trajectories
     traj = np.ascontiguousarray(np.transpose(Y[:, :, keep], (2, 1, 0)))

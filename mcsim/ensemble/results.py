@@ -26,6 +26,7 @@ from ..support.plotting import pyplot, save_png
 from ..support.status import Status
 from .barriers import N_SERIES, CrossingStatistics
 from .control import control_estimates, control_interval
+from .exceedance import ExceedanceStatistics
 from .stats import mean_interval, variance_interval
 
 __all__ = ["Statistics", "EnsembleResult", "STOPS", "CONTROL_ARRAYS"]
@@ -229,6 +230,7 @@ class EnsembleResult(Statistics):
     stop_fraction: np.ndarray | None = None  # (2, n_t) an oleo strut at its top-out and bottoming stops at t
     stopped_fraction: np.ndarray | None = None  # (2,) ... at some time
     control: dict | None = None  # control variates (mcsim.ensemble.control): CONTROL_ARRAYS, each (n_ch, n_t)
+    exceedance: ExceedanceStatistics | None = None  # response criteria (mcsim.ensemble.exceedance)
     attrs: dict = field(default_factory=dict)
 
     @classmethod
@@ -310,6 +312,9 @@ class EnsembleResult(Statistics):
             stop_fraction=acc.stops / max(n, 1) if prep.model.oleo is not None else None,
             stopped_fraction=acc.stopped / max(n, 1) if prep.model.oleo is not None else None,
             control=controlled,
+            exceedance=ExceedanceStatistics(plan.exceedances, t.copy(), acc.exceed.copy(), acc.exceeded.copy(), n)
+            if plan.exceedances
+            else None,
             attrs=attrs,
         )
 
@@ -383,6 +388,8 @@ class EnsembleResult(Statistics):
                 label(attach(ds, batch, f["channels"], f["t"]), u, what).attrs["coordinates"] = "channel_units"
         if self.crossings is not None:
             self.crossings.write(f.create_group("crossings"))
+        if self.exceedance is not None:
+            self.exceedance.write(f.create_group("exceedance"))
         if self.control is not None:
             g = f.create_group("control")
             units = [channel_unit(c) for c in self.channels]
@@ -408,6 +415,7 @@ class EnsembleResult(Statistics):
         for name in ("batch_count", "batch_mean", "batch_var"):
             kw[name] = f[name][...] if name in f else None
         kw["control"] = {name: f["control"][name][...] for name in CONTROL_ARRAYS} if "control" in f else None
+        kw["exceedance"] = ExceedanceStatistics.read(f["exceedance"], kw["t"]) if "exceedance" in f else None
         kw["lifted_fraction"] = float(kw["attrs"].pop("lifted_fraction", 0.0))
         if f"{STOPS[0]}_fraction" in f:
             kw["stop_fraction"] = np.stack([f[f"{name}_fraction"][...] for name in STOPS])

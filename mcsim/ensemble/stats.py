@@ -41,6 +41,8 @@ class ChunkMoments:
     stops: np.ndarray  # (2, n_out) realisations at an oleo strut's top-out and bottoming stop at each output
     stopped: np.ndarray  # (2,) realisations that reached each stop at some time
     control: ControlChunk | None = None  # beside a control twin (mcsim.ensemble.control)
+    exceed: np.ndarray | None = None  # (n_crit, n_out) realisations beyond each criterion at each output
+    exceeded: np.ndarray | None = None  # (n_crit,) ... at some output (mcsim.ensemble.exceedance)
 
 
 def _stop_counts(bits: np.ndarray) -> np.ndarray:
@@ -114,6 +116,7 @@ class EnsembleMoments:
     n_trajectories: int = 0
     n_batches: int = 0  # independent sub-ensembles: chunk c folds into batch c mod n_batches
     n_control: int = 0  # channels a control twin follows (0: none)
+    n_exceed: int = 0  # exceedance criteria counted (0: none)
     count: int = 0
     chunks_done: int = 0
     mean: np.ndarray = field(init=False)
@@ -130,8 +133,12 @@ class EnsembleMoments:
     batch_mean: np.ndarray = field(init=False)  # (K, n_out, n_ch)
     batch_m2: np.ndarray = field(init=False)  # (K, n_out, n_ch)
     control: ControlFold = field(init=False)
+    exceed: np.ndarray = field(init=False)
+    exceeded: np.ndarray = field(init=False)
 
     def __post_init__(self):
+        self.exceed = np.zeros((self.n_exceed, self.n_out), dtype=np.int64)
+        self.exceeded = np.zeros(self.n_exceed, dtype=np.int64)
         self.control = ControlFold(self.n_out if self.n_control else 0, self.n_control, self.n_batches if self.n_control else 0)
         self.mean = np.zeros((self.n_out, self.n_ch))
         self.m2 = np.zeros((self.n_out, self.n_ch))
@@ -155,6 +162,9 @@ class EnsembleMoments:
             self.batch_count[k] += ch.count
         if self.n_control:
             self.control.fold(ch.control, self.chunks_done % self.n_batches if self.n_batches else None)
+        if self.n_exceed:
+            self.exceed += ch.exceed
+            self.exceeded += ch.exceeded
         self.chunks_done += 1
         self.lifted += ch.lifted
         self.liftoff += ch.liftoff
@@ -212,6 +222,7 @@ class EnsembleMoments:
         "batch_m2",
     )
     ARRAYS += tuple(f"control_{k}" for k in ControlFold.ARRAYS)  # empty without a control twin
+    ARRAYS += ("exceed", "exceeded")  # empty without exceedance criteria
     SCALARS = ("count", "chunks_done", "lifted", "control_count")
 
     def _holder(self, k: str):
