@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import math
+from typing import Any
 
 _ROOT_MASS = 42.7  # kg/m
 _SEMI_SPAN = 10.0  # m
@@ -29,7 +30,7 @@ _WING = {
     "fe_elements": 160,
 }
 
-_PAPER = {
+_PAPER: dict[str, Any] = {
     "duration": 20.0,
     "dt": 6.25e-4,  # 1/1600 s: variances within 0.2 % of dt/4 (wing mode 3 is the limit; docs/engine.md)
     "aircraft": {

@@ -101,7 +101,7 @@ def kernel_model(model: AircraftRunwayModel, contact: str) -> KernelModel:
     mp = model.mean_profile
     m = case.motion
     return KernelModel(
-        *model.structured_form(),
+        **model.structured_form()._asdict(),
         tyre_stiffness=model.tyre_stiffness,
         tyre_damping=model.tyre_damping,
         moving_load=model.moving_load,

@@ -118,14 +118,15 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     Y, rec, steps = integrate(plan, idx, prep)
     status = rec.status
     ok = status == STATUS_OK
-    X = twin_outputs() if prep.control is not None else None
+    twin = prep.control
+    X = twin_outputs() if twin is not None else None
     rows = [plan.channels.index(c) for c, _, _ in plan.exceedances]
     chunks = []
     for a in range(0, len(idx), CHUNK):
         z = min(a + CHUNK, len(idx))
         ch = chunk_moments(Y, a, z, ok, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped)
-        if X is not None:
-            ch.control = control_chunk(Y, X, a, z, ok, prep.control.center)
+        if twin is not None:
+            ch.control = control_chunk(Y, X, a, z, ok, twin.center)
         if plan.exceedances:
             ch.exceed, ch.exceeded = exceedance_counts(Y, a, z, ok, rows, plan.exceedances)
         chunks.append(ch)

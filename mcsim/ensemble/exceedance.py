@@ -51,7 +51,7 @@ def parse_exceedances(items, channel_names) -> tuple:
     for item in items:
         if isinstance(item, tuple) and len(item) == 3:
             ch, level, absolute = item
-            texts = [None]
+            texts: list[str | None] = [None]
         else:
             texts = [t for t in str(item).split(",") if t.strip()]
         for text in texts:

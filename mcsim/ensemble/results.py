@@ -394,11 +394,11 @@ class EnsembleResult(Statistics):
             g = f.create_group("control")
             units = [channel_unit(c) for c in self.channels]
             for name, (kind, what) in CONTROL_ARRAYS.items():
-                u = units if kind == "mean" else [product_unit(x, x) for x in units] if kind == "var" else kind
+                unit: list[str] | str = units if kind == "mean" else [product_unit(x, x) for x in units] if kind == "var" else kind
                 ds = g.create_dataset(name, data=self.control[name], fletcher32=True)
-                label(attach(ds, f["channels"], f["t"]), u, what)
+                label(attach(ds, f["channels"], f["t"]), unit, what)
         f.attrs["lifted_fraction"] = self.lifted_fraction
-        if self.stop_fraction is not None:  # an oleo strut's stops
+        if self.stop_fraction is not None and self.stopped_fraction is not None:  # an oleo strut's stops
             for k, name in enumerate(STOPS):
                 what = f"fraction of the successful realisations at the strut's {name} stop at t"
                 label(attach(f.create_dataset(f"{name}_fraction", data=self.stop_fraction[k]), f["t"]), "1", what)

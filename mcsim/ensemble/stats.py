@@ -161,6 +161,7 @@ class EnsembleMoments:
             _merge(self.batch_mean[k], self.batch_m2[k], int(self.batch_count[k]), ch)
             self.batch_count[k] += ch.count
         if self.n_control:
+            assert ch.control is not None  # a run with a control twin reduces every chunk with it
             self.control.fold(ch.control, self.chunks_done % self.n_batches if self.n_batches else None)
         if self.n_exceed:
             self.exceed += ch.exceed
@@ -207,7 +208,7 @@ class EnsembleMoments:
 
     # -- checkpoint state -------------------------------------------------------------------
 
-    ARRAYS = (
+    ARRAYS: tuple[str, ...] = (
         "mean",
         "m2",
         "co",
@@ -223,7 +224,7 @@ class EnsembleMoments:
     )
     ARRAYS += tuple(f"control_{k}" for k in ControlFold.ARRAYS)  # empty without a control twin
     ARRAYS += ("exceed", "exceeded")  # empty without exceedance criteria
-    SCALARS = ("count", "chunks_done", "lifted", "control_count")
+    SCALARS: tuple[str, ...] = ("count", "chunks_done", "lifted", "control_count")
 
     def _holder(self, k: str):
         """``(object, attribute)`` holding state entry ``k``."""
@@ -242,4 +243,5 @@ class EnsembleMoments:
                 raise ValueError(f"checkpoint array {k} has shape {arr.shape}, expected {getattr(obj, name).shape}")
             setattr(obj, name, arr.astype(getattr(obj, name).dtype, copy=True))
         for k in self.SCALARS:
-            setattr(*self._holder(k), int(state[k]))
+            obj, name = self._holder(k)
+            setattr(obj, name, int(state[k]))
