@@ -280,6 +280,29 @@ def profiles_cmd(
     )
 
 
+@cli.command("profile-import")
+@click.argument("profile", metavar="FILE.csv")
+@click.option("-o", "--output", required=True, help="HDF5 file to write (replaced atomically if it exists)")
+@click.option("--x-unit", default=None, help="unit of the distance column (default: the header's, else m)")
+@click.option("--h-unit", default=None, help="unit of the elevation column (default: the header's, else m)")
+@click.option("--segment", type=float, default=100.0, show_default=True, help="IRI segment length (m)")
+@click.option("--straightedge", type=float, default=3.0, show_default=True, help="straightedge length (m)")
+@click.option("--plot", default=None, help="also write a PNG: the profile and its PSD against the fitted models")
+def profile_import_cmd(profile, output, x_unit, h_unit, segment, straightedge, plot):
+    """A measured profile: its pavement indices and its PSD fitted by the Gaussian and ISO 8608 models."""
+    from ..roughness.measured import import_profile
+
+    res = import_profile(profile, output, x_unit=x_unit, h_unit=h_unit, plot=plot, segment=segment, straightedge_length=straightedge)
+    g, iso = res["fits"]["gaussian"], res["fits"]["iso8608"]
+    click.echo(
+        f"{profile}: IRI {res['iri']:.3g} m/km, {straightedge:g} m straightedge gap {1e3 * res['straightedge']:.3g} mm; "
+        f"Gaussian A_r {g['A_r']:.4g} [{g['A_r_ci'][0]:.4g}, {g['A_r_ci'][1]:.4g}] m^3/rad, k_r {g['k_r']:.4g} "
+        f"[{g['k_r_ci'][0]:.4g}, {g['k_r_ci'][1]:.4g}] m^2; ISO 8608 class {iso['road_class']}: G_d(0.1) {iso['G0']:.4g} "
+        f"[{iso['G0_ci'][0]:.4g}, {iso['G0_ci'][1]:.4g}] m^3, w {iso['waviness']:.4g} [{iso['waviness_ci'][0]:.4g}, "
+        f"{iso['waviness_ci'][1]:.4g}] -> {output}"
+    )
+
+
 def _indices_text(path: str) -> str:
     """The median and range of the traces' IRI and straightedge gap, for the output line."""
     import h5py
