@@ -119,8 +119,23 @@ def test_cli_lines_and_one_line_errors(tmp_path, capsys):
     code, _, err = run_cli(capsys, "run", toml, "--n", 16, "-o", bad, "--exceedance", "z1.acc:0.4kN")
     assert code == 2 and "mcsim: error: exceedance" in err and "Traceback" not in err and not bad.exists()
     code, text, err = run_cli(
-        capsys, "validate", toml, "--n", 200, "--channels", "z1.acc", "-o", tmp_path / "v", "--exceedance", "|z1.acc|:0.03g"
+        capsys,
+        "validate",
+        toml,
+        "--n",
+        200,
+        "--channels",
+        "z1.acc",
+        "-o",
+        tmp_path / "v",
+        "--exceedance",
+        "|z1.acc|:0.03g,z2.disp:1mm",
     )
     assert code == 0 and "exceedance |z1.acc| > 0.294" in text and "pem agrees per time" in text
     report = (tmp_path / "v" / "report.md").read_text()
     assert "**Exceedance**" in report
+    rows = {r["criterion"]: r for r in json.loads((tmp_path / "v" / "summary.json").read_text())["exceedance"]}
+    # Rice's rate needs the derivative's covariance: a displacement has it, an acceleration not
+    assert rows["|z1.acc| > 0.294199 m/s^2"]["over_run_poisson"] is None
+    # an approximation: at a level this low (89 % beyond it at one time) it may fall below the bound
+    assert 0.0 <= rows["z2.disp > 0.001 m"]["over_run_poisson"] <= 1.0

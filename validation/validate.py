@@ -343,7 +343,10 @@ def validate(
         chosen += [c for c, _, _ in criteria if c not in chosen]
         if contact not in CONTACTS:
             raise MCSimError(f"contact = {contact!r}: accepted one of {', '.join(CONTACTS)}")
-        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in crossings], contact)
+        # Rice needs each barrier's and each coordinate criterion's covariance with its derivative
+        rice = list(dict.fromkeys([*crossings, *(c for c, _, _ in criteria if derivative_channel(c) in channel_names(model))]))
+        chosen += [d for d in (derivative_channel(c) for c in rice) if d and d not in chosen]
+        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in rice], contact)
         barriers, rate_dt = _barriers(case, analytics, crossings, levels, rate_dt)
         plan = make_plan(
             case,
@@ -463,6 +466,7 @@ def exceedance_rows(mc, analytics: dict) -> list[dict]:
         j = int(np.argmax(np.abs(z))) if np.any(live) else 0
         lo, hi = wilson_interval(ex.ever[k], n)
         bound = float(np.nanmax(p)) if np.any(np.isfinite(p)) else 0.0
+        poisson = _poisson_over_run(an, ex.criteria[k], p)
         rows.append(
             {
                 "criterion": describe(ex.criteria[k]),
@@ -478,9 +482,25 @@ def exceedance_rows(mc, analytics: dict) -> list[dict]:
                 "over_run_mc_ci": [float(lo), float(hi)],
                 "over_run_at_least": bound,
                 "over_run_consistent": bool(hi >= bound),
+                "over_run_poisson": poisson,
+                "over_run_poisson_inside": None if poisson is None else bool(lo <= poisson <= hi),
             }
         )
     return rows
+
+
+def _poisson_over_run(an, criterion, p) -> float | None:
+    """``1 - (1 - p(0)) exp(-int nu dt)``: beyond the level at the start, or crossing out of it
+    later with Poisson-independent crossings at Rice's rate (up-crossings of ``b``, and down-
+    crossings of ``-b`` for ``|y|``), where the method gives the channel's covariance with its
+    derivative; None elsewhere (an acceleration, a reference without it)."""
+    ch, level, absolute = criterion
+    d = derivative_channel(ch)
+    if d is None or d not in an.channels or (f"{ch}|{d}" not in an.cov and f"{d}|{ch}" not in an.cov):
+        return None
+    ref = barrier_reference(an, ch, level)
+    expected = ref["expected_out"][-1] if absolute else ref["expected_up"][-1]
+    return float(1.0 - (1.0 - p[0]) * np.exp(-expected))
 
 
 def _control_summary(mc) -> dict | None:
@@ -675,7 +695,7 @@ def _report(case, summary, chosen, crossings=()) -> str:
             "(Wilson 95 %) against the largest per-time prediction, a lower bound.",
             "",
             "| criterion | method | max abs z (at t, threshold) | agrees | largest fraction: MC / predicted "
-            "| over the run: MC (95 %) / at least |",
+            "| over the run: MC (95 %) / at least / Poisson-Rice |",
             "|---|---|---|---|---|---|",
         ]
         for r in summary["exceedance"]:
@@ -683,7 +703,8 @@ def _report(case, summary, chosen, crossings=()) -> str:
             lines.append(
                 f"| {r['criterion']} | {r['method']} | {r['max_abs_z']:.3g} ({r['at_t']:.3g} s, {r['z_threshold']:.3g}) | "
                 f"{'yes' if r['agrees'] else 'NO'} | {r['largest_fraction_mc']:.4f} / {r['largest_probability']:.4f} | "
-                f"{r['over_run_mc']:.4f} [{lo:.4f}, {hi:.4f}] / {r['over_run_at_least']:.4f} |"
+                f"{r['over_run_mc']:.4f} [{lo:.4f}, {hi:.4f}] / {r['over_run_at_least']:.4f} / "
+                + (f"{r['over_run_poisson']:.4f} |" if r["over_run_poisson"] is not None else "- |")
             )
         lines.append("")
     for m in summary["methods"]:

@@ -797,6 +797,7 @@ def validate_cmd(
             )
             + f"; over the run MC {100 * r['over_run_mc']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}], "
             f"at least {100 * r['over_run_at_least']:.2f}% by {r['method']}"
+            + (f", Poisson-Rice {100 * r['over_run_poisson']:.2f}%" if r["over_run_poisson"] is not None else "")
         )
     cv = summary.get("control_variate")
     if cv:
