@@ -118,3 +118,73 @@ def test_other_refusals(tmp_path, capsys):
     code, _, err = run_cli(capsys, "profile-import", short, "-o", short)
     assert code == 2 and short.read_text().startswith("x,h")
     assert not (tmp_path / "o.h5").exists()
+
+
+def _table_case(tmp_path, rows, extra=""):
+    table = tmp_path / "runway.csv"
+    table.write_text("distance (m),elevation (mm)\n" + "".join(f"{x:.4f},{1e3 * h:.6f}\n" for x, h in rows))
+    case = tmp_path / "c.toml"
+    case.write_text(f'base = "taxi-60"\nduration = 2.0\n{extra}[profile.mean]\ntable = "runway.csv"\n')
+    return str(case), table
+
+
+def test_a_measured_mean_profile_is_the_sampled_curve_in_every_method(tmp_path):
+    """A table that samples the built-in mean profile's sine every 0.25 m gives the deterministic
+    response of the sine itself (pem's mean, the stage kernel's) to the interpolation's error,
+    and drops the base's slope and sine: the table is the mean profile."""
+    x = np.arange(0.0, 1400.01, 0.25)
+    sine = 0.05 * np.sin(2 * np.pi * x / (100 * np.pi))
+    path, _ = _table_case(tmp_path, zip(x, sine))
+    measured = load_case(path)
+    assert measured.profile.mean.slope == 0.0 and measured.profile.mean.amplitude == 0.0
+    assert measured.profile.mean.table_sha256 is not None
+    analytic = load_case("taxi-60", {"duration": 2.0, "profile": {"mean": {"slope": 0.0}}})
+    from mcsim.analytic.pem import deterministic_mean
+    from mcsim.case.track import MeanProfile
+
+    mp = MeanProfile(measured.profile.mean)
+    assert np.allclose(mp.height(x[::40]), sine[::40], atol=1e-9)
+    names = ["z1.disp", "tyre.force", "wingL.root_moment"]
+    a, b = deterministic_mean(measured, names), deterministic_mean(analytic, names)
+    # the table's elevations written to 1e-9 m, its slopes the spline's: 1e-6 of each channel's peak
+    assert np.max(np.abs(a - b) / np.abs(b).max(axis=1, keepdims=True)) < 1e-5
+
+
+def test_a_measured_runway_with_roughness_validates(tmp_path):
+    """The aircraft over a measured runway with the case's random roughness on top: Monte Carlo
+    against pem, every comparison agrees; the closed forms without a mean for a table refuse."""
+    from mcsim.analytic import analytic_statistics
+    from mcsim.support.errors import MCSimError
+    from mcsim.validation.validate import validate
+
+    sampler = case_sampler(load_case("taxi-60"), x_end=1400.0)
+    rough = sampler.sample([0], seed=9)[0][0]
+    path, _ = _table_case(tmp_path, zip(sampler.x, 0.5 * rough), extra='[runway]\ncoupling = "frozen"\n')
+    case = load_case(path)
+    s = validate(case, n=600, seed=2, out_dir=str(tmp_path / "v"), channels=["z1.disp", "tyre.force"])
+    assert s["methods"] == ["pem"] and all(r["agrees"] for r in s["results"]), [
+        (r["channel"], r["statistic"], r["max_abs_z"]) for r in s["results"] if not r["agrees"]
+    ]
+    assert any("measured mean profile" in n for n in s["notes"])
+    with pytest.raises(MCSimError, match="measured mean profile"):
+        analytic_statistics(case, "exact", channels=["z1.disp"])
+
+
+def test_a_bad_or_changed_table_is_one_line(tmp_path, capsys):
+    from mcsim.support.errors import CaseError
+
+    x = np.arange(0.0, 110.01, 0.5)  # the wheel rolls from 100 m to 133 m in 2 s
+    path, table = _table_case(tmp_path, zip(x, 0 * x))
+    with pytest.raises(CaseError, match=r"covers x in \[0, 110\] m; the wheel rolls over"):
+        load_case(path)
+    long = np.arange(0.0, 1400.01, 0.5)
+    path, table = _table_case(tmp_path, zip(long, 0 * long))
+    case = load_case(path)
+    table.write_text(table.read_text().replace("0.000000", "1.000000", 1))
+    from mcsim.case.track import MeanProfile
+
+    with pytest.raises(CaseError, match="the file changed since the case was loaded"):
+        MeanProfile(case.profile.mean)
+    (tmp_path / "runway.csv").unlink()
+    code, _, err = run_cli(capsys, "show", path)
+    assert code == 2 and "profile.mean.table" in err and "does not exist" in err and "Traceback" not in err

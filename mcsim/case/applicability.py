@@ -40,6 +40,15 @@ def _gaussian(case):
     return None
 
 
+def _analytic_mean(case):
+    if case.profile.mean.table is not None:
+        return (
+            f"case '{case.name}' has a measured mean profile (profile.mean.table): the closed-form mean holds for the "
+            'slope, sine and polynomial; use "pem"'
+        )
+    return None
+
+
 def _homogeneous(case):
     mod = case.profile.modulation
     if mod.shape != "none" and not (mod.shape in ("patch", "touchdown") and mod.factor == 1.0):
@@ -75,8 +84,8 @@ def _no_residual(case):
 
 
 _REQUIRES = {
-    "exact": (_gaussian, _homogeneous, _frozen, _constant_speed, _moving_aircraft),
-    "published": (_gaussian, _homogeneous, _frozen, _moving_aircraft),
+    "exact": (_gaussian, _homogeneous, _frozen, _constant_speed, _moving_aircraft, _analytic_mean),
+    "published": (_gaussian, _homogeneous, _frozen, _moving_aircraft, _analytic_mean),
     "pem": (),  # any linear case, any motion, coupling, PSD and modulation
     "eqlin": (_eqlin_psd, _no_residual),  # any motion, coupling and modulation; the nonlinear elements linearised
 }

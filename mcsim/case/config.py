@@ -31,6 +31,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numpy as np
 import tomli_w
 
 from ..support.budget import CEILINGS
@@ -77,6 +78,7 @@ _RANGE_TEXT = {
     "polyx": "an array of finite numbers (may be empty)",
     "optional_positive": "a finite number > 0 (omit for the default)",
     "string": "a string",
+    "optional_string": "a non-empty string (omit for none)",
     "optional_sha256": "64 hexadecimal digits (omit to record the file's digest when the case loads)",
 }
 
@@ -144,7 +146,9 @@ def _check_value(key: str, value: Any, check: str, unit: str, bounds: tuple | No
         if not (isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)):
             raise _fail(key, value, _RANGE_TEXT[check], unit)
         return value
-    if check == "string":
+    if check in ("string", "optional_string"):
+        if check == "optional_string" and value is None:
+            return None
         if not isinstance(value, str) or not value:
             raise _fail(key, value, _RANGE_TEXT[check], unit)
         return value
@@ -364,13 +368,23 @@ class ModulationSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class MeanProfileSpec:
-    """Mean runway profile h_m(x) = slope x + amplitude sin(2 pi x / wavelength) + sum_i c_i x^i."""
+    """Mean runway profile h_m(x) = slope x + amplitude sin(2 pi x / wavelength) + sum_i c_i x^i,
+    or a measured profile: ``table``, a CSV of distance and elevation (:mod:`mcsim.case.profile_table`),
+    interpolated by a cubic spline (the other terms then start from zero)."""
 
     slope: float = _param(0.0, check="finite", unit="m/m", bounds=(-0.5, 0.5))
     amplitude: float = _param(0.0, check="finite", unit="m", bounds=(-10.0, 10.0))
     wavelength: float = _param(0.0, check="nonneg", unit="m", doc="required >= 1 m when amplitude != 0", bounds=(0, 1e6))
     polynomial: tuple = _list_param(
         tuple, check="polyx", doc="coefficients of x^1, x^2, ... (m^(1-i)); added to the above", bounds=(-1e6, 1e6)
+    )
+    table: str | None = _param(
+        None, check="optional_string", doc="a measured profile: CSV of distance and elevation, relative to the case file"
+    )
+    table_sha256: str | None = _param(
+        None,
+        check="optional_sha256",
+        doc="SHA-256 of the table, recorded when the case loads (or pinned here); every later read must match it",
     )
 
 
@@ -605,9 +619,26 @@ def _check_case(case: Case) -> None:
 
 
 def _check_mean_profile(case: Case) -> None:
-    """The mean profile stays a runway's: heights within +-MAX_MEAN_HEIGHT over the runway."""
+    """The mean profile stays a runway's: heights within +-MAX_MEAN_HEIGHT over the runway; a
+    measured one covers the stretch the wheel rolls over."""
     mean = case.profile.mean
     L = case.runway.length
+    if mean.table is not None:
+        from .profile_table import read_mean_table
+
+        tx, th, _ = read_mean_table(mean.table, mean.table_sha256)
+        lo, hi = case.contact_range()
+        if tx[0] > lo + 1e-9 or tx[-1] < hi - 1e-9:
+            raise CaseError(
+                f"case key 'profile.mean.table' = {mean.table!r}: covers x in [{tx[0]:g}, {tx[-1]:g}] m; "
+                f"the wheel rolls over [{lo:g}, {hi:g}] m"
+            )
+        rel = np.abs(th - th[0])
+        if not float(rel.max()) <= MAX_MEAN_HEIGHT:
+            raise CaseError(
+                f"case key 'profile.mean.table': the profile rises {float(rel.max()):.3g} m from its start; "
+                f"accepted mean profiles within +-{MAX_MEAN_HEIGHT:g} m"
+            )
     worst, at = 0.0, 0.0
     for j in range(2001):
         x = L * j / 2000
@@ -643,6 +674,15 @@ def _check_profile(profile: ProfileSpec) -> None:
         raise CaseError(
             f"case section 'profile.psd': its variance {model.variance!r} m^2 is not a finite number; accepted PSDs of finite variance"
         )
+
+
+def _bind_mean_table(mean):
+    """A measured mean profile with the digest of its file recorded (as :func:`_bind_table`)."""
+    if mean.table is None:
+        return mean
+    from .profile_table import read_mean_table
+
+    return dataclasses.replace(mean, table_sha256=read_mean_table(mean.table, mean.table_sha256)[2])
 
 
 def _bind_table(psd):
@@ -713,7 +753,7 @@ def case_from_dict(data: dict, *, name: str | None = None) -> Case:
         runway=_build(RunwaySpec, data.get("runway", {}), "runway"),
         profile=ProfileSpec(
             psd=_bind_table(_build(PSD_KINDS[kind], psd_raw, "profile.psd")),
-            mean=_build(MeanProfileSpec, profile.get("mean", {}), "profile.mean"),
+            mean=_bind_mean_table(_build(MeanProfileSpec, profile.get("mean", {}), "profile.mean")),
             modulation=_build(ModulationSpec, profile.get("modulation", {}), "profile.modulation"),
         ),
         aero=_build(AeroSpec, data.get("aero", {}), "aero"),
@@ -753,10 +793,10 @@ def _apply_layer(full: dict, layer: dict) -> dict:
     prof = layer.get("profile")
     if isinstance(prof, dict):
         # a new PSD kind or envelope shape starts from its own defaults, not the base's keys
-        for sec, tag in (("psd", "kind"), ("modulation", "shape")):
+        for sec, tag in (("psd", "kind"), ("modulation", "shape"), ("mean", "table")):
             new, old = prof.get(sec), full.get("profile", {}).get(sec)
             if isinstance(new, dict) and isinstance(old, dict) and tag in new and new[tag] != old.get(tag):
-                full["profile"][sec] = {}
+                full["profile"][sec] = {}  # a measured mean profile drops the base's slope and sine too
     merged = deep_merge(full, layer)
     for side in ("left", "right"):
         if not isinstance(sides[side], dict):
@@ -821,9 +861,11 @@ def load_case(spec: str | os.PathLike, overrides: dict | None = None) -> Case:
         if "name" in data and not (isinstance(data["name"], str) and data["name"]):
             raise _fail("name", data["name"], "a non-empty string")
         name = data.get("name") or os.path.splitext(os.path.basename(spec))[0]
-        psd = data.get("profile", {}).get("psd") if isinstance(data.get("profile"), dict) else None
-        if isinstance(psd, dict) and isinstance(psd.get("file"), str) and not os.path.isabs(psd["file"]):
-            psd["file"] = os.path.join(os.path.dirname(os.path.abspath(spec)), psd["file"])
+        profile: dict = data["profile"] if isinstance(data.get("profile"), dict) else {}
+        for section, key in (("psd", "file"), ("mean", "table")):  # files named relative to the case file
+            sec = profile.get(section)
+            if isinstance(sec, dict) and isinstance(sec.get(key), str) and sec[key] and not os.path.isabs(sec[key]):
+                sec[key] = os.path.join(os.path.dirname(os.path.abspath(spec)), sec[key])
     else:
         raise CaseError(f"case '{spec}' is neither a built-in case (" + ", ".join(builtin_case_names()) + ") nor a TOML file")
     merged = resolve_dict(data, where=spec)

@@ -48,6 +48,10 @@ class KernelModel(NamedTuple):
     mean_amplitude: float  # sinusoid amplitude and wavenumber
     mean_wavenumber: float
     mean_origin: float  # h_m(a0): the input is measured from the start
+    mean_table_x0: float  # a measured mean profile (mcsim.case.track): its grid's start and spacing,
+    mean_table_dx: float
+    mean_table_h: np.ndarray  # its heights and slopes (empty without one)
+    mean_table_s: np.ndarray
     residual_flexibility: bool  # residual flexibility of the truncated runway modes (mcsim.model.residual)
     residual_dt: float  # its table of R(t), R'(t) on t = m residual_dt
     residual_R: np.ndarray

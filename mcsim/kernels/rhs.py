@@ -92,6 +92,12 @@ def _road(t, km, road, h, hd):
     if km.mean_amplitude != 0.0:
         hm += km.mean_amplitude * np.sin(hk * x)
         hmp += km.mean_amplitude * hk * np.cos(hk * x)
+    if km.mean_table_h.size > 1:  # a measured mean profile, by the same Hermite cubics as the traces
+        MH, MS, mdx = km.mean_table_h, km.mean_table_s, km.mean_table_dx
+        u = min(max((x - km.mean_table_x0) / mdx, 0.0), MH.size - 1.0)
+        j, v00, v10, v01, v11, e00, e10, e01, e11 = hermite_weights(u, MH.size, mdx)
+        hm += v00 * MH[j] + v10 * MS[j] + v01 * MH[j + 1] + v11 * MS[j + 1]
+        hmp += e00 * MH[j] + e10 * MS[j] + e01 * MH[j + 1] + e11 * MS[j + 1]
     TR, TS = road.height, road.slope
     tdx = road.dx
     i0, w00, w10, w01, w11, d00, d10, d01, d11 = hermite_weights((x - road.x0) / tdx, TR.shape[0], tdx)
