@@ -273,7 +273,9 @@ def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
         live = var > 1e-12 * max(var.max(), 1e-300)
         b = bias[1][i] if bias is not None else 0.0
         z = np.full(mc.t.size, np.nan)
-        z[live] = (mc.var[i] - var - b)[live] / _standard_errors(var[live], N)[1]
+        se = mc.control["se_var"][i] if mc.control is not None else _standard_errors(var, N)[1]  # as compare's
+        live &= se > 0
+        z[live] = (mc.var[i] - var - b)[live] / se[live]
         if np.any(np.isfinite(z)) and np.nanmax(np.abs(z)) < 1e3:
             axes[2].plot(mc.t, z, ["k-", "C3-", "C2-"][k % 3], lw=0.6, label=f"z of the variance, {method}")
     axes[2].axhline(0, color="0.6", lw=0.5)
