@@ -114,6 +114,8 @@ def test_the_estimator_on_a_small_exact_example():
     v = U.mean() - c @ shift - (m - 2.0) ** 2 + se_m2
     assert est.var[0, 0] == pytest.approx(v, rel=1e-10)
     assert est.se_mean[0, 0] == pytest.approx(math.sqrt(se_m2), rel=1e-10)
+    # the plain sample variance's own spread, by its definition: about its own mean, not the twin's
+    assert est.se_var_plain[0, 0] == pytest.approx(np.std((Y - Y.mean()) ** 2, ddof=1) / math.sqrt(N), rel=1e-9)
     # the exact moments of Y: with X = 2 + 3 Z, Y = 3.15 + 3.6 Z + 0.45 (Z^2 - 1) + e
     exact_mean = 0.5 + 2.0 + 0.05 * 13.0
     exact_var = 3.6**2 + 2 * 0.45**2 + 0.01
@@ -164,8 +166,9 @@ def test_consistent_with_plain_monte_carlo_at_eight_times_the_realisations(name,
             plain = big.control[f"{stat}_plain"][i]
             se_plain = big.control[f"{se}_plain"][i]
             z = (getattr(cv, stat)[i] - plain)[live] / np.hypot(cv.control[se][i], se_plain)[live]
-            # Bonferroni over the times at 1 %: the test a random seed passes 99 times in 100
-            bound = float(norm.isf(0.005 / live.sum()))
+            # Bonferroni at 1 % over everything this test compares (channels, statistics, times):
+            # the test a random seed passes 99 times in 100
+            bound = float(norm.isf(0.005 / (2 * len(CHANNELS) * live.sum())))
             assert np.max(np.abs(z)) < bound, (ch, stat, float(np.max(np.abs(z))), bound)
 
 

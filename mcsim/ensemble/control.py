@@ -20,9 +20,10 @@ their estimation is accounted for by Lavenberg and Welch's factor ``(N - 2) / (N
 residual variances, so ``se(m)^2 = (S_YY - b . S_ZY) / N x (N - 2) / (N - 4)``, ``se(q)^2``
 likewise, and ``se(v)^2 = se(q)^2 + 4 d^2 se(m)^2 - 4 d cov(q, m)`` (delta method, ``cov(q, m) =
 (S_YU - b . S_ZU) / N``). The variance reduction factor of a statistic is the plain estimator's
-variance over this one's: ``var(Y) / N / se(m)^2`` for the mean, ``var(U) / N / se(v)^2`` for
-the variance (the plain estimator's own spread, not the Gaussian formula: the responses are not
-Gaussian).
+variance over this one's: ``var(Y) / N / se(m)^2`` for the mean, ``var((Y - mean Y)^2) / N /
+se(v)^2`` for the variance (the plain estimator's own spread from the fourth moment, not the
+Gaussian formula: the responses are not Gaussian; ``U`` is centred on the twin's mean, so it is
+``var(U - 2 d0 Y)`` with ``d0 = mean(Y) - mu``).
 
 Memory does not grow with N: per chunk the means of ``(Y, X, U, W)`` and their ten co-moments,
 folded in index order by Chan's rule like the plain moments (:mod:`mcsim.ensemble.stats`), so
@@ -53,7 +54,6 @@ __all__ = [
 
 # co-moment pairs of the variables (Y, X, U, W) = 0, 1, 2, 3
 PAIRS = ((0, 0), (1, 1), (2, 2), (3, 3), (0, 1), (2, 3), (0, 2), (0, 3), (1, 2), (1, 3))
-_P = {p: k for k, p in enumerate(PAIRS)}
 
 
 @dataclass
@@ -129,7 +129,7 @@ class ControlEstimates:
     var: np.ndarray
     se_mean: np.ndarray
     se_var: np.ndarray
-    se_mean_plain: np.ndarray  # the plain estimators' own standard errors: sqrt(var(Y) / N), sqrt(var(U) / N)
+    se_mean_plain: np.ndarray  # the plain estimators' own: sqrt(var(Y) / N), sqrt(var((Y - mean Y)^2) / N)
     se_var_plain: np.ndarray
     vrf_mean: np.ndarray  # plain estimator's variance / this one's (1 where neither varies)
     vrf_var: np.ndarray
@@ -173,14 +173,11 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
     S = {p: fold.co[k] / (N - 1) for k, p in enumerate(PAIRS)}
     # where a channel has no variance beyond rounding (a start at rest) there is nothing to
     # control: its correlations would be rounding noise, so they are set to none
-    for v, pairs in ((0, ((0, 0), (0, 1), (0, 2), (0, 3))), (1, ((1, 1), (0, 1), (1, 2), (1, 3)))):
+    for v in range(4):
         flat = S[(v, v)] <= _ROUNDING * np.max(S[(v, v)], axis=0, keepdims=True)
-        for p in pairs:
-            S[p] = np.where(flat, 0.0, S[p])
-    for v in (2, 3):
-        flat = S[(v, v)] <= _ROUNDING * np.max(S[(v, v)], axis=0, keepdims=True)
-        for p in ((v, v), (2, 3), (0, v), (1, v)):
-            S[p] = np.where(flat, 0.0, S[p])
+        for p in PAIRS:
+            if v in p:
+                S[p] = np.where(flat, 0.0, S[p])
     my, mx, mu_u, mw = fold.mean
     # both targets regressed on both controls, X - mu and W, whose means are known (0 and s2):
     # Y's quadratic part follows W, and U = (Y - mu)^2 = d^2 + 2 d (Y - m) + ... follows X where
@@ -198,7 +195,11 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
     d = m - mu
     var = np.maximum(q - d * d + v_m, 0.0)
     v_v = np.maximum(v_q + 4.0 * d * d * v_m - 4.0 * d * c_qm, 0.0)
-    p_m, p_v = np.maximum(S[(0, 0)], 0.0) / N, np.maximum(S[(2, 2)], 0.0) / N
+    # the plain estimators' variances: of mean(Y), and of the sample variance, whose fourth-moment
+    # spread is var((Y - mean Y)^2) = var(U - 2 d0 Y) with d0 = mean(Y) - mu (U is centred on mu)
+    d0 = my - mu
+    p_m = np.maximum(S[(0, 0)], 0.0) / N
+    p_v = np.maximum(S[(2, 2)] - 4.0 * d0 * S[(0, 2)] + 4.0 * d0 * d0 * S[(0, 0)], 0.0) / N
     # where the twin is the run (a start at rest), the control leaves no error at all
     vrf_mean = np.where(v_m > 0, _ratio(p_m, v_m), np.where(p_m > 0, np.inf, 1.0))
     vrf_var = np.where(v_v > 0, _ratio(p_v, v_v), np.where(p_v > 0, np.inf, 1.0))

@@ -41,7 +41,7 @@ CONTROL_ARRAYS = {
     "se_mean": ("mean", "standard error of the control-variate mean"),
     "se_var": ("var", "standard error of the control-variate variance"),
     "se_mean_plain": ("mean", "standard error of the plain mean, sqrt(var(Y) / N)"),
-    "se_var_plain": ("var", "standard error of the plain variance from the fourth moment, sqrt(var((Y - mu)^2) / N)"),
+    "se_var_plain": ("var", "standard error of the plain variance from the fourth moment, sqrt(var((Y - mean Y)^2) / N)"),
     "vrf_mean": ("1", "variance reduction factor of the mean: plain estimator's variance / control-variate one's"),
     "vrf_var": ("1", "variance reduction factor of the variance"),
     "twin_correlation": ("1", "correlation of each channel with the control twin's over the realisations"),

@@ -154,7 +154,6 @@ def iri(x, h, *, segment: float = 100.0) -> IRIResult:
     x, h, dx = _spacing(x, h, "iri")
     if not (isinstance(segment, (int, float)) and math.isfinite(segment) and segment > 0):
         raise MCSimError(f"iri: segment = {segment!r}: accepted a length > 0 (m)")
-    single = h.ndim == 1
     H = np.atleast_2d(h)
     k = max(1, int(round(IRI_BASELENGTH / dx))) if dx < IRI_BASELENGTH else 1
     if k > 1:  # the 250 mm moving average: its slope is (h[i + k] - h[i]) / (k dx)
@@ -189,8 +188,8 @@ def iri(x, h, *, segment: float = 100.0) -> IRIResult:
     )
     whole = 1000.0 * rs.mean(axis=1)
     return IRIResult(
-        whole=whole[0:1] if single else whole,
-        segments=1000.0 * (seg[0:1] if single else seg),
+        whole=whole,  # (n_profiles,): one row for a single profile too
+        segments=1000.0 * seg,
         segment_start=start,
         segment_end=np.minimum(start + segment, xs[-1]),
         segment_length=float(segment),
