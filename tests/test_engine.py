@@ -345,6 +345,45 @@ def test_nonfinite_realisations_are_never_success(monkeypatch):
     assert np.all(np.isnan(res.var))
 
 
+def test_block_moments_are_each_chunks_sequential_two_pass_sums():
+    """The moments of every chunk of a block in one pass, against the plain definition in
+    NumPy: per time and channel the sum in realisation order (``cumsum`` adds one at a time),
+    bit for bit; a realisation with a non-finite output anywhere, or not ok, enters no chunk;
+    a last chunk shorter than the rest, and a chunk with nothing left, are kept as such."""
+    from mcsim.ensemble.stats import CHUNK, block_moments
+
+    rng = np.random.default_rng(11)
+    n_out, n_ch, B = 9, 6, 3 * CHUNK + 5
+    Y = rng.standard_normal((n_out, n_ch, B)) * np.logspace(-3, 6, n_ch)[None, :, None] + 1e3
+    ok = np.ones(B, dtype=bool)
+    ok[[2, 17]] = False
+    ok[2 * CHUNK : 3 * CHUNK] = False  # a chunk with nothing
+    Y[4, 1, 20] = np.nan
+    Y[7, 5, 3 * CHUNK + 2] = -np.inf
+    Y[1, 2, 2] = np.nan  # not ok anyway
+    flags = np.zeros((n_out, B), dtype=np.int8)
+    pairs = np.array([[0, 3], [5, 5]], dtype=np.int64)
+    coarse = np.array([0, 4, 8], dtype=np.int64)
+    chunks, finite = block_moments(Y, ok, flags, np.zeros(B, np.int8), pairs, pairs[:1], coarse, flags, np.zeros(B, np.int8))
+    assert np.array_equal(finite, np.all(np.isfinite(Y), axis=(0, 1)))
+    assert len(chunks) == 4
+    for k, ch in enumerate(chunks):
+        sel = np.arange(k * CHUNK, min(B, (k + 1) * CHUNK))
+        sel = sel[ok[sel] & finite[sel]]
+        assert ch.count == sel.size
+        if sel.size == 0:
+            assert not np.any(ch.mean) and not np.any(ch.m2) and not np.any(ch.co)
+            continue
+        y = Y[:, :, sel]
+        mean = np.cumsum(y, axis=2)[..., -1] / sel.size
+        dev = y - mean[..., None]
+        assert np.array_equal(ch.mean, mean) and np.array_equal(ch.m2, np.cumsum(dev * dev, axis=2)[..., -1])
+        co = np.stack([np.cumsum(dev[:, a] * dev[:, b], axis=1)[:, -1] for a, b in pairs])
+        assert np.array_equal(ch.co, co)
+        co2 = np.cumsum(dev[coarse, 0][:, None, :] * dev[coarse, 3][None, :, :], axis=2)[..., -1]
+        assert np.array_equal(ch.co2[0], co2)
+
+
 @pytest.mark.parametrize("runway", [{}, {"n_modes": 30, "residual_flexibility": True}])
 def test_adaptive_max_steps_status_and_agreement_with_rk4(runway):
     case = load_case("landing-0.9", {"duration": 1.0, "runway": runway})

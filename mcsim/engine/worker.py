@@ -11,7 +11,7 @@ import numpy as np
 from .. import kernels
 from ..ensemble.control import control_chunk
 from ..ensemble.exceedance import exceedance_counts
-from ..ensemble.stats import CHUNK, chunk_moments
+from ..ensemble.stats import CHUNK, block_moments
 from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
 from ..support.status import STATUS_NONFINITE, STATUS_OK
 from .preparation import WorkerInputs, worker_inputs
@@ -40,8 +40,10 @@ def _buffer(shape, name: str = "Y") -> np.ndarray:
     return buf
 
 
-def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
-    """Integrate realisations ``indices``: ``(Y (n_out, n_ch, B), status, lifted, liftoff, steps)``."""
+def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None, *, check_finite: bool = True):
+    """Integrate realisations ``indices``: ``(Y (n_out, n_ch, B), recording, steps)``; with
+    ``check_finite`` False the caller owns the non-finite check (:func:`run_block` folds it into
+    the moments' pass)."""
     prep = inputs if inputs is not None else worker_inputs(plan)
     h, hs = prep.sampler.sample(indices, plan.seed)
     road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(prep.sampler.x[0]), float(prep.sampler.dx))
@@ -95,10 +97,10 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None):
             rec,
             steps,
         )
-    # a state that stayed finite can still carry non-finite outputs: never report NaN as success
-    bad = np.empty(B, dtype=np.int8)
-    kernels.nonfinite_realisations(Y, bad)
-    rec.status[(rec.status == STATUS_OK) & (bad != 0)] = STATUS_NONFINITE
+    if check_finite:  # a state that stayed finite can still carry non-finite outputs
+        bad = np.empty(B, dtype=np.int8)
+        kernels.nonfinite_realisations(Y, bad)
+        rec.status[(rec.status == STATUS_OK) & (bad != 0)] = STATUS_NONFINITE
     if prep.control is not None:  # the control twin on the same traces, by its maps
         twin = kernels.recording(_buffer((n_out, prep.control.center.shape[1] + 1, B), "X"))
         kernels.integrate_composed(prep.control.maps, road, prep.control.gear_load, twin)
@@ -115,21 +117,23 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     """Integrate block ``b`` of ``plan`` and reduce it to the moments of its chunks."""
     prep = inputs if inputs is not None else worker_inputs(plan)
     idx = plan.block_indices(b)
-    Y, rec, steps = integrate(plan, idx, prep)
+    Y, rec, steps = integrate(plan, idx, prep, check_finite=False)
     status = rec.status
+    chunks, finite = block_moments(
+        Y, status == STATUS_OK, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped
+    )
+    # a state that stayed finite can still carry non-finite outputs: never report NaN as success
+    status[(status == STATUS_OK) & ~finite] = STATUS_NONFINITE
     ok = status == STATUS_OK
     twin = prep.control
     X = twin_outputs() if twin is not None else None
     rows = [plan.channels.index(c) for c, _, _ in plan.exceedances]
-    chunks = []
-    for a in range(0, len(idx), CHUNK):
+    for ch, a in zip(chunks, range(0, len(idx), CHUNK), strict=True):
         z = min(a + CHUNK, len(idx))
-        ch = chunk_moments(Y, a, z, ok, rec.liftoff, rec.lifted, prep.cov_rows, prep.cov2_rows, prep.coarse, rec.stops, rec.stopped)
         if twin is not None:
             ch.control = control_chunk(Y, X, a, z, ok, twin.center)
         if plan.exceedances:
             ch.exceed, ch.exceeded = exceedance_counts(Y, a, z, ok, rows, plan.exceedances)
-        chunks.append(ch)
     keep = idx < plan.trajectories
     traj = np.ascontiguousarray(np.transpose(Y[:, :, keep], (2, 1, 0)))
     return BlockResult(block=b, chunks=chunks, status=status, trajectories=traj, steps=steps)

@@ -17,12 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..kernels import chunk_moments_kernel
+from ..kernels import block_moments_kernel, chunk_comoments_kernel
 from ..model.oleo import BOTTOMING, TOP_OUT
 from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
 from .control import ControlChunk, ControlFold
 
-__all__ = ["CHUNK", "ChunkMoments", "chunk_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
+__all__ = ["CHUNK", "ChunkMoments", "block_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
 
 CHUNK = 16
 
@@ -50,10 +50,8 @@ def _stop_counts(bits: np.ndarray) -> np.ndarray:
     return np.stack([np.sum((bits & TOP_OUT) != 0, axis=-1), np.sum((bits & BOTTOMING) != 0, axis=-1)]).astype(np.int64)
 
 
-def chunk_moments(
+def block_moments(
     Y: np.ndarray,
-    a: int,
-    b: int,
     ok: np.ndarray,
     liftoff: np.ndarray,
     lifted: np.ndarray,
@@ -62,32 +60,49 @@ def chunk_moments(
     coarse: np.ndarray,
     stops: np.ndarray,
     stopped: np.ndarray,
-) -> ChunkMoments:
-    """Two-pass moments of the successful realisations ``a..b-1`` of a block's outputs.
+) -> tuple[list[ChunkMoments], np.ndarray]:
+    """Two-pass moments of the successful realisations of each chunk of a block's outputs, and
+    the block's non-finite check: ``(chunks, finite)``.
 
-    ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the block's success mask; ``cov_rows`` and ``cov2_rows`` are
-    ``(k, 2)`` channel-index pairs, ``coarse`` output indices of the two-time grid; ``stops``
-    (n_out, B) and ``stopped`` (B,) hold the stop bits (:mod:`mcsim.model.oleo`).
+    ``Y`` is ``(n_out, n_ch, B)``, ``ok`` the integrator's success mask; a realisation with a
+    non-finite output anywhere (``finite`` False) enters no chunk. ``cov_rows`` and
+    ``cov2_rows`` are ``(k, 2)`` channel-index pairs, ``coarse`` output indices of the two-time
+    grid; ``stops`` (n_out, B) and ``stopped`` (B,) hold the stop bits (:mod:`mcsim.model.oleo`).
     """
-    n_out, n_ch = Y.shape[:2]
-    mean = np.empty((n_out, n_ch))
-    m2 = np.empty((n_out, n_ch))
-    co = np.empty((len(cov_rows), n_out))
-    co2 = np.empty((len(cov2_rows), len(coarse), len(coarse)))
-    okb = ok.astype(np.bool_)
-    c = chunk_moments_kernel(Y, a, b, okb, cov_rows, cov2_rows, coarse, mean, m2, co, co2)
-    sel = okb[a:b]
-    return ChunkMoments(
-        count=int(c),
-        mean=mean,
-        m2=m2,
-        co=co,
-        co2=co2,
-        liftoff=liftoff[:, a:b][:, sel].sum(axis=1).astype(np.int64),
-        lifted=int(lifted[a:b][sel].sum()),
-        stops=_stop_counts(stops[:, a:b][:, sel]),
-        stopped=_stop_counts(stopped[a:b][sel]),
-    )
+    n_out, n_ch, B = Y.shape
+    n_chunks = -(-B // CHUNK)
+    okb = np.array(ok, dtype=np.bool_)
+    count = np.empty(n_chunks, dtype=np.int64)
+    mean = np.empty((n_chunks, n_out, n_ch))
+    m2 = np.empty((n_chunks, n_out, n_ch))
+    bad = np.empty(B, dtype=np.int8)
+    block_moments_kernel(Y, okb, CHUNK, count, mean, m2, bad)
+    finite = bad == 0
+    if np.any(okb & ~finite):  # rare: the sums again without them, in the same order
+        okb &= finite
+        block_moments_kernel(Y, okb, CHUNK, count, mean, m2, bad)
+    chunks = []
+    for k in range(n_chunks):
+        a, b = k * CHUNK, min((k + 1) * CHUNK, B)
+        co = np.zeros((len(cov_rows), n_out))
+        co2 = np.zeros((len(cov2_rows), len(coarse), len(coarse)))
+        if count[k] and (len(cov_rows) or len(cov2_rows)):
+            chunk_comoments_kernel(Y, a, b, okb, mean[k], cov_rows, cov2_rows, coarse, co, co2)
+        sel = okb[a:b]
+        chunks.append(
+            ChunkMoments(
+                count=int(count[k]),
+                mean=mean[k],
+                m2=m2[k],
+                co=co,
+                co2=co2,
+                liftoff=liftoff[:, a:b][:, sel].sum(axis=1).astype(np.int64),
+                lifted=int(lifted[a:b][sel].sum()),
+                stops=_stop_counts(stops[:, a:b][:, sel]),
+                stopped=_stop_counts(stopped[a:b][sel]),
+            )
+        )
+    return chunks, finite
 
 
 def _merge(mean: np.ndarray, m2: np.ndarray, na: int, ch: ChunkMoments):

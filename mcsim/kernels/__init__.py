@@ -16,7 +16,7 @@ by as data.
 from .adaptive import integrate_adaptive
 from .composed import integrate_composed
 from .inputs import ComposedMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayRecursion, Tableau, recording
-from .moments import chunk_moments_kernel, control_moments_kernel, nonfinite_realisations
+from .moments import block_moments_kernel, chunk_comoments_kernel, control_moments_kernel, nonfinite_realisations
 from .rhs import record, rhs_block
 from .structured import integrate_fixed_structured
 
@@ -35,6 +35,7 @@ __all__ = [
     "integrate_adaptive",
     "integrate_composed",
     "nonfinite_realisations",
-    "chunk_moments_kernel",
+    "block_moments_kernel",
+    "chunk_comoments_kernel",
     "control_moments_kernel",
 ]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["nonfinite_realisations", "chunk_moments_kernel", "control_moments_kernel"]
+__all__ = ["nonfinite_realisations", "block_moments_kernel", "chunk_comoments_kernel", "control_moments_kernel"]
 
 
 @njit(cache=True, nogil=True)
@@ -24,54 +24,76 @@ def nonfinite_realisations(Y, bad):
 
 
 @njit(cache=True, nogil=True)
-def chunk_moments_kernel(Y, a, b, ok, cov_rows, cov2_rows, coarse, mean, m2, co, co2):
-    """Two-pass moments over realisations ``a..b-1`` of ``Y`` (n_out, n_ch, B) whose ``ok`` is set.
+def block_moments_kernel(Y, ok, chunk, count, mean, m2, bad):
+    """Two-pass moments of every chunk of a block, and its non-finite check, in one pass over
+    ``Y`` (n_out, n_ch, B).
 
-    Sequential in the realisation index, so the result depends only on the chunk's data.
-    Returns the count; fills ``mean``, ``m2`` (n_out, n_ch), ``co`` (n_pairs, n_out) and
-    ``co2`` (n_pairs2, n_c, n_c).
+    Chunk ``k`` holds realisations ``k chunk .. min((k + 1) chunk, B) - 1``; those whose ``ok``
+    is set enter its ``count[k]``, ``mean[k]`` and ``m2[k]`` (n_out, n_ch): per time and channel
+    the sum in the realisation index's order, so the result depends only on the chunk's data.
+    ``bad[r] = 1`` where realisation ``r`` has a non-finite output anywhere (its sums are then
+    not to be used: the caller clears ``ok`` and calls again). One output time's slab is turned
+    so that the channels lie side by side: the sums of all channels then advance together as
+    independent chains from the cache, where the block is read once.
     """
-    n_out, n_ch = Y.shape[0], Y.shape[1]
-    cnt = 0
-    for r in range(a, b):
-        if ok[r]:
-            cnt += 1
+    n_out, n_ch, B = Y.shape
+    n_chunks = count.size
+    for r in range(B):
+        bad[r] = 0
+    for k in range(n_chunks):
+        count[k] = 0
+        for r in range(k * chunk, min((k + 1) * chunk, B)):
+            if ok[r]:
+                count[k] += 1
+    T = np.empty((B, n_ch))
+    acc = np.empty(n_ch)
+    mu = np.empty(n_ch)
     for o in range(n_out):
         for c in range(n_ch):
-            mean[o, c] = 0.0
-            m2[o, c] = 0.0
-    if cnt == 0:
-        co[:, :] = 0.0
-        co2[:, :, :] = 0.0
-        return 0
-    # per (time, channel) the same sequential sums over the chunk's realisations, taken for 32
-    # of them side by side: independent chains hide the adds' latency, the order stays fixed
-    n_oc = n_out * n_ch
-    Yf = Y.reshape(n_oc, Y.shape[2])
-    mf = mean.reshape(n_oc)
-    sf = m2.reshape(n_oc)
-    acc = np.empty(32)
-    for k0 in range(0, n_oc, 32):
-        nk = min(n_oc, k0 + 32) - k0
-        for k in range(nk):
-            acc[k] = 0.0
-        for r in range(a, b):
-            if ok[r]:
-                for k in range(nk):
-                    acc[k] += Yf[k0 + k, r]
-        for k in range(nk):
-            mf[k0 + k] = acc[k] / cnt
-            acc[k] = 0.0
-        for r in range(a, b):
-            if ok[r]:
-                for k in range(nk):
-                    dev = Yf[k0 + k, r] - mf[k0 + k]
-                    acc[k] += dev * dev
-        for k in range(nk):
-            sf[k0 + k] = acc[k]
+            for r in range(B):
+                T[r, c] = Y[o, c, r]
+        for r in range(B):
+            row = T[r]
+            for c in range(n_ch):
+                v = row[c]
+                if v - v != 0.0:  # NaN or infinite (fastmath is off: the test survives)
+                    bad[r] = 1
+        for k in range(n_chunks):
+            a, b = k * chunk, min((k + 1) * chunk, B)
+            for c in range(n_ch):
+                acc[c] = 0.0
+            if count[k] == 0:
+                for c in range(n_ch):
+                    mean[k, o, c] = 0.0
+                    m2[k, o, c] = 0.0
+                continue
+            for r in range(a, b):
+                if ok[r]:
+                    row = T[r]
+                    for c in range(n_ch):
+                        acc[c] += row[c]
+            for c in range(n_ch):
+                mu[c] = acc[c] / count[k]
+                mean[k, o, c] = mu[c]
+                acc[c] = 0.0
+            for r in range(a, b):
+                if ok[r]:
+                    row = T[r]
+                    for c in range(n_ch):
+                        dev = row[c] - mu[c]
+                        acc[c] += dev * dev
+            for c in range(n_ch):
+                m2[k, o, c] = acc[c]
+
+
+@njit(cache=True, nogil=True)
+def chunk_comoments_kernel(Y, a, b, ok, mean, cov_rows, cov2_rows, coarse, co, co2):
+    """Co-moments about the chunk's ``mean`` (n_out, n_ch) over realisations ``a..b-1`` of ``Y``
+    whose ``ok`` is set: ``co`` (n_pairs, n_out) of channel pairs at equal times, ``co2``
+    (n_pairs2, n_c, n_c) at the ``coarse`` output times. Sequential in the realisation index."""
     for k in range(cov_rows.shape[0]):
         p, q = cov_rows[k, 0], cov_rows[k, 1]
-        for o in range(n_out):
+        for o in range(Y.shape[0]):
             s = 0.0
             for r in range(a, b):
                 if ok[r]:
@@ -88,7 +110,6 @@ def chunk_moments_kernel(Y, a, b, ok, cov_rows, cov2_rows, coarse, mean, m2, co,
                     if ok[r]:
                         s += (Y[oi, p, r] - mean[oi, p]) * (Y[oj, q, r] - mean[oj, q])
                 co2[k, i, j] = s
-    return cnt
 
 
 @njit(cache=True, nogil=True)
