@@ -183,12 +183,13 @@ def exact_interval_maps(model, grid, sampler, first: np.ndarray, width: int):
     return R, M
 
 
-def composed_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean: np.ndarray, workers: int = 1) -> ComposedMaps:
+def composed_maps(model, names, tab, grid, sampler, response, workers: int = 1) -> ComposedMaps:
     """The :class:`~mcsim.kernels.ComposedMaps` of ``model`` for ``names`` on ``grid``.
 
-    ``mean`` (n_out, n_ch) and ``tyre_mean`` (n_out,) are the deterministic response's channels
-    and tyre force (the stage kernel with no roughness): the tyre force is the maps' last row. Time-invariant cases get the exact maps
-    (:func:`exact_interval_maps`), the others the tableau's composed step maps.
+    ``response`` is the deterministic response's ``(channels (n_out, n_ch), tyre force
+    (n_out,))`` (the stage kernel with no roughness), or a future of it, read last so that it
+    can be computed meanwhile: the tyre force is the maps' last row. Time-invariant cases get
+    the exact maps (:func:`exact_interval_maps`), the others the tableau's composed step maps.
     """
     case = model.case
     exact = bool(model.time_invariant)  # one system matrix: the exact exponential
@@ -230,6 +231,7 @@ def composed_maps(model, names, tab, grid, sampler, mean: np.ndarray, tyre_mean:
         idx = np.flatnonzero(used[c])
         cols[c, : idx.size] = idx
         Cv[:, c, : idx.size] = C[:, c, idx]
+    mean, tyre_mean = response.result() if hasattr(response, "result") else response
     return ComposedMaps(
         R=np.ascontiguousarray(R),
         M=np.ascontiguousarray(M),

@@ -8,6 +8,7 @@ bits depend on the BLAS thread count) can differ between processes.
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 import functools
 import os
 import warnings
@@ -306,8 +307,11 @@ def _prepared(plan) -> Prepared:
     ensemble = None
     if plan.propagation == "maps":
         tab = FIXED_METHODS[plan.method]
-        mean, tyre = _deterministic_response(model, km, tab, grid, sampler, q0, qd0, recursion, names)
-        ensemble = composed_maps(model, names, tab, grid, sampler, mean, tyre, workers=os.cpu_count() or 1)
+        # the deterministic response (one stage-kernel run) beside the maps' threads: neither
+        # reads the other, and each is computed alone, so the overlap changes no number
+        with ThreadPoolExecutor(1) as pool:
+            response = pool.submit(_deterministic_response, model, km, tab, grid, sampler, q0, qd0, recursion, names)
+            ensemble = composed_maps(model, names, tab, grid, sampler, response, workers=os.cpu_count() or 1)
     control = None
     if plan.control_variate == "twin":
         twin = _prepared(control_twin_plan(plan)).inputs

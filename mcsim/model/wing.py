@@ -14,7 +14,8 @@ is then the tip deflection (m) that mode contributes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, fields
 
 import numpy as np
 import scipy.linalg
@@ -22,6 +23,7 @@ from numpy.polynomial import polynomial as npoly
 from scipy.special import roots_jacobi, roots_legendre
 
 from ..case.config import WingSpec
+from ..support.blas import with_pinned_blas
 from ..support.errors import MCSimError
 
 __all__ = ["WingModes", "wing_modes", "beam_fe_matrices"]
@@ -216,6 +218,25 @@ def _strain_energy(spec: WingSpec, nodes: np.ndarray, vec: np.ndarray) -> np.nda
 
 
 def wing_modes(spec: WingSpec, *, rtol: float = 1e-8, max_elements: int = 2560) -> WingModes:
+    """Natural modes of one wing with its stores (:func:`_wing_modes`), computed once per
+    wing, tolerance and mesh limit in a process: both wings of a case are usually the same,
+    and a validation builds its case's model several times. The arrays are read-only, and
+    computed on the pinned BLAS count, so a cached answer is the one a fresh process gives."""
+    return _cached_wing_modes(spec, rtol, max_elements)
+
+
+@functools.lru_cache(maxsize=64)
+@with_pinned_blas
+def _cached_wing_modes(spec: WingSpec, rtol: float, max_elements: int) -> WingModes:
+    modes = _wing_modes(spec, rtol=rtol, max_elements=max_elements)
+    for f in fields(modes):
+        value = getattr(modes, f.name)
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return modes
+
+
+def _wing_modes(spec: WingSpec, *, rtol: float = 1e-8, max_elements: int = 2560) -> WingModes:
     """Natural modes of one wing with its stores.
 
     Parameters
