@@ -59,6 +59,8 @@ __all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX
 MAPS_MAX_STATE = 160  # beyond, the dense maps cost more than O(n_p) runs
 NODE_PROPAGATIONS = ("auto", "maps", "runs")
 _NODE_BLOCK = 1024  # nodes propagated together by "maps" (memory ~ 40 kB per node)
+_ROWS_KEPT = 4  # output rows of the last few (model, channels, grid, envelope): validate's
+_rows_cache: dict = {}  # reference and bias runs share them (one output map per time: seconds)
 
 
 class PseudoExcitation:
@@ -184,10 +186,25 @@ class _ComposedNodes:
         M[:, :, N + 1 :: 2] = G * (ct * V * e)[:, None, :]
         self.M, self.x, self.x_end = M, np.ascontiguousarray(x), np.array([x[-1, -1]])
         # outputs y = L [y; E; i W E] at each output time (t = 0 and the interval ends)
-        L = rows if rows is not None else self._output_rows(model, names, np.arange(n_seg + 1) * stride * dt, envelope)
+        L = rows if rows is not None else self._cached_rows(model, names, np.arange(n_seg + 1) * stride * dt, envelope)
         self.L, self.N, self.P = L, N, P
         self.cov_rows, self.cov2_rows, self.coarse, self.workers = cov_rows, cov2_rows, coarse, workers
         self.sel = sorted({c for p in cov2_rows for c in p})
+
+    @classmethod
+    def _cached_rows(cls, model, names, t_out, envelope) -> np.ndarray:
+        """:meth:`_output_rows`, kept for the last few models (by their case), channels, output
+        times and envelopes: the rows do not depend on the tableau, so another integrator's run
+        of the same case reads the same numbers instead of computing them again."""
+        key = (case_to_toml(model.case), tuple(names), t_out.tobytes(), repr(envelope.spec))
+        rows = _rows_cache.get(key)
+        if rows is None:
+            rows = cls._output_rows(model, names, t_out, envelope)
+            rows.setflags(write=False)
+            while len(_rows_cache) >= _ROWS_KEPT:
+                _rows_cache.pop(next(iter(_rows_cache)))
+            _rows_cache[key] = rows
+        return rows
 
     @staticmethod
     def _output_rows(model, names, t_out, envelope) -> np.ndarray:

@@ -177,3 +177,73 @@ def test_validate_command_line(tmp_path, capsys):
         main(["validate", str(toml), "--n", "1", "-o", str(bad)])
     err = capsys.readouterr().err
     assert ex.value.code == 2 and err.count("\n") == 1 and "n = 1" in err and not bad.exists()
+
+
+def _sine_figure(path, k):
+    from mcsim.support.plotting import pyplot, save_png
+
+    fig, ax = pyplot().subplots()
+    x = np.linspace(0, 1, 200)
+    ax.plot(x, np.sin(2 * np.pi * (k + 1) * x), label=f"k = {k}")
+    ax.legend()
+    save_png(fig, path, dpi=60)
+
+
+def _broken_figure():
+    raise MCSimError("figure 3 cannot be drawn")
+
+
+def test_figures_drawn_in_worker_processes_are_the_serial_ones(tmp_path):
+    """validate's figures are drawn by forked workers: every file is there, byte for byte what
+    one process draws, and a figure that fails fails the call."""
+    import functools
+
+    from mcsim.support.plotting import draw_all
+
+    for name, workers in (("serial", 1), ("forked", 2)):
+        (tmp_path / name).mkdir()
+        draw_all([functools.partial(_sine_figure, str(tmp_path / name / f"{k}.png"), k) for k in range(5)], workers=workers)
+    for k in range(5):
+        assert (tmp_path / "forked" / f"{k}.png").read_bytes() == (tmp_path / "serial" / f"{k}.png").read_bytes()
+        assert_figure(tmp_path / "forked" / f"{k}.png", min_width=300, min_height=200)
+    tasks = [functools.partial(_sine_figure, str(tmp_path / f"x{k}.png"), k) for k in range(3)] + [_broken_figure]
+    with pytest.raises(MCSimError, match="figure 3"):
+        draw_all(tasks, workers=2)
+
+
+class _Stats:
+    """Just what validate's channel figure reads of a result (Monte Carlo or a closed form)."""
+
+    def __init__(self, channels, t, rng, n=None, **attrs):
+        self.channels, self.t, self.attrs = list(channels), t, attrs
+        shape = (len(channels), t.size)
+        self.mean = np.cumsum(rng.standard_normal(shape), axis=1)
+        self.var = 1.0 + np.cumsum(rng.random(shape), axis=1)
+        self.mean_lo, self.mean_hi = self.mean - 0.5, self.mean + 0.5
+        self.var_lo, self.var_hi = 0.9 * self.var, 1.1 * self.var
+        self.n_realizations, self.control = n, None
+
+    def channel(self, name):
+        return self.channels.index(name)
+
+
+def test_channel_figures_do_not_depend_on_what_was_drawn_before(tmp_path):
+    """validate draws every channel on one figure per process: each file is byte for byte
+    the one a new figure gives, whichever channels came before it (so the figures do not
+    depend on how they were shared out between the drawing processes)."""
+    import mcsim.validation.validate as V
+
+    rng = np.random.default_rng(4)
+    t = np.linspace(0.0, 3.0, 301)
+    chans = ["z1.disp", "tyre.force", "wingL.root_moment"]
+    mc = _Stats(chans, t, rng, n=400, case="taxi-60", seed=2)
+    analytics = {"pem": _Stats(chans, t, rng, contact="linear"), "exact": _Stats(chans[:2], t, rng, contact="linear")}
+    for ch in chans:  # alone, each on a new figure
+        V._channel_figure.clear()
+        V._figure(str(tmp_path / f"alone_{ch}.png"), ch, mc, analytics, None, 0.0 if ch != "z1.disp" else 0.5)
+    V._channel_figure.clear()
+    for ch in reversed(chans):  # one after the other on the same one
+        V._figure(str(tmp_path / f"after_{ch}.png"), ch, mc, analytics, None, 0.0 if ch != "z1.disp" else 0.5)
+    for ch in chans:
+        assert (tmp_path / f"after_{ch}.png").read_bytes() == (tmp_path / f"alone_{ch}.png").read_bytes(), ch
+    assert_figure(tmp_path / "after_z1.disp.png")

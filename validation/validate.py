@@ -24,6 +24,7 @@ against one standard error of the ensemble at the channel's peak (``integrator``
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -47,7 +48,7 @@ from mcsim.model.channels import channel_long_name, channel_names, channel_unit,
 from mcsim.model.coupled import build_model
 from mcsim.support.errors import MCSimError, check_float
 from mcsim.support.io import atomic_directory, outputs
-from mcsim.support.plotting import pyplot, save_png
+from mcsim.support.plotting import draw_all, pyplot, save_png
 
 from . import rice_check
 from .references import compared_times, reference_statistics
@@ -238,12 +239,31 @@ def _figure_label(method: str, an) -> str:
     return f"{method} ({an.attrs['contact']} contact)" if method == "eqlin" else method
 
 
+_channel_figure: list = []  # this process's figure and axes, drawn again for every channel
+
+
+def _blank_channel_figure():
+    """The three-panel figure of :func:`_figure`, emptied: its axes and their ticks are made once
+    per process (a third of a figure's cost) and every channel's lines drawn on them afresh, so
+    a file is byte for byte what a new figure gives (tested), whatever was drawn before."""
+    if not _channel_figure:
+        fig, axes = pyplot().subplots(3, 1, figsize=(8, 8), sharex=True)
+        # fixed margins: a tight layout measured every text twice and cost as much as the drawing
+        fig.subplots_adjust(left=0.11, right=0.975, bottom=0.065, top=0.95, hspace=0.13)
+        _channel_figure[:] = [fig, axes]
+    fig, axes = _channel_figure
+    for ax in axes:
+        for artist in [*ax.lines, *ax.collections, *ax.texts]:
+            artist.remove()
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+        ax.relim()  # the data limits of what is left: nothing
+    return fig, axes
+
+
 def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
-
-    plt = pyplot()
-
     i = mc.channel(ch)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = _blank_channel_figure()
     N = mc.n_realizations
     unit = channel_unit(ch)
     units = {"mean": unit, "variance": product_unit(unit, unit)}
@@ -286,8 +306,7 @@ def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
     axes[2].set_ylabel("z of the variance (1)")
     axes[2].set_xlabel("t (s)")
     axes[2].legend(fontsize=7)
-    fig.tight_layout()
-    save_png(fig, path, dpi=90)
+    save_png(fig, path, dpi=90, close=False)
 
 
 def validate(
@@ -531,11 +550,17 @@ def _barriers(case, analytics, crossings, levels, rate_dt):
 def _write_folder(out_dir, case, summary, chosen, crossings, mc, analytics, bias, crossing_refs, t0) -> None:
     """The figures, ``summary.json``, ``report.md`` and ``case.toml``, as one folder."""
     with atomic_directory(out_dir) as tmp:
-        for ch in chosen:
-            _figure(os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias, summary["compared_from"])
-        for ch in crossings:
-            png = os.path.join(tmp, f"crossings_{ch.replace('.', '_')}.png")
-            rice_check.crossing_figure(png, ch, mc.crossings, crossing_refs, "pem")
+        tasks = [
+            functools.partial(_figure, os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias, summary["compared_from"])
+            for ch in chosen
+        ]
+        tasks += [
+            functools.partial(
+                rice_check.crossing_figure, os.path.join(tmp, f"crossings_{ch.replace('.', '_')}.png"), ch, mc.crossings, crossing_refs, "pem"
+            )
+            for ch in crossings
+        ]
+        draw_all(tasks)
         summary["wall_time"] = time.perf_counter() - t0
         with open(os.path.join(tmp, "summary.json"), "w") as fh:
             json.dump(summary, fh, indent=2)
