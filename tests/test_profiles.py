@@ -103,6 +103,32 @@ def test_grid_interpolation_matches_direct_spectral_sum():
     assert np.allclose(d0, dh[0, 5:9]) and np.allclose(v0, h[0, 5:9])
 
 
+def _factors(n: int) -> set:
+    out, p = set(), 2
+    while p * p <= n:
+        while n % p == 0:
+            out.add(p)
+            n //= p
+        p += 1
+    return out | ({n} if n > 1 else set())
+
+
+@pytest.mark.parametrize("case", ["taxi-60", "takeoff-2.0", "landing-1.2"])
+def test_fft_length_is_even_with_only_small_factors(case):
+    """The period is even (a real Nyquist term) and a product of 2, 3 and 5: the next 5-smooth
+    number after the span plus one to make it even was 3126 = 2 x 3 x 521 for taxi-60, a
+    transform ten times as costly. Any span: the length covers it and is the smallest such."""
+    spans = [(0.0, float(n)) for n in (99, 300, 1000, 3124, 3125)]
+    spans.append(load_case(case).contact_range())
+    for x_lo, x_hi in spans:
+        sampler = case_sampler(load_case(case), x_start=x_lo, x_end=x_hi)
+        n = sampler.n_fft
+        assert n % 2 == 0 and _factors(n) <= {2, 3, 5}, n
+        need = int(math.ceil(((sampler.n - 1) * sampler.dx + sampler.psd.correlation_length) / sampler.dx)) + 1
+        assert n >= need
+        assert not any(m % 2 == 0 and _factors(m) <= {2, 3, 5} for m in range(need, n)), (need, n)
+
+
 def test_same_seed_same_traces_whatever_count_or_chunking():
     sampler = case_sampler(load_case("taxi-40"), x_end=200.0)
     many, _ = sampler.sample(range(12), seed=5)

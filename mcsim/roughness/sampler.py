@@ -60,6 +60,8 @@ class _Spectrum:
     dW: float
     W: np.ndarray  # k dW, k = 0..n_fft/2
     amplitude: np.ndarray  # sqrt(v_k)
+    weight: np.ndarray  # the draws' complex weights in the height's inverse transform
+    slope_weight: np.ndarray  # and in the slope's
 
 
 class ProfileSampler:
@@ -110,8 +112,12 @@ class ProfileSampler:
         # period: the trace plus many correlation lengths, so the periodic correlation is exact
         # on every lag within the trace
         span = (self.n - 1) * self.dx + psd.correlation_length
+        # an even length (the Nyquist term is real) with only the factors 2, 3, 5: the next
+        # 5-smooth number plus one can carry a large prime (3125 + 1 = 2 x 3 x 521), whose
+        # transform costs ten times as much
         n_fft = scipy.fft.next_fast_len(int(math.ceil(span / self.dx)) + 1, real=True)
-        n_fft += n_fft % 2
+        while n_fft % 2:
+            n_fft = scipy.fft.next_fast_len(n_fft + 1, real=True)
         dW = 2.0 * math.pi / (n_fft * self.dx)
         k = np.arange(n_fft // 2 + 1)
         W = k * dW
@@ -119,7 +125,15 @@ class ProfileSampler:
         # both signs of W: twice the one-sided cell integral
         cells = 2.0 * np.diff(psd.cumulative(edges))
         cells = np.maximum(cells, 0.0)
-        self._spec = _Spectrum(n_fft=n_fft, dW=dW, W=W, amplitude=np.sqrt(cells))
+        amplitude = np.sqrt(cells)
+        # irfft(C)[m] = (1/N) [C_0 + 2 Re sum_{0<k<N/2} C_k e^{2 pi i k m / N} + C_{N/2} (-1)^m]
+        scale = np.full(W.size, 0.5 * n_fft)
+        scale[0] = scale[-1] = n_fft
+        # the grid starts at x_start, not at 0; weights once per sampler, not per trace
+        weight = amplitude * scale * np.exp(1j * W * self.x_start)
+        slope_weight = 1j * W * weight
+        slope_weight[-1] = 0.0  # the Nyquist term has no slope on the grid; it carries ~no variance
+        self._spec = _Spectrum(n_fft=n_fft, dW=dW, W=W, amplitude=amplitude, weight=weight, slope_weight=slope_weight)
         self.captured_variance = float(cells.sum())
 
     @property
@@ -134,20 +148,15 @@ class ProfileSampler:
         """``(h_0, h_0')`` on the grid from draws ``z`` of shape ``(..., 2, n_fft/2 + 1)``."""
         sp = self._spec
         N = sp.n_fft
-        c = sp.amplitude * (z[..., 0, :] - 1j * z[..., 1, :])
-        # irfft(C)[m] = (1/N) [C_0 + 2 Re sum_{0<k<N/2} C_k e^{2 pi i k m / N} + C_{N/2} (-1)^m]
-        scale = np.full(sp.W.size, 0.5 * N)
-        scale[0] = scale[-1] = N
-        phase = np.exp(1j * sp.W * self.x_start)  # the grid starts at x_start, not at 0
-        C = c * scale * phase
+        zc = z[..., 0, :] - 1j * z[..., 1, :]
+        C = sp.weight * zc
         # a real transform reads only the real part of the DC and Nyquist terms, which is what
         # their cosine-plus-sine pair contributes on the grid
         C[..., 0] = C[..., 0].real
         C[..., -1] = C[..., -1].real
         h = scipy.fft.irfft(C, n=N, axis=-1)[..., : self.n]
-        dC = 1j * sp.W * C
-        dC[..., -1] = 0.0  # the Nyquist term has no slope on the grid; it carries ~no variance
-        dh = scipy.fft.irfft(dC, n=N, axis=-1)[..., : self.n]
+        zc *= sp.slope_weight  # the DC term has no slope (W = 0), nor the Nyquist term
+        dh = scipy.fft.irfft(zc, n=N, axis=-1)[..., : self.n]
         return h, dh
 
     def direct(self, z: np.ndarray, x) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +194,9 @@ class ProfileSampler:
             e, de = self.envelope(self.x)
         for a in range(0, len(indices), chunk):
             sel = indices[a : a + chunk]
-            z = np.stack([self.standard_normals(int(k), seed) for k in sel])
+            z = np.empty((len(sel), 2, self._spec.W.size))
+            for j, k in enumerate(sel):  # the same stream as standard_normals, without copies
+                trace_generator(int(k), seed).standard_normal(out=z[j])
             h0, dh0 = self.homogeneous(z)
             if e is None:
                 h[a : a + len(sel)], dh[a : a + len(sel)] = h0, dh0
