@@ -230,6 +230,26 @@ def test_bitwise_identical_across_blocks_and_threads(reference_run, block, worke
     _equal(reference_run, run_ensemble(_small(block=block), workers=workers, progress=False))
 
 
+def test_moments_folded_inside_the_maps_equal_the_stored_outputs_moments(monkeypatch):
+    """A plain maps run folds each chunk's moments as the kernel makes each output and never
+    stores them; the stored path (which covariances, trajectories, criteria and a twin take)
+    gives the same bits, whatever the block size, the thread count, or a run where only the
+    blocks holding trajectories take it."""
+    import mcsim.engine.worker as worker
+
+    case = load_case("taxi-60", {"duration": 1.5})
+    plain = [run_ensemble(make_plan(case, n=72, seed=3, block=b), workers=w, progress=False) for b, w in ((16, 1), (64, 2))]
+    mixed = run_ensemble(make_plan(case, n=72, seed=3, block=16, trajectories=20), workers=2, progress=False)
+    monkeypatch.setattr(worker, "_folded_block", lambda plan, idx, prep: None)
+    stored = run_ensemble(make_plan(case, n=72, seed=3, block=32), workers=2, progress=False)
+    assert plain[0].attrs["propagation"] == "maps"
+    for res in (*plain, mixed):
+        for name in ("mean", "var", "mean_lo", "var_hi", "status", "liftoff_fraction"):
+            assert np.array_equal(getattr(res, name), getattr(stored, name)), name
+    stored_traj = run_ensemble(make_plan(case, n=72, seed=3, block=16, trajectories=20), workers=1, progress=False)
+    assert np.array_equal(mixed.trajectories, stored_traj.trajectories)
+
+
 def test_resumed_run_equals_uninterrupted(tmp_path, reference_run):
     ckpt = str(tmp_path / "run.ckpt")
     plan = _small(block=16)

@@ -11,7 +11,7 @@ import numpy as np
 from .. import kernels
 from ..ensemble.control import control_chunk
 from ..ensemble.exceedance import exceedance_counts
-from ..ensemble.stats import CHUNK, block_moments
+from ..ensemble.stats import CHUNK, assemble_chunks, block_moments
 from ..kernels.tableaus import ADAPTIVE_METHODS, FIXED_METHODS
 from ..support.status import STATUS_NONFINITE, STATUS_OK
 from .preparation import WorkerInputs, worker_inputs
@@ -40,13 +40,47 @@ def _buffer(shape, name: str = "Y") -> np.ndarray:
     return buf
 
 
+_NO_SUMS = kernels.chunk_sums(0, 0, 0, 1)  # the composed maps fold no moments
+
+
+def _road(prep, plan, indices):
+    """The block's runway traces in the kernels' layout."""
+    h, hs = prep.sampler.sample(indices, plan.seed)
+    return kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(prep.sampler.x[0]), float(prep.sampler.dx))
+
+
+def _folded_block(plan, idx, prep):
+    """The chunks of a block by the composed maps with its moments folded as each output is
+    made, its outputs never stored: ``(chunks, recording, steps)``, or None where anything else
+    reads the outputs (covariances, a control twin, criteria, trajectories) or one is not
+    finite (its block then takes the stored path, which leaves it out: the same numbers)."""
+    if prep.composed is None or plan.exceedances or prep.control is not None or len(prep.cov_rows) or len(prep.cov2_rows):
+        return None
+    if np.any(idx < plan.trajectories):
+        return None
+    road = _road(prep, plan, idx)
+    if not np.array_equal(prep.composed.trace_grid, [road.x0, road.dx, float(road.height.shape[0])]):
+        return None  # the stored path says why
+    B, n_out = len(idx), prep.t.size
+    rec = kernels.recording(_buffer((1, prep.n_series, B), "slab"), n_out)
+    sums = getattr(_local, "sums", None)
+    if sums is None or sums.ok.size != B or sums.mean.shape != (-(-B // CHUNK), n_out, prep.n_series):
+        sums = _local.sums = kernels.chunk_sums(n_out, prep.n_series, B, CHUNK)
+    sums.finite.fill(0.0)
+    kernels.integrate_composed(prep.composed, road, prep.model.gear_load, rec, sums)
+    if np.any(sums.finite != 0.0):
+        return None
+    ok = rec.status == STATUS_OK
+    chunks = assemble_chunks(sums.count, sums.mean.copy(), sums.m2.copy(), ok, rec.liftoff, rec.lifted, rec.stops, rec.stopped)
+    return chunks, rec, np.full(B, prep.grid.n_steps, dtype=np.int64)
+
+
 def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None, *, check_finite: bool = True):
     """Integrate realisations ``indices``: ``(Y (n_out, n_ch, B), recording, steps)``; with
     ``check_finite`` False the caller owns the non-finite check (:func:`run_block` folds it into
     the moments' pass)."""
     prep = inputs if inputs is not None else worker_inputs(plan)
-    h, hs = prep.sampler.sample(indices, plan.seed)
-    road = kernels.RoadTraces(np.ascontiguousarray(h.T), np.ascontiguousarray(hs.T), float(prep.sampler.x[0]), float(prep.sampler.dx))
+    road = _road(prep, plan, indices)
     B = len(indices)
     n_out = prep.t.size
     Y = _buffer((n_out, prep.n_series, B))
@@ -57,7 +91,7 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None, *, 
     if prep.composed is not None:
         if not np.array_equal(prep.composed.trace_grid, [road.x0, road.dx, float(road.height.shape[0])]):
             raise ValueError("the composed maps were built for another trace grid (use propagation='stages' with other traces)")
-        kernels.integrate_composed(prep.composed, road, prep.model.gear_load, rec)
+        kernels.integrate_composed(prep.composed, road, prep.model.gear_load, rec, _NO_SUMS)
         steps = np.full(B, grid.n_steps, dtype=np.int64)
     elif plan.method in FIXED_METHODS:
         tab = FIXED_METHODS[plan.method]
@@ -103,7 +137,7 @@ def integrate(plan, indices: np.ndarray, inputs: WorkerInputs | None = None, *, 
         rec.status[(rec.status == STATUS_OK) & (bad != 0)] = STATUS_NONFINITE
     if prep.control is not None:  # the control twin on the same traces, by its maps
         twin = kernels.recording(_buffer((n_out, prep.control.center.shape[1] + 1, B), "X"))
-        kernels.integrate_composed(prep.control.maps, road, prep.control.gear_load, twin)
+        kernels.integrate_composed(prep.control.maps, road, prep.control.gear_load, twin, _NO_SUMS)
         _local.twin = twin.Y
     return Y, rec, steps
 
@@ -117,6 +151,11 @@ def run_block(plan, b: int, inputs: WorkerInputs | None = None) -> BlockResult:
     """Integrate block ``b`` of ``plan`` and reduce it to the moments of its chunks."""
     prep = inputs if inputs is not None else worker_inputs(plan)
     idx = plan.block_indices(b)
+    folded = _folded_block(plan, idx, prep)
+    if folded is not None:
+        chunks, rec, steps = folded
+        empty = np.zeros((0, prep.n_series, prep.t.size))
+        return BlockResult(block=b, chunks=chunks, status=rec.status, trajectories=empty, steps=steps)
     Y, rec, steps = integrate(plan, idx, prep, check_finite=False)
     status = rec.status
     chunks, finite = block_moments(

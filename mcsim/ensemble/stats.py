@@ -22,7 +22,7 @@ from ..model.oleo import BOTTOMING, TOP_OUT
 from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
 from .control import ControlChunk, ControlFold
 
-__all__ = ["CHUNK", "ChunkMoments", "block_moments", "EnsembleMoments", "mean_interval", "variance_interval"]
+__all__ = ["CHUNK", "ChunkMoments", "block_moments", "assemble_chunks", "EnsembleMoments", "mean_interval", "variance_interval"]
 
 CHUNK = 16
 
@@ -81,14 +81,29 @@ def block_moments(
     if np.any(okb & ~finite):  # rare: the sums again without them, in the same order
         okb &= finite
         block_moments_kernel(Y, okb, CHUNK, count, mean, m2, bad)
-    chunks = []
-    for k in range(n_chunks):
-        a, b = k * CHUNK, min((k + 1) * CHUNK, B)
-        co = np.zeros((len(cov_rows), n_out))
-        co2 = np.zeros((len(cov2_rows), len(coarse), len(coarse)))
+
+    def comoments(k, a, b, co, co2):
         if count[k] and (len(cov_rows) or len(cov2_rows)):
             chunk_comoments_kernel(Y, a, b, okb, mean[k], cov_rows, cov2_rows, coarse, co, co2)
-        sel = okb[a:b]
+
+    chunks = assemble_chunks(count, mean, m2, okb, liftoff, lifted, stops, stopped, len(cov_rows), len(cov2_rows), len(coarse), comoments)
+    return chunks, finite
+
+
+def assemble_chunks(count, mean, m2, ok, liftoff, lifted, stops, stopped, n_pairs=0, n_pairs2=0, n_coarse=0, comoments=None):
+    """The :class:`ChunkMoments` of a block from its chunks' ``count``, ``mean``, ``m2`` (made
+    by :func:`block_moments`, or folded by the composed maps as they ran) and its flags;
+    ``comoments(k, a, b, co, co2)`` fills chunk ``k``'s co-moments where any are asked for."""
+    n_out = mean.shape[1]
+    B = ok.size
+    chunks = []
+    for k in range(count.size):
+        a, b = k * CHUNK, min((k + 1) * CHUNK, B)
+        co = np.zeros((n_pairs, n_out))
+        co2 = np.zeros((n_pairs2, n_coarse, n_coarse))
+        if comoments is not None:
+            comoments(k, a, b, co, co2)
+        sel = ok[a:b]
         chunks.append(
             ChunkMoments(
                 count=int(count[k]),
@@ -102,7 +117,7 @@ def block_moments(
                 stopped=_stop_counts(stopped[a:b][sel]),
             )
         )
-    return chunks, finite
+    return chunks
 
 
 def _merge(mean: np.ndarray, m2: np.ndarray, na: int, ch: ChunkMoments):

@@ -15,8 +15,19 @@ by as data.
 
 from .adaptive import integrate_adaptive
 from .composed import integrate_composed
-from .inputs import ComposedMaps, KernelModel, OutputProgram, Recording, RoadTraces, RunwayRecursion, Tableau, recording
-from .moments import block_moments_kernel, chunk_comoments_kernel, control_moments_kernel, nonfinite_realisations
+from .inputs import (
+    ChunkSums,
+    ComposedMaps,
+    KernelModel,
+    OutputProgram,
+    Recording,
+    RoadTraces,
+    RunwayRecursion,
+    Tableau,
+    chunk_sums,
+    recording,
+)
+from .moments import block_moments_kernel, chunk_comoments_kernel, chunk_counts, control_moments_kernel, nonfinite_realisations, slab_moments
 from .rhs import record, rhs_block
 from .structured import integrate_fixed_structured
 
@@ -29,6 +40,8 @@ __all__ = [
     "recording",
     "RunwayRecursion",
     "ComposedMaps",
+    "ChunkSums",
+    "chunk_sums",
     "rhs_block",
     "record",
     "integrate_fixed_structured",
@@ -36,6 +49,8 @@ __all__ = [
     "integrate_composed",
     "nonfinite_realisations",
     "block_moments_kernel",
+    "chunk_counts",
+    "slab_moments",
     "chunk_comoments_kernel",
     "control_moments_kernel",
 ]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .moments import chunk_counts, slab_moments
+
 __all__ = ["integrate_composed"]
 
 
@@ -40,24 +42,31 @@ def _map_row(out, o, c, S, p, d, maps):
 
 
 @njit(cache=True, nogil=True)
-def _map_outputs(o, S, p, d, maps, gear_load, F, rec):
-    """Outputs at ``t_o``: the channels into ``rec.Y[o]``, the linear tyre force (the last row)
-    into ``F`` and its lift-off flags."""
+def _map_outputs(o, S, p, d, maps, gear_load, F, rec, sums):
+    """Outputs at ``t_o``: the channels into ``rec.Y[o]`` (or into its one slab, which then
+    only the chunk ``sums`` read), the linear tyre force (the last row) into ``F`` and its
+    lift-off flags."""
     n_ch = maps.ncols.size - 1
+    slab = rec.Y[o % rec.Y.shape[0]]
     for c in range(n_ch):
-        _map_row(rec.Y[o, c], o, c, S, p, d, maps)
+        _map_row(slab[c], o, c, S, p, d, maps)
     _map_row(F, o, n_ch, S, p, d, maps)
     for r in range(F.size):
         if F[r] > gear_load:
             rec.liftoff[o, r] = 1
             rec.lifted[r] = 1
+    if sums.count.size:
+        slab_moments(slab, o, sums.ok, sums.chunk, sums.count, sums.mean, sums.m2, sums.finite, sums.T)
 
 
 @njit(cache=True, nogil=True)
-def integrate_composed(maps, road, gear_load, rec):
+def integrate_composed(maps, road, gear_load, rec, sums):
     """The block's outputs by the composed maps: per interval one ``N x N`` and one
     ``N x 2 width`` product per realisation, in a fixed order (results do not depend on the
-    block size). Lift-off is checked at the output times."""
+    block size). Lift-off is checked at the output times. With ``sums`` not empty
+    (:class:`~mcsim.kernels.inputs.ChunkSums`) each output's chunk moments are folded while it is
+    in the cache, and ``rec.Y`` may hold one output time only: a block's outputs, ten times
+    the maps' size, then never travel to memory and back."""
     R, M = maps.R, maps.M
     n_seg, N = R.shape[0], R.shape[1]
     n_in = M.shape[2]
@@ -67,8 +76,10 @@ def integrate_composed(maps, road, gear_load, rec):
     S = np.zeros((2, N, B))  # the state before and after an interval (one array: no aliasing doubt)
     d = np.empty((n_in, B))
     F = np.empty(B)
+    if sums.count.size:
+        chunk_counts(sums.ok, sums.chunk, sums.count)
     _window(TR, TS, maps.first[0], width, d)
-    _map_outputs(0, S, 0, d, maps, gear_load, F, rec)
+    _map_outputs(0, S, 0, d, maps, gear_load, F, rec, sums)
     for k in range(n_seg):
         _window(TR, TS, maps.first[k + 1], width, d)
         src = k % 2
@@ -86,4 +97,4 @@ def integrate_composed(maps, road, gear_load, rec):
                 if w != 0.0:
                     for r in range(B):
                         S[dst, i, r] += w * d[q, r]
-        _map_outputs(k + 1, S, dst, d, maps, gear_load, F, rec)
+        _map_outputs(k + 1, S, dst, d, maps, gear_load, F, rec, sums)

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "recording", "RunwayRecursion", "ComposedMaps"]
+__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "recording", "RunwayRecursion", "ComposedMaps", "ChunkSums", "chunk_sums"]
 
 
 class KernelModel(NamedTuple):
@@ -111,9 +111,10 @@ class Recording(NamedTuple):
     stops: np.ndarray
 
 
-def recording(Y: np.ndarray) -> Recording:
-    """A :class:`Recording` for the outputs ``Y`` (n_out, n_ch, B), flags cleared."""
-    n_out, B = Y.shape[0], Y.shape[2]
+def recording(Y: np.ndarray, n_out: int | None = None) -> Recording:
+    """A :class:`Recording` for the outputs ``Y`` (n_out, n_ch, B), flags cleared; ``n_out``
+    output times where ``Y`` holds one slab only (:func:`mcsim.kernels.composed.integrate_composed`)."""
+    n_out, B = Y.shape[0] if n_out is None else n_out, Y.shape[2]
     flags = np.zeros(B, dtype=np.int8)
     return Recording(
         Y=Y,
@@ -122,6 +123,36 @@ def recording(Y: np.ndarray) -> Recording:
         liftoff=np.zeros((n_out, B), dtype=np.int8),
         stopped=flags.copy(),
         stops=np.zeros((n_out, B), dtype=np.int8),
+    )
+
+
+class ChunkSums(NamedTuple):
+    """The chunk moments a driver folds as it makes each output (:func:`mcsim.kernels.moments.slab_moments`):
+    per chunk of ``chunk`` realisations whose ``ok`` is set ``count`` (n_chunks,), ``mean`` and
+    ``m2`` (n_chunks, n_out, n_ch); ``finite`` (B,) is 0 where every output was finite. With
+    ``count`` empty nothing is folded. ``T`` (B, n_ch) is workspace."""
+
+    ok: np.ndarray
+    chunk: int
+    count: np.ndarray
+    mean: np.ndarray
+    m2: np.ndarray
+    finite: np.ndarray
+    T: np.ndarray
+
+
+def chunk_sums(n_out: int, n_ch: int, B: int, chunk: int, ok: np.ndarray | None = None) -> ChunkSums:
+    """A :class:`ChunkSums` for a block of ``B`` realisations (all ok unless ``ok``); with
+    ``n_out = 0`` an empty one: the driver folds nothing."""
+    n_chunks = -(-B // chunk) if n_out else 0
+    return ChunkSums(
+        ok=np.ones(B, dtype=np.bool_) if ok is None else np.asarray(ok, dtype=np.bool_),
+        chunk=int(chunk),
+        count=np.zeros(n_chunks, dtype=np.int64),
+        mean=np.empty((n_chunks, n_out, n_ch)),
+        m2=np.empty((n_chunks, n_out, n_ch)),
+        finite=np.zeros(B),
+        T=np.empty((B, n_ch)),
     )
 
 

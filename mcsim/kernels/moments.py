@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["nonfinite_realisations", "block_moments_kernel", "chunk_comoments_kernel", "control_moments_kernel"]
+__all__ = ["nonfinite_realisations", "chunk_counts", "slab_moments", "block_moments_kernel", "chunk_comoments_kernel", "control_moments_kernel"]
 
 
 @njit(cache=True, nogil=True)
@@ -24,6 +24,58 @@ def nonfinite_realisations(Y, bad):
 
 
 @njit(cache=True, nogil=True)
+def chunk_counts(ok, chunk, count):
+    """``count[k]``: the realisations of chunk ``k`` (``k chunk .. (k + 1) chunk - 1``) whose ``ok`` is set."""
+    B = ok.size
+    for k in range(count.size):
+        count[k] = 0
+        for r in range(k * chunk, min((k + 1) * chunk, B)):
+            if ok[r]:
+                count[k] += 1
+
+
+@njit(cache=True, nogil=True)
+def slab_moments(slab, o, ok, chunk, count, mean, m2, finite, T):
+    """One output time's part of :func:`block_moments_kernel`: the slab ``slab`` (n_ch, B) of
+    time ``o`` into ``mean[:, o]``, ``m2[:, o]``, and into ``finite`` (B,) the sum of ``v - v``
+    over its values (0 where all are finite, NaN otherwise). ``T`` (B, n_ch) is workspace: the
+    slab turned so that the channels lie side by side, and the sums of all channels advance
+    together as independent chains. The composed maps call it on each output as they make it
+    (:func:`mcsim.kernels.composed.integrate_composed`): the same numbers, never stored."""
+    n_ch, B = slab.shape
+    for c in range(n_ch):
+        for r in range(B):
+            v = slab[c, r]
+            T[r, c] = v
+            finite[r] += v - v
+    for k in range(count.size):
+        a, b = k * chunk, min((k + 1) * chunk, B)
+        if count[k] == 0:
+            for c in range(n_ch):
+                mean[k, o, c] = 0.0
+                m2[k, o, c] = 0.0
+            continue
+        mu = mean[k, o]
+        acc = m2[k, o]  # accumulated in place: the same sequence of additions
+        for c in range(n_ch):
+            mu[c] = 0.0
+        for r in range(a, b):
+            if ok[r]:
+                row = T[r]
+                for c in range(n_ch):
+                    mu[c] += row[c]
+        for c in range(n_ch):
+            mu[c] = mu[c] / count[k]
+            acc[c] = 0.0
+        for r in range(a, b):
+            if ok[r]:
+                row = T[r]
+                for c in range(n_ch):
+                    dev = row[c] - mu[c]
+                    acc[c] += dev * dev
+
+
+@njit(cache=True, nogil=True)
 def block_moments_kernel(Y, ok, chunk, count, mean, m2, bad):
     """Two-pass moments of every chunk of a block, and its non-finite check, in one pass over
     ``Y`` (n_out, n_ch, B).
@@ -32,58 +84,17 @@ def block_moments_kernel(Y, ok, chunk, count, mean, m2, bad):
     is set enter its ``count[k]``, ``mean[k]`` and ``m2[k]`` (n_out, n_ch): per time and channel
     the sum in the realisation index's order, so the result depends only on the chunk's data.
     ``bad[r] = 1`` where realisation ``r`` has a non-finite output anywhere (its sums are then
-    not to be used: the caller clears ``ok`` and calls again). One output time's slab is turned
-    so that the channels lie side by side: the sums of all channels then advance together as
-    independent chains from the cache, where the block is read once.
+    not to be used: the caller clears ``ok`` and calls again). Each output time's slab is summed
+    from the cache (:func:`slab_moments`), where the block is read once.
     """
     n_out, n_ch, B = Y.shape
-    n_chunks = count.size
-    for r in range(B):
-        bad[r] = 0
-    for k in range(n_chunks):
-        count[k] = 0
-        for r in range(k * chunk, min((k + 1) * chunk, B)):
-            if ok[r]:
-                count[k] += 1
+    chunk_counts(ok, chunk, count)
     T = np.empty((B, n_ch))
-    acc = np.empty(n_ch)
-    mu = np.empty(n_ch)
+    finite = np.zeros(B)
     for o in range(n_out):
-        for c in range(n_ch):
-            for r in range(B):
-                T[r, c] = Y[o, c, r]
-        for r in range(B):
-            row = T[r]
-            for c in range(n_ch):
-                v = row[c]
-                if v - v != 0.0:  # NaN or infinite (fastmath is off: the test survives)
-                    bad[r] = 1
-        for k in range(n_chunks):
-            a, b = k * chunk, min((k + 1) * chunk, B)
-            for c in range(n_ch):
-                acc[c] = 0.0
-            if count[k] == 0:
-                for c in range(n_ch):
-                    mean[k, o, c] = 0.0
-                    m2[k, o, c] = 0.0
-                continue
-            for r in range(a, b):
-                if ok[r]:
-                    row = T[r]
-                    for c in range(n_ch):
-                        acc[c] += row[c]
-            for c in range(n_ch):
-                mu[c] = acc[c] / count[k]
-                mean[k, o, c] = mu[c]
-                acc[c] = 0.0
-            for r in range(a, b):
-                if ok[r]:
-                    row = T[r]
-                    for c in range(n_ch):
-                        dev = row[c] - mu[c]
-                        acc[c] += dev * dev
-            for c in range(n_ch):
-                m2[k, o, c] = acc[c]
+        slab_moments(Y[o], o, ok, chunk, count, mean, m2, finite, T)
+    for r in range(B):
+        bad[r] = 0 if finite[r] == 0.0 else 1
 
 
 @njit(cache=True, nogil=True)
