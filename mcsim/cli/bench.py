@@ -264,6 +264,51 @@ def diffrax_rk4_rate(case, block=256, states: bool = False):
     return (rate, np.asarray(ys)) if states else rate
 
 
+def matrix_product_rate(workers=None, size: int = 1024, rounds: int = 5) -> float:
+    """The machine's matrix-product rate (flop/s): NumPy's BLAS ``dgemm`` of two ``size``-square
+    matrices on ``workers`` threads (default: the cores), best of ``rounds``."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((size, size)), rng.standard_normal((size, size))
+    best = np.inf
+    with threadpool_limits(limits=workers or os.cpu_count() or 1, user_api="blas"):
+        a @ b
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            a @ b
+            best = min(best, time.perf_counter() - t0)
+    return 2.0 * size**3 / best
+
+
+def map_flops(case) -> float:
+    """Floating-point operations of one realisation of ``case`` by the composed maps, the
+    products only: per output interval ``R x`` and ``M d`` and the output rows ``C x``, ``D d``
+    (the maps skip zero weights, so their non-zeros count)."""
+    inp = worker_inputs(make_plan(case, n=2, seed=1, propagation="maps"))
+    m = inp.composed
+    return 2.0 * float(np.count_nonzero(m.R) + np.count_nonzero(m.M) + m.ncols.sum() * m.C.shape[0] + np.count_nonzero(m.D))
+
+
+def preparation_seconds(names=None, workers=None) -> dict:
+    """Preparation of each case's plan before its first realisation (model, stability guard,
+    sampler, deterministic response, maps), as a fresh process pays it: every cache cleared
+    (the kernels stay compiled)."""
+    from ..case.builtin import builtin_case_names
+    from ..engine import preparation
+    from ..model.wing import _cached_wing_modes
+
+    make_plan(load_case("taxi-40", {"duration": 0.5}), n=2, seed=1)  # kernels loaded
+    out = {}
+    for name in names or builtin_case_names():
+        preparation._prepared.cache_clear()
+        _cached_wing_modes.cache_clear()
+        t0 = time.perf_counter()
+        make_plan(load_case(name), n=64, seed=1)
+        out[name] = time.perf_counter() - t0
+    return out
+
+
 def path_rates(case, n: int, workers=None, block=64) -> dict:
     """The engine's realisations per second by each propagation on ``case``, in this process:
     ``{"maps", "stages", "maps_with_preparation", "preparation_s"}``; steady state (kernels
@@ -428,6 +473,10 @@ def run_bench(
         "baseline_duration": baseline_duration,
     }
     res["engine_rate"] = _engine_rate(full, n, workers)
+    res["matrix_product_rate"] = matrix_product_rate(workers)
+    res["map_flops_per_realisation"] = map_flops(full)
+    res["engine_matrix_fraction"] = res["engine_rate"] * res["map_flops_per_realisation"] / res["matrix_product_rate"]
+    res["preparation_s"] = preparation_seconds(workers=workers)
     res["engine_rate_short"] = _engine_rate(short, n, workers) * scale
     res["solve_ivp_rate"] = solve_ivp_rate(short) * scale
     res["numpy_rk4_rate"] = numpy_rk4_rate(short) * scale
@@ -471,6 +520,11 @@ def format_table(res: dict) -> str:
         f"mcsim bench: {res['case']}, {res['duration']:g} s at dt = {res['dt']:g} s, "
         f"{res['cores']} cores (baselines on {res['baseline_duration']:g} s, scaled to full runs)",
         f"  engine (all cores)         {res['engine_rate']:10.1f} realisations/s",
+        f"    its map products at {res['engine_rate'] * res['map_flops_per_realisation'] / 1e9:.2f} GFLOP/s: "
+        f"{100 * res['engine_matrix_fraction']:.0f} % of this machine's matrix-product rate "
+        f"({res['matrix_product_rate'] / 1e9:.1f} GFLOP/s, dgemm 1024^2)",
+        "  preparation before the first realisation (fresh caches): "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in res["preparation_s"].items()),
         f"  engine, short run          {res['engine_rate_short']:10.1f} realisations/s",
         f"  (a) solve_ivp RK45 1e-6    {res['solve_ivp_rate']:10.4f} realisations/s   "
         f"engine is {res['speedup_vs_solve_ivp']:9.0f} x faster",
