@@ -551,12 +551,19 @@ def _write_folder(out_dir, case, summary, chosen, crossings, mc, analytics, bias
     """The figures, ``summary.json``, ``report.md`` and ``case.toml``, as one folder."""
     with atomic_directory(out_dir) as tmp:
         tasks = [
-            functools.partial(_figure, os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias, summary["compared_from"])
+            functools.partial(
+                _figure, os.path.join(tmp, f"{ch.replace('.', '_')}.png"), ch, mc, analytics, bias, summary["compared_from"]
+            )
             for ch in chosen
         ]
         tasks += [
             functools.partial(
-                rice_check.crossing_figure, os.path.join(tmp, f"crossings_{ch.replace('.', '_')}.png"), ch, mc.crossings, crossing_refs, "pem"
+                rice_check.crossing_figure,
+                os.path.join(tmp, f"crossings_{ch.replace('.', '_')}.png"),
+                ch,
+                mc.crossings,
+                crossing_refs,
+                "pem",
             )
             for ch in crossings
         ]

@@ -86,7 +86,9 @@ def block_moments(
         if count[k] and (len(cov_rows) or len(cov2_rows)):
             chunk_comoments_kernel(Y, a, b, okb, mean[k], cov_rows, cov2_rows, coarse, co, co2)
 
-    chunks = assemble_chunks(count, mean, m2, okb, liftoff, lifted, stops, stopped, len(cov_rows), len(cov2_rows), len(coarse), comoments)
+    chunks = assemble_chunks(
+        count, mean, m2, okb, liftoff, lifted, stops, stopped, len(cov_rows), len(cov2_rows), len(coarse), comoments
+    )
     return chunks, finite
 
 

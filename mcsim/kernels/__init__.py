@@ -27,7 +27,14 @@ from .inputs import (
     chunk_sums,
     recording,
 )
-from .moments import block_moments_kernel, chunk_comoments_kernel, chunk_counts, control_moments_kernel, nonfinite_realisations, slab_moments
+from .moments import (
+    block_moments_kernel,
+    chunk_comoments_kernel,
+    chunk_counts,
+    control_moments_kernel,
+    nonfinite_realisations,
+    slab_moments,
+)
 from .rhs import record, rhs_block
 from .structured import integrate_fixed_structured
 

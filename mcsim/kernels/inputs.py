@@ -17,7 +17,18 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["KernelModel", "RoadTraces", "Tableau", "OutputProgram", "Recording", "recording", "RunwayRecursion", "ComposedMaps", "ChunkSums", "chunk_sums"]
+__all__ = [
+    "KernelModel",
+    "RoadTraces",
+    "Tableau",
+    "OutputProgram",
+    "Recording",
+    "recording",
+    "RunwayRecursion",
+    "ComposedMaps",
+    "ChunkSums",
+    "chunk_sums",
+]
 
 
 class KernelModel(NamedTuple):

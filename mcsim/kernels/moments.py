@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["nonfinite_realisations", "chunk_counts", "slab_moments", "block_moments_kernel", "chunk_comoments_kernel", "control_moments_kernel"]
+__all__ = [
+    "nonfinite_realisations",
+    "chunk_counts",
+    "slab_moments",
+    "block_moments_kernel",
+    "chunk_comoments_kernel",
+    "control_moments_kernel",
+]
 
 
 @njit(cache=True, nogil=True)
