@@ -93,19 +93,25 @@ def _runs(case: Case, channels, n_real: int, dt: float, method: str = "rk4"):
     return make_plan(c, n=max(2, n_real), seed=0, block=64, channels=channels, method=method, propagation="stages")
 
 
-def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int = 1, integrator: str = "rk6") -> np.ndarray:
-    """The mean response for any motion and coupling: the full deterministic model (mean profile,
-    loads, initial state) without roughness, by the engine's stage kernel (``integrator`` at
-    ``dt / step_divisor``; :func:`mcsim.engine.deterministic_response`). The case's PSD is set to
-    zero so that the plan draws no warning about resolving a roughness it does not read.
-    Returns ``(n_ch, n_t)`` on the engine's output grid."""
+def _mean_plan(case: Case, names, output_dt=None, step_divisor: int = 1, integrator: str = "rk6"):
+    """The plan of :func:`deterministic_mean`, prepared (its model and arrays made here)."""
     flat = dataclasses.replace(
         case, profile=dataclasses.replace(case.profile, psd=GaussianPSD(A_r=0.0, k_r=1.0))
     )  # no roughness, whatever the case's PSD
     plan = _runs(flat, list(names), 2, case.dt / step_divisor, integrator)
     if output_dt is not None:
         plan = dataclasses.replace(plan, output_dt=float(output_dt))
-    return deterministic_response(plan).T.copy()
+    worker_inputs(plan)
+    return plan
+
+
+def deterministic_mean(case: Case, names, *, output_dt=None, step_divisor: int = 1, integrator: str = "rk6") -> np.ndarray:
+    """The mean response for any motion and coupling: the full deterministic model (mean profile,
+    loads, initial state) without roughness, by the engine's stage kernel (``integrator`` at
+    ``dt / step_divisor``; :func:`mcsim.engine.deterministic_response`). The case's PSD is set to
+    zero so that the plan draws no warning about resolving a roughness it does not read.
+    Returns ``(n_ch, n_t)`` on the engine's output grid."""
+    return deterministic_response(_mean_plan(case, names, output_dt, step_divisor, integrator)).T.copy()
 
 
 # ------------------------------------------------------------------------------------------
@@ -170,7 +176,11 @@ class _ComposedNodes:
         N = 2 * model.n
         dt, stride, n_steps = inputs.grid.dt, inputs.grid.stride, inputs.grid.n_steps
         n_seg = n_steps // stride
-        R, G, point_t = interval_maps(model, tab, inputs.grid, workers, linearised)
+        t_out = np.arange(n_seg + 1) * stride * dt
+        with ThreadPoolExecutor(1) as side:  # the output rows (NumPy) beside the maps' threads (Numba, no GIL)
+            future = side.submit(self._cached_rows, model, names, t_out, envelope) if rows is None else None
+            R, G, point_t = interval_maps(model, tab, inputs.grid, workers, linearised)
+            L = rows if future is None else future.result()
         kt, ct = model.tyre_coefficients(point_t)  # (n_seg, P): residual flexibility varies them
         if point_gain is not None:
             kt, ct = kt * point_gain, ct * point_gain
@@ -185,8 +195,7 @@ class _ComposedNodes:
         M[:, :, N::2] = G * (kt * e + ct * V * de)[:, None, :]
         M[:, :, N + 1 :: 2] = G * (ct * V * e)[:, None, :]
         self.M, self.x, self.x_end = M, np.ascontiguousarray(x), np.array([x[-1, -1]])
-        # outputs y = L [y; E; i W E] at each output time (t = 0 and the interval ends)
-        L = rows if rows is not None else self._cached_rows(model, names, np.arange(n_seg + 1) * stride * dt, envelope)
+        # outputs y = L [y; E; i W E] at each output time (t = 0 and the interval ends): L above
         self.L, self.N, self.P = L, N, P
         self.cov_rows, self.cov2_rows, self.coarse, self.workers = cov_rows, cov2_rows, coarse, workers
         self.sel = sorted({c for p in cov2_rows for c in p})
@@ -363,7 +372,12 @@ def pem_statistics(
     model = build_model(case)
     names = list(channels) if channels else default_channels(model)
     dt = case.dt / step_divisor
-    mean = deterministic_mean(case, names, output_dt=output_dt, step_divisor=step_divisor, integrator=integrator)
+    # the mean, one stage-kernel run (Numba, no GIL, no BLAS: its plan is prepared here), beside
+    # everything up to the nodes' propagation: the same numbers, sooner
+    mean_plan = _mean_plan(case, names, output_dt, step_divisor, integrator)
+    side = ThreadPoolExecutor(1)
+    mean_future = side.submit(deterministic_response, mean_plan)
+    side.shutdown(wait=False)
     lin_case = random_part(case, model.x_ref)
     psd = psd_model(case.profile.psd)
     if case.profile.psd.kind == "gaussian":
@@ -402,6 +416,7 @@ def pem_statistics(
         return nodes(groups, w) if propagation == "maps" else nodes(W, w)
 
     x_lo, x_hi = case.contact_range()
+    mean = mean_future.result().T.copy()
     common = dict(
         case=case,
         names=names,
