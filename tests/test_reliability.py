@@ -428,31 +428,46 @@ def test_a_table_whose_integral_overflows_is_refused(tmp_path):
         load_case(case_file)
 
 
+_ALL_NONFINITE = "all 32 realisations failed: the state or an output became non-finite"
+
+
 def test_all_failed_or_non_finite_runs_exit_non_zero_and_write_nothing(capsys, tmp_path, tiny, monkeypatch):
     from mcsim.engine import worker
     from mcsim.support.status import STATUS_NONFINITE
 
-    real = worker.integrate
+    real, road = worker.integrate, worker._road
 
-    def failing(plan, indices, inputs=None):
-        Y, rec, steps = real(plan, indices, inputs)
+    def failing(plan, indices, inputs=None, **kw):
+        Y, rec, steps = real(plan, indices, inputs, **kw)
         rec.status[:] = STATUS_NONFINITE
         return Y, rec, steps
 
-    monkeypatch.setattr(worker, "integrate", failing)
-    out = tmp_path / "r.h5"
-    code, _, err = cli(capsys, "run", tiny, "--n", 32, "-o", out, "-q")
-    assert_one_line_error(code, err, expect_code=1, fragment="all 32 realisations failed: the state or an output became non-finite")
-    assert not os.path.exists(out) and not os.path.exists(str(out) + ".ckpt")
+    with monkeypatch.context() as m:  # the stored path (the folded one never reports a failure)
+        m.setattr(worker, "_folded_block", lambda plan, idx, prep: None)
+        m.setattr(worker, "integrate", failing)
+        out = tmp_path / "r.h5"
+        code, _, err = cli(capsys, "run", tiny, "--n", 32, "-o", out, "-q")
+        assert_one_line_error(code, err, expect_code=1, fragment=_ALL_NONFINITE)
+        assert not os.path.exists(out) and not os.path.exists(str(out) + ".ckpt")
 
-    def nan_outputs(plan, indices, inputs=None):
-        Y, rec, steps = real(plan, indices, inputs)
-        Y[:, 0, :] = np.inf  # a channel overflowing while the status says ok
-        return Y, rec, steps
+        def nan_outputs(plan, indices, inputs=None, **kw):
+            Y, rec, steps = real(plan, indices, inputs, **kw)
+            Y[:, 0, :] = np.inf  # a channel overflowing while the status says ok
+            return Y, rec, steps
 
-    monkeypatch.setattr(worker, "integrate", nan_outputs)
-    code, _, err = cli(capsys, "run", tiny, "--n", 32, "-o", out, "-q")
-    assert code == 1 and "mcsim: error:" in err and not os.path.exists(out)
+        m.setattr(worker, "integrate", nan_outputs)
+        code, _, err = cli(capsys, "run", tiny, "--n", 32, "-o", out, "-q")
+        assert code == 1 and "mcsim: error:" in err and not os.path.exists(out)
+
+    def overflowing(prep, plan, indices):  # traces that overflow every output, through the kernels
+        tr = road(prep, plan, indices)
+        return tr._replace(height=np.full_like(tr.height, 1e308), slope=np.full_like(tr.slope, 1e308))
+
+    for extra in ((), ("--trajectories", 2)):  # a plain run folds its moments in the maps; the other stores
+        monkeypatch.setattr(worker, "_road", overflowing)
+        code, _, err = cli(capsys, "run", tiny, "--n", 32, "-o", out, "-q", *extra)
+        assert_one_line_error(code, err, expect_code=1, fragment=_ALL_NONFINITE)
+        assert not os.path.exists(out) and not os.path.exists(str(out) + ".ckpt")
 
 
 # ------------------------------------------------------------------------------------------

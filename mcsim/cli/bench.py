@@ -309,6 +309,51 @@ def preparation_seconds(names=None, workers=None) -> dict:
     return out
 
 
+def block_profile(case_name: str = "taxi-60", block: int = 64, rounds: int = 7) -> dict:
+    """Where a block's time goes on one thread (ms, best of ``rounds``): the runway traces (the
+    draws, and their transform), the map kernel with its outputs stored, the moments' pass over
+    them, and the whole block as a plain run makes it (the moments folded in the kernel)."""
+    from ..engine import worker
+    from ..ensemble.stats import block_moments
+
+    plan = make_plan(load_case(case_name), n=8 * block, seed=1, block=block)
+    inp = worker_inputs(plan)
+    idx = plan.block_indices(1)
+    worker.run_block(plan, 0, inp)
+
+    def best(f) -> float:
+        out = np.inf
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            f()
+            out = min(out, time.perf_counter() - t0)
+        return 1e3 * out
+
+    z = np.empty((len(idx), 2, inp.sampler.n_fft // 2 + 1))
+    draws = best(lambda: [inp.sampler.standard_normals(int(k), plan.seed) for k in idx])
+    for j, k in enumerate(idx):
+        z[j] = inp.sampler.standard_normals(int(k), plan.seed)
+    transform = best(lambda: inp.sampler.homogeneous(z))
+    traces = best(lambda: inp.sampler.sample(idx, plan.seed))
+    stored = best(lambda: worker.integrate(plan, idx, inp, check_finite=False))
+    Y, rec, _ = worker.integrate(plan, idx, inp, check_finite=False)
+    ok = rec.status == 0
+    flags = (rec.liftoff, rec.lifted, inp.cov_rows, inp.cov2_rows, inp.coarse, rec.stops, rec.stopped)
+    moments = best(lambda: block_moments(Y, ok, *flags))
+    whole = best(lambda: worker.run_block(plan, 2, inp))
+    return {
+        "case": case_name,
+        "block": block,
+        "fft_length": inp.sampler.n_fft,
+        "draws_ms": draws,
+        "transform_ms": transform,
+        "traces_ms": traces,
+        "map_kernel_ms": stored - traces,
+        "stored_moments_ms": moments,
+        "block_ms": whole,
+    }
+
+
 def path_rates(case, n: int, workers=None, block=64) -> dict:
     """The engine's realisations per second by each propagation on ``case``, in this process:
     ``{"maps", "stages", "maps_with_preparation", "preparation_s"}``; steady state (kernels
@@ -477,6 +522,7 @@ def run_bench(
     res["map_flops_per_realisation"] = map_flops(full)
     res["engine_matrix_fraction"] = res["engine_rate"] * res["map_flops_per_realisation"] / res["matrix_product_rate"]
     res["preparation_s"] = preparation_seconds(workers=workers)
+    res["block_profile"] = block_profile()
     res["engine_rate_short"] = _engine_rate(short, n, workers) * scale
     res["solve_ivp_rate"] = solve_ivp_rate(short) * scale
     res["numpy_rk4_rate"] = numpy_rk4_rate(short) * scale
@@ -525,6 +571,9 @@ def format_table(res: dict) -> str:
         f"({res['matrix_product_rate'] / 1e9:.1f} GFLOP/s, dgemm 1024^2)",
         "  preparation before the first realisation (fresh caches): "
         + ", ".join(f"{k} {v:.2f} s" for k, v in res["preparation_s"].items()),
+        "  a block of {block} on one thread (ms): traces {traces_ms:.1f} (draws {draws_ms:.1f}, transform of "
+        "length {fft_length} {transform_ms:.1f}), map kernel {map_kernel_ms:.1f}, moments of stored outputs "
+        "{stored_moments_ms:.1f}; the whole block, moments folded in the kernel: {block_ms:.1f}".format(**res["block_profile"]),
         f"  engine, short run          {res['engine_rate_short']:10.1f} realisations/s",
         f"  (a) solve_ivp RK45 1e-6    {res['solve_ivp_rate']:10.4f} realisations/s   "
         f"engine is {res['speedup_vs_solve_ivp']:9.0f} x faster",
