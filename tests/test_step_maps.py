@@ -180,8 +180,8 @@ def test_large_runway_mode_counts_take_the_per_node_runs():
 def test_non_finite_statistics_are_refused(monkeypatch):
     import mcsim.analytic.pem as pem
 
-    real = pem.deterministic_mean
-    monkeypatch.setattr(pem, "deterministic_mean", lambda *a, **k: real(*a, **k) * np.nan)
+    real = pem.deterministic_response  # the mean's kernel run (pem computes it beside the nodes)
+    monkeypatch.setattr(pem, "deterministic_response", lambda plan: real(plan) * np.nan)
     with pytest.raises(MCSimError, match="not finite"):
         pem.pem_statistics(load_case("taxi-60", {"duration": 0.3}), channels=["z1.disp"])
 
