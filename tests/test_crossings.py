@@ -193,7 +193,12 @@ def _validate(case, tmp_path, **kw):
 
 @pytest.mark.parametrize(
     "name, duration",
-    [("taxi-60", 8.0), ("takeoff-2.0", 12.0), ("landing-1.2", 6.0)],
+    # the take-off and the landing repeat the taxi's check on other motions: kept as studies (19 s)
+    [
+        ("taxi-60", 8.0),
+        pytest.param("takeoff-2.0", 12.0, marks=pytest.mark.slow),
+        pytest.param("landing-1.2", 6.0, marks=pytest.mark.slow),
+    ],
 )
 def test_rice_rate_agrees_with_the_ensemble_at_one_two_and_three_sd(tmp_path, name, duration):
     """Every rate window and the run's expected number of up-crossings, at 1, 2 and 3 standard

@@ -619,6 +619,7 @@ def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
     assert not (tmp_path / "r.h5").exists() and verify_file(str(tmp_path / "r.h5.ckpt")) == []
     if sig != signal.SIGTERM:
         return
+    args[args.index("--workers") + 1] = 2  # the numbers do not depend on the thread count: resumed on two
     proc = subprocess.run(
         [sys.executable, "-m", "mcsim", *map(str, args), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=600
     )

@@ -324,7 +324,10 @@ def _moving_harmonic_receptance(spec, V, omega):
     return out
 
 
-@pytest.mark.parametrize("kmh, tyre, contact", [(60.0, 0.002, -0.022), (215.0, 0.013, -0.474)])
+@pytest.mark.parametrize(
+    "kmh, tyre, contact",
+    [(60.0, 0.002, -0.022), pytest.param(215.0, 0.013, -0.474, marks=pytest.mark.slow)],  # the take-off speed: 21 s more
+)
 def test_stationary_variances_against_the_frequency_domain_and_the_exact_receptance(kmh, tyre, contact):
     """n_p = 0 with residual flexibility at constant speed, mid-runway: the system is time-
     invariant, so its stationary variances follow from the frequency domain: the vehicle's

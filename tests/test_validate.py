@@ -62,6 +62,7 @@ def test_moving_case_uses_pem_only_and_refusals(tmp_path):
         validate(load_case("taxi-60", {"duration": 0.5}), n=10, out_dir=str(busy), channels=["z1.disp"])
 
 
+@pytest.mark.slow  # a study: the convergence tables of docs/validation.md on small ensembles (23 s)
 def test_convergence_studies():
     from mcsim.validation.converge import dt_study, n_study, np_study
 
@@ -110,6 +111,7 @@ def test_coupling_model_form_study():
     assert abs(rows["z1.disp"][0]) < 1e-3 and abs(rows["runway.contact.disp"][0]) > 0.1
 
 
+@pytest.mark.slow  # a study: the paper's statements checked on small ensembles (39 s)
 def test_paper_statements_on_small_ensembles(tmp_path):
     """`mcsim paper` end to end on 16 realisations a case; one statement is decided by the
     linear model itself: the variance cannot depend on the sink velocity (superposition)."""
