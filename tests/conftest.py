@@ -1,3 +1,5 @@
+import os
+
 import pytest
 
 from mcsim import build_model, load_case
@@ -6,6 +8,15 @@ from mcsim import build_model, load_case
 @pytest.fixture(scope="session")
 def taxi60():
     return build_model(load_case("taxi-60"))
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: two worker processes, or one on a single core. The numeric tests already run
+    their ensembles on every core; a second process fills the cores while the other is in
+    single-threaded work (compiling kernels, starting subprocesses, drawing figures, reading
+    files), and more would only multiply the memory and the contention."""
+    return min(2, os.cpu_count() or 1)
 
 
 def run_cli(capsys, *args):
@@ -45,15 +56,36 @@ def assert_figure(path, *, min_width=400, min_height=300, min_colours=4):
     assert 0.01 < ink < 0.9, f"ink covers {ink:.3f} of the canvas"
 
 
-def pytest_terminal_summary(terminalreporter):
-    """The golden comparison's largest difference, so that the margin to the tolerance is seen."""
+def _golden_largest() -> dict:
     import sys
 
     golden = sys.modules.get("golden")
-    if golden is None or not golden.LARGEST:
+    return dict(golden.LARGEST) if golden is not None else {}
+
+
+_WORKERS_LARGEST: dict = {}  # under pytest-xdist: what each worker's golden tests found
+
+
+def pytest_sessionfinish(session):
+    """A pytest-xdist worker hands its golden differences to the controller, which reports them."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["golden_largest"] = _golden_largest()
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    _WORKERS_LARGEST.update(getattr(node, "workeroutput", {}).get("golden_largest", {}))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The golden comparison's largest difference, so that the margin to the tolerance is seen."""
+    largest = {**_golden_largest(), **_WORKERS_LARGEST}
+    if not largest:
         return
-    label, (worst, where) = max(golden.LARGEST.items(), key=lambda kv: kv[1][0])
+    import golden
+
+    label, (worst, where) = max(largest.items(), key=lambda kv: kv[1][0])
     terminalreporter.write_line(
-        f"golden: {len(golden.LARGEST)} entries within {golden.RTOL:g} of their scales; largest difference "
+        f"golden: {len(largest)} entries within {golden.RTOL:g} of their scales; largest difference "
         f"{worst:.3g} ({label}, {where}); BLAS kernels {golden.machine()['blas']}"
     )

@@ -602,12 +602,15 @@ def _wait_for(path, proc, timeout=120.0):
 
 LONG = 'base = "taxi-60"\nduration = 2.0\n'  # 3200 steps; n = 20000 is about 10 s of work on one thread
 N_LONG = 20000
+# interrupted as soon as its first block is checkpointed, then resumed and run whole: about 5 s
+# of work on one thread leaves the signal ample time, and the two full runs stay short
+N_SIGNAL = 6000
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
     (tmp_path / "long.toml").write_text(LONG)
-    args = ["run", "long.toml", "--n", N_LONG, "--block", 64, "--workers", 1, "-o", "r.h5", "-q", "--checkpoint-every", 0]
+    args = ["run", "long.toml", "--n", N_SIGNAL, "--block", 64, "--workers", 1, "-o", "r.h5", "-q", "--checkpoint-every", 0]
     proc = _start(tmp_path, *args)
     _wait_for(tmp_path / "r.h5.ckpt", proc)  # a block is folded: the run is integrating
     proc.send_signal(sig)
@@ -636,7 +639,7 @@ def test_signals_checkpoint_and_resume_to_the_same_numbers(tmp_path, sig, code):
     assert np.array_equal(resumed.mean, whole.mean) and np.array_equal(resumed.var, whole.var)
     assert np.array_equal(resumed.status, whole.status)
     # the counters are the whole run's, not the resumed part's
-    assert resumed.attrs["steps_total"] == whole.attrs["steps_total"] == N_LONG * 3200
+    assert resumed.attrs["steps_total"] == whole.attrs["steps_total"] == N_SIGNAL * 3200
     assert sorted(os.listdir(tmp_path)) == ["long.toml", "r.h5", "whole.h5"]
 
 
