@@ -182,7 +182,7 @@ def import_profile(
 
     from ..support.digests import seal
     from ..support.io import attach, dimension, hdf5_output, label, outputs, provenance
-    from .profiles import _indices_of, _write_indices, check_indices, welch_psd
+    from .profiles import check_indices, trace_indices, welch_psd, write_trace_indices
 
     with outputs() as out:
         out.file(output, "output file")
@@ -192,7 +192,7 @@ def import_profile(
         x, h, units = read_profile_csv(path, x_unit=x_unit, h_unit=h_unit)
         check_indices(x, segment, straightedge_length)
         fits = {"gaussian": fit_gaussian(x, h), "iso8608": fit_iso8608(x, h)}
-        found = [_indices_of(x, h[None, :], segment, straightedge_length)]
+        found = [trace_indices(x, h[None, :], segment, straightedge_length)]
         dx = float(x[1] - x[0])
         W, Phi, _ = welch_psd(h[None, :] - np.polyval(np.polyfit(x, h, 1), x), dx, nperseg=min(x.size, 2048))
         with hdf5_output(output, estimated_bytes=32.0 * x.size + 65536.0) as f:
@@ -205,7 +205,7 @@ def import_profile(
                 "m^3/rad",
                 "Welch PSD of the detrended profile, two-sided",
             )
-            _write_indices(f, found, xs, trace, segment, straightedge_length)
+            write_trace_indices(f, found, xs, trace, segment, straightedge_length)
             attrs = {
                 "schema": "mcsim.measured_profile/1",
                 "source": str(path),

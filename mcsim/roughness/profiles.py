@@ -37,7 +37,19 @@ from ..support.plotting import pyplot, save_png
 from .indices import IRI_SPEED, STRAIGHTEDGE_CRITERION, STRAIGHTEDGE_LENGTH, iri, straightedge
 from .sampler import ProfileSampler, check_seed
 
-__all__ = ["case_sampler", "write_profiles", "welch_psd", "plot_profiles", "read_csv_header", "csv_header", "SCHEMA", "CSV_LAYOUTS"]
+__all__ = [
+    "case_sampler",
+    "write_profiles",
+    "welch_psd",
+    "plot_profiles",
+    "read_csv_header",
+    "csv_header",
+    "check_indices",
+    "trace_indices",
+    "write_trace_indices",
+    "SCHEMA",
+    "CSV_LAYOUTS",
+]
 
 SCHEMA = "mcsim.profiles/1"
 _CHUNK = 256  # traces per write: memory stays bounded whatever the count
@@ -169,9 +181,9 @@ def write_profiles(
                 if ds is not None:
                     ds[idx[0] : idx[-1] + 1] = hs
                 if indices:
-                    found.append(_indices_of(sampler.x, mean + h, segment, straightedge_length))
+                    found.append(trace_indices(sampler.x, mean + h, segment, straightedge_length))
             if indices:
-                _write_indices(f, found, xs, trace, segment, straightedge_length)
+                write_trace_indices(f, found, xs, trace, segment, straightedge_length)
             f.flush()
             seal(f)
         # the CSV and the figure read the new file before anything is moved into place
@@ -195,14 +207,17 @@ def check_indices(x, segment, straightedge_length) -> None:
     straightedge(x, probe, length=straightedge_length)
 
 
-def _indices_of(x, heights, segment, length) -> dict:
+def trace_indices(x, heights, segment, length) -> dict:
+    """IRI (whole and per segment) and the straightedge gap of the traces ``heights`` (rows) on ``x``,
+    as :func:`write_trace_indices` stores them (measured profiles take the same path)."""
     r = iri(x, heights, segment=segment)
     dev, at = straightedge(x, heights, length=length)
     return {"iri": r.whole, "iri_segments": r.segments, "start": r.segment_start, "end": r.segment_end, "dev": dev, "at": at}
 
 
-def _write_indices(f, found: list, xs, trace, segment: float, length: float) -> None:
-    """The indices' datasets (module docstring of :mod:`mcsim.roughness.indices`)."""
+def write_trace_indices(f, found: list, xs, trace, segment: float, length: float) -> None:
+    """The indices' datasets, from :func:`trace_indices` of each batch of traces in ``found``
+    (module docstring of :mod:`mcsim.roughness.indices`)."""
     cat = {k: np.concatenate([d[k] for d in found]) for k in ("iri", "iri_segments", "dev", "at")}
     seg = dimension(
         f.create_dataset("iri_segment_start", data=found[0]["start"], fletcher32=True), "iri_segment", "m", "start of each IRI segment"
