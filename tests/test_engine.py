@@ -1,6 +1,7 @@
 """Monte Carlo engine (issue 4): steppers, statistics against exact references, reproducibility,
 checkpoints, parallel drivers, contact, refusals."""
 
+import functools
 import os
 import signal
 import subprocess
@@ -93,19 +94,32 @@ def _deterministic_case(dt, duration=1.0):
 )
 def test_observed_order(method, order, dts, tol):
     """Error of the touchdown transient (smooth input) against DOP853 at 1e-13, halving dt."""
-    chans = ["z1.disp", "z2.disp", "z2.vel", "wingL.1.disp"]
+    t_ref, ref = _touchdown_reference(ORDER_CHANNELS)
     errs = []
     dts = np.array(dts)
     for dt in dts:
         case = _deterministic_case(dt)
-        plan = make_plan(case, n=2, seed=0, method=method, channels=chans)
+        plan = make_plan(case, n=2, seed=0, method=method, channels=list(ORDER_CHANNELS))
         res = run_ensemble(plan, workers=1, progress=False)
-        prep = prepare(plan)
-        q, qd, qdd = deterministic(prep.model, prep.t, rtol=1e-13, atol=1e-15)
-        ref = np.stack([output_map(prep.model, t, chans)(q[:, i], qd[:, i], qdd[:, i]) for i, t in enumerate(prep.t)], axis=1)
+        assert np.array_equal(res.t, t_ref)
         errs.append(np.max(np.abs(res.mean - ref) / np.abs(ref).max(axis=1, keepdims=True)))
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert abs(slope - order) < tol, (errs, slope)
+
+
+ORDER_CHANNELS = ("z1.disp", "z2.disp", "z2.vel", "wingL.1.disp")
+
+
+@functools.lru_cache(maxsize=1)
+def _touchdown_reference(chans):
+    """The touchdown transient by DOP853 at 1e-13 on the output grid every step of
+    :func:`test_observed_order` shares: the ODE does not depend on the step, so one reference
+    serves the three methods and their nine steps (it takes about 5 s)."""
+    plan = make_plan(_deterministic_case(5e-4), n=2, seed=0, channels=list(chans))
+    prep = prepare(plan)
+    q, qd, qdd = deterministic(prep.model, prep.t, rtol=1e-13, atol=1e-15)
+    ref = np.stack([output_map(prep.model, t, list(chans))(q[:, i], qd[:, i], qdd[:, i]) for i, t in enumerate(prep.t)], axis=1)
+    return prep.t, ref
 
 
 def test_stability_guard_refuses_and_names_the_limit():
