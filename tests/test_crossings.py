@@ -298,9 +298,15 @@ def _cli(capsys, *args):
     return ex.value.code, got.out, got.err
 
 
+# the command line's plumbing, on the first 4 s of taxi-60 (the statistics are tested above)
+SHORT_TAXI = 'base = "taxi-60"\nduration = 4.0\n'
+
+
 def test_command_line_crossings(tmp_path, capsys):
     out = str(tmp_path / "r.h5")
-    args = ["run", "taxi-60", "--n", "32", "-o", out, "--crossings", "wingL.1.disp", "--levels", "0.01,2s", "-q"]
+    (tmp_path / "short.toml").write_text(SHORT_TAXI)
+    case = str(tmp_path / "short.toml")
+    args = ["run", case, "--n", "32", "-o", out, "--crossings", "wingL.1.disp", "--levels", "0.01,2s", "-q"]
     code, _, _ = _cli(capsys, *args, "--rate-dt", "0.25")
     assert code == 0
     res = EnsembleResult.from_hdf5(out)
@@ -313,17 +319,19 @@ def test_command_line_crossings(tmp_path, capsys):
         (["--crossings", "z1.disp", "--rate-dt", "0"], "rate_dt"),
         (["--crossings", "z1.disp", "--method", "dopri54"], "fixed-step"),
     ):
-        code, _, err = _cli(capsys, "run", "taxi-60", "--n", "32", "-o", bad, "-q", *extra)
+        code, _, err = _cli(capsys, "run", case, "--n", "32", "-o", bad, "-q", *extra)
         assert code == 2 and fragment in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / "bad.h5").exists()
 
 
 def test_validate_command_line_with_crossings(tmp_path, capsys):
     out = tmp_path / "v"
+    (tmp_path / "short.toml").write_text(SHORT_TAXI)
+    case = str(tmp_path / "short.toml")
     code, text, err = _cli(
         capsys,
         "validate",
-        "taxi-60",
+        case,
         "--n",
         "200",
         "-o",
@@ -339,7 +347,7 @@ def test_validate_command_line_with_crossings(tmp_path, capsys):
     assert "crossings: pem: Rice agrees on 1 of 1 barriers" in text and "first passage wingL.1.disp" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["crossings"][0]["level"] > 0 and (out / "crossings_wingL_1_disp.png").exists()
-    code, _, err = _cli(capsys, "validate", "taxi-60", "--n", "200", "-o", tmp_path / "w", "--crossings", "tyre.force")
+    code, _, err = _cli(capsys, "validate", case, "--n", "200", "-o", tmp_path / "w", "--crossings", "tyre.force")
     assert code == 2 and "no derivative channel" in err and not (tmp_path / "w").exists()
 
 
