@@ -1,6 +1,7 @@
 """Monte Carlo engine (issue 4): steppers, statistics against exact references, reproducibility,
 checkpoints, parallel drivers, contact, refusals."""
 
+import dataclasses
 import functools
 import os
 import signal
@@ -99,6 +100,10 @@ def test_observed_order(method, order, dts, tol):
     dts = np.array(dts)
     for dt in dts:
         case = _deterministic_case(dt)
+        # the reference's system: the case but for its step, and no residual table (the one
+        # part of the model tabulated at dt)
+        assert dataclasses.replace(case, dt=REFERENCE_DT) == _deterministic_case(REFERENCE_DT)
+        assert not case.runway.residual_flexibility
         plan = make_plan(case, n=2, seed=0, method=method, channels=list(ORDER_CHANNELS))
         res = run_ensemble(plan, workers=1, progress=False)
         assert np.array_equal(res.t, t_ref)
@@ -108,6 +113,7 @@ def test_observed_order(method, order, dts, tol):
 
 
 ORDER_CHANNELS = ("z1.disp", "z2.disp", "z2.vel", "wingL.1.disp")
+REFERENCE_DT = 5e-4
 
 
 @functools.lru_cache(maxsize=1)
@@ -115,7 +121,7 @@ def _touchdown_reference(chans):
     """The touchdown transient by DOP853 at 1e-13 on the output grid every step of
     :func:`test_observed_order` shares: the ODE does not depend on the step, so one reference
     serves the three methods and their nine steps (it takes about 5 s)."""
-    plan = make_plan(_deterministic_case(5e-4), n=2, seed=0, channels=list(chans))
+    plan = make_plan(_deterministic_case(REFERENCE_DT), n=2, seed=0, channels=list(chans))
     prep = prepare(plan)
     q, qd, qdd = deterministic(prep.model, prep.t, rtol=1e-13, atol=1e-15)
     ref = np.stack([output_map(prep.model, t, list(chans))(q[:, i], qd[:, i], qdd[:, i]) for i, t in enumerate(prep.t)], axis=1)
