@@ -37,9 +37,9 @@ import math
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.stats import norm
 
 from mcsim.ensemble.barriers import derivative_channel
+from mcsim.support.distributions import normal_cdf, normal_pdf
 
 __all__ = [
     "rice_rates",
@@ -67,7 +67,7 @@ def _positive_part_mean(mu, sc):
     """``E[V+]`` of ``V ~ N(mu, sc^2)`` (``sc`` may be 0)."""
     safe = np.where(sc > 0, sc, 1.0)
     eta = mu / safe
-    out = sc * norm.pdf(eta) + mu * norm.cdf(eta)
+    out = sc * normal_pdf(eta) + mu * normal_cdf(eta)
     return np.where(sc > 0, out, np.maximum(mu, 0.0))
 
 
@@ -84,7 +84,7 @@ def rice_rates(level: float, m, md, var, vard, cov):
         u = (b - m) / safe
         mu = md + rho * sd * u
         # up-crossings need E[v+ | x = b], down-crossings E[(-v)+ | x = -b]
-        rate = norm.pdf(u) / safe * _positive_part_mean(sign * mu, sc)
+        rate = normal_pdf(u) / safe * _positive_part_mean(sign * mu, sc)
         out.append(np.where(live, rate, 0.0))
     return out[0], out[1]
 

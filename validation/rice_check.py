@@ -23,12 +23,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import norm
 
 from mcsim.analytic.pem import pem_statistics
 from mcsim.analytic.rice import spectral_bandwidth
 from mcsim.ensemble.barriers import derivative_channel, resolve_barriers
 from mcsim.model.channels import channel_unit
+from mcsim.support.distributions import normal_isf
 from mcsim.support.plotting import pyplot, save_png
 
 __all__ = [
@@ -73,7 +73,7 @@ def bandwidths(case, channels, pem=None) -> dict:
 
 
 def _threshold(n_tests: int, alpha: float) -> float:
-    return float(norm.isf(alpha / (2 * max(n_tests, 1))))
+    return float(normal_isf(alpha / (2 * max(n_tests, 1))))
 
 
 def compare_crossings(cs, references: dict, method: str, alpha: float) -> list[dict]:

@@ -31,8 +31,6 @@ import os
 import time
 
 import numpy as np
-from scipy.stats import norm
-from scipy.stats import t as student
 
 from mcsim.analytic import analytic_statistics, control_reference
 from mcsim.analytic.pem import pem_statistics
@@ -46,6 +44,7 @@ from mcsim.ensemble.exceedance import describe, gaussian_exceedance, parse_excee
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import channel_long_name, channel_names, channel_unit, product_unit, select_channels
 from mcsim.model.coupled import build_model
+from mcsim.support.distributions import normal_isf, student_isf
 from mcsim.support.errors import MCSimError, check_float
 from mcsim.support.io import atomic_directory, outputs
 from mcsim.support.plotting import draw_all, pyplot, save_png
@@ -86,7 +85,7 @@ def compare(mc, an, method: str, n_compared: int, bias=None, t_from: float = 0.0
     N = mc.n_realizations
     window = compared_times(mc.t, t_from)
     n_pooled = 2 * len(mc.channels)
-    threshold = norm.isf(FAMILY_ALPHA / (2 * n_compared))
+    threshold = normal_isf(FAMILY_ALPHA / (2 * n_compared))
     out = []
     for i, ch in enumerate(mc.channels):
         if ch not in an.channels:
@@ -193,7 +192,7 @@ def error_measures(mc, i: int, stat: str, target, sel) -> dict:
             ]
         )
         K = est.size
-        half = float(student.isf(0.025, K - 1) * np.std(est, ddof=1) / math.sqrt(K))
+        half = float(student_isf(0.025, K - 1) * np.std(est, ddof=1) / math.sqrt(K))
         out["rel_error_ci"] = [avg - half, avg + half]
     return out
 
@@ -229,7 +228,7 @@ def _pooled(mc, i: int, stat: str, target, sel, var_se, err, n_tests: int) -> di
     spread = float(np.std(T, ddof=1)) / math.sqrt(K)
     excess = max(0.0, abs(float(np.mean(T))) - float(np.mean(allowance)))
     t_stat = excess / spread if spread > 0 else (0.0 if excess == 0 else math.inf)
-    threshold = float(student.isf(FAMILY_ALPHA / (2 * n_tests), K - 1))
+    threshold = float(student_isf(FAMILY_ALPHA / (2 * n_tests), K - 1))
     return {"pooled_t": t_stat, "pooled_threshold": threshold, "batches": K, "pooled_agrees": bool(t_stat < threshold)}
 
 
@@ -478,7 +477,7 @@ def exceedance_rows(mc, analytics: dict) -> list[dict]:
         live = np.isfinite(p) & (p > 1e-9) & (p < 1 - 1e-9)
         preds[(k, m)] = (p, live)
         tests += int(live.sum())
-    threshold = float(norm.isf(FAMILY_ALPHA / (2 * max(tests, 1))))
+    threshold = float(normal_isf(FAMILY_ALPHA / (2 * max(tests, 1))))
     for k, m, _ in plans:
         p, live = preds[(k, m)]
         frac = ex.fraction[k]

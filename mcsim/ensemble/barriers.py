@@ -34,9 +34,9 @@ from typing import NamedTuple
 
 import h5py
 import numpy as np
-from scipy.stats import beta
 
 from ..model.channels import CH_DISP, channel_unit, output_map
+from ..support.distributions import beta_ppf
 from ..support.errors import MCSimError
 from ..support.io import label
 
@@ -167,8 +167,8 @@ def proportion_interval(k, n: int, level: float = 0.95):
     k = np.asarray(k, dtype=float)
     a = (1.0 - level) / 2.0
     with np.errstate(invalid="ignore"):
-        lo = np.where(k > 0, beta.ppf(a, k, n - k + 1), 0.0)
-        hi = np.where(k < n, beta.ppf(1.0 - a, k + 1, n - k), 1.0)
+        lo = np.where(k > 0, beta_ppf(a, k, n - k + 1), 0.0)
+        hi = np.where(k < n, beta_ppf(1.0 - a, k + 1, n - k), 1.0)
     return lo, hi
 
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..kernels import control_moments_kernel
+from ..support.distributions import student_ppf
 
 __all__ = [
     "PAIRS",
@@ -227,9 +228,7 @@ def control_estimates(fold: ControlFold, mu: np.ndarray, s2: np.ndarray) -> Cont
 
 def control_interval(value, se, n: int, level: float = 0.95):
     """Student-t interval ``value -+ t_{(1+level)/2, n-3} se`` (a mean and two coefficients estimated)."""
-    from scipy.stats import t as student
-
-    half = student.ppf(0.5 + level / 2, max(n - 3, 1)) * se
+    half = student_ppf(0.5 + level / 2, max(n - 3, 1)) * se
     return value - half, value + half
 
 

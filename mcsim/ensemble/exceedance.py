@@ -22,9 +22,9 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import norm
 
 from ..model.channels import channel_unit
+from ..support.distributions import normal_cdf, normal_isf, normal_sf
 from ..support.errors import MCSimError
 from ..support.units import unit_factor
 
@@ -112,7 +112,7 @@ def wilson_interval(count, n: int, level: float = 0.95):
     if n < 1:
         nan = np.full(count.shape, np.nan)
         return nan, nan
-    z = norm.isf(0.5 - level / 2)
+    z = normal_isf(0.5 - level / 2)
     p = count / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
@@ -129,10 +129,10 @@ def gaussian_exceedance(mean, var, level: float, absolute: bool) -> np.ndarray:
     s = np.sqrt(np.maximum(var, 0.0))
     live = s > 0
     safe = np.where(live, s, 1.0)
-    up = np.where(live, norm.sf((level - mean) / safe), (mean > level).astype(float))
+    up = np.where(live, normal_sf((level - mean) / safe), (mean > level).astype(float))
     if not absolute:
         return up
-    down = np.where(live, norm.cdf((-level - mean) / safe), (mean < -level).astype(float))
+    down = np.where(live, normal_cdf((-level - mean) / safe), (mean < -level).astype(float))
     return up + down
 
 

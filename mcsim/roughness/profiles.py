@@ -23,7 +23,6 @@ import os
 
 import h5py
 import numpy as np
-from scipy.signal import welch
 
 from ..case.config import Case, case_to_toml, loads_case
 from ..case.psd import Envelope, psd_model
@@ -69,6 +68,9 @@ def welch_psd(h: np.ndarray, dx: float, nperseg: int | None = None):
     one-sided cycles/m (``Phi(W) = G(n) / (4 pi)``), averaged over traces; the standard error is
     the spread across traces over sqrt(N).
     """
+    # scipy.signal loads scipy.stats (2.5 s): only the commands that estimate a PSD pay for it
+    from scipy.signal import welch
+
     n = h.shape[-1]
     nperseg = nperseg or min(n, 1024)
     f, G = welch(h, fs=1.0 / dx, nperseg=nperseg, axis=-1, detrend=False)

@@ -4,7 +4,8 @@ file and figure."""
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats as sps
+
+from .distributions import chi2_ppf, student_ppf
 
 __all__ = ["mean_interval", "variance_interval"]
 
@@ -14,7 +15,7 @@ def mean_interval(mean, var, n, level=0.95):
     if n < 2:
         nan = np.full_like(mean, np.nan)
         return nan, nan
-    half = sps.t.ppf(0.5 + level / 2, n - 1) * np.sqrt(var / n)
+    half = student_ppf(0.5 + level / 2, n - 1) * np.sqrt(var / n)
     return mean - half, mean + half
 
 
@@ -23,6 +24,6 @@ def variance_interval(var, n, level=0.95):
     if n < 2:
         nan = np.full_like(var, np.nan)
         return nan, nan
-    lo = (n - 1) * var / sps.chi2.ppf(0.5 + level / 2, n - 1)
-    hi = (n - 1) * var / sps.chi2.ppf(0.5 - level / 2, n - 1)
+    lo = (n - 1) * var / chi2_ppf(0.5 + level / 2, n - 1)
+    hi = (n - 1) * var / chi2_ppf(0.5 - level / 2, n - 1)
     return lo, hi
