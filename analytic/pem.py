@@ -217,16 +217,47 @@ class _ComposedNodes:
 
     @staticmethod
     def _output_rows(model, names, t_out, envelope) -> np.ndarray:
+        """``L[k] = [C, D e + E V e', E V e]`` at each output time: the channels' first-order rows
+        (:meth:`~mcsim.model.channels.OutputMap.state_space` on
+        :meth:`~mcsim.model.coupled.AircraftRunwayModel.state_space`), with the same products
+        in the same order per time. The pieces that are elementwise in time (contact, tyre,
+        output map) are evaluated for all times at once: a per-time loop through the model's
+        methods spent 1.2 ms a time in Python, 2.5 s of the README main job beside the maps."""
         case = model.case
-        N = 2 * model.n
+        n = model.n
+        N = 2 * n
         x_o, V_o = case.contact_position(t_out), case.forward_speed(t_out)
         e_o, de_o = envelope(x_o)
+        om = output_map(model, t_out, names)
+        b, db = model.contact_vector(t_out)
+        d = model.force_vector(t_out)
+        extra = model.tyre_velocity_extra(t_out) if model.residual_pairs is not None else None
+        kt, ct = model.tyre_coefficients(t_out)
+        free, Minv = model.contact_free_matrices(), model.mass_inv
+        road = np.broadcast_to(om.road, (t_out.size, len(names)))
+        road_rate = np.broadcast_to(om.road_rate, (t_out.size, len(names)))
+        scalar_tyre = model.residual is None  # the scalar path's K_us, C_us: Python floats
         L = np.zeros((t_out.size, len(names), N + 2))
-        for k, t in enumerate(t_out):
-            rows = output_map(model, float(t), names).state_space(model.state_space(float(t)))
-            L[k, :, :N] = rows.C
-            L[k, :, N] = rows.D * e_o[k] + rows.E * V_o[k] * de_o[k]
-            L[k, :, N + 1] = rows.E * V_o[k] * e_o[k]
+        A = np.zeros((N, N))
+        A[:n, n:] = np.eye(n)
+        for k in range(t_out.size):
+            kk, ck = (model.tyre_stiffness, model.tyre_damping) if scalar_tyre else (kt[k], ct[k])
+            # AircraftRunwayModel.matrices and _state_space, term by term
+            C = free.C + ck * np.outer(d[k], b[k])
+            if extra is not None:
+                C = C + np.outer(d[k], extra[k])
+            K = free.K + kk * np.outer(d[k], b[k]) + ck * np.outer(d[k], db[k])
+            A[n:, :n] = -(Minv @ K)
+            A[n:, n:] = -(Minv @ C)
+            tyre_input = d[k] @ Minv.T
+            # OutputMap.state_space
+            acc = om.acc[k]
+            L[k, :, :n] = om.disp[k] + acc @ A[n:, :n]
+            L[k, :, n:N] = om.vel[k] + acc @ A[n:, n:]
+            acc_u = acc @ tyre_input
+            Dk, Ek = kk * acc_u + road[k], ck * acc_u + road_rate[k]
+            L[k, :, N] = Dk * e_o[k] + Ek * V_o[k] * de_o[k]
+            L[k, :, N + 1] = Ek * V_o[k] * e_o[k]
         return L
 
     def _block(self, groups, root, S, two):
