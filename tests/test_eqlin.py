@@ -29,11 +29,24 @@ def _spring(spec, s, k_stop):
     return A * (p0 * (V0 / (V0 - A * sg)) ** n - pa) + k_stop * (min(s, 0.0) + max(s - spec.stroke, 0.0))
 
 
+def _normal_density(x, mu, sd):
+    """``norm.pdf(x, mu, sd)`` as scipy.stats writes it, for one point: its array machinery cost
+    0.27 ms a call, 28 s of the quarter-car closure's 100,000 quadrature points."""
+    z = (x - mu) / sd
+    return math.exp(-(z * z) / 2.0) / math.sqrt(2.0 * math.pi) / sd
+
+
 def _gaussian_quad(f, mu, sd, breaks=()):
     pts = sorted(b for b in breaks if mu - 12 * sd < b < mu + 12 * sd)
     return integrate.quad(
-        lambda x: f(x) * norm.pdf(x, mu, sd), mu - 12 * sd, mu + 12 * sd, points=pts or None, limit=400, epsabs=0, epsrel=1e-12
+        lambda x: f(x) * _normal_density(x, mu, sd), mu - 12 * sd, mu + 12 * sd, points=pts or None, limit=400, epsabs=0, epsrel=1e-12
     )[0]
+
+
+def test_the_references_density_is_scipys():
+    x = np.linspace(-0.3, 0.5, 801)
+    ours = np.array([_normal_density(v, 0.1, 0.07) for v in x])
+    assert np.allclose(ours, norm.pdf(x, 0.1, 0.07), rtol=1e-14, atol=0)
 
 
 @pytest.mark.parametrize("mu, sd", [(0.25, 0.004), (0.01, 0.02), (0.295, 0.01), (-0.002, 0.001), (0.15, 0.2)])

@@ -193,26 +193,35 @@ def _independent(case, trace, t_eval):
     return m, sol.y[:n], sol.y[n:], acc, road
 
 
-def _kernel_error(case, chans, seed=7):
+def _kernel_error(case, chans, seed=7, references=None):
     """Largest difference per channel, relative to its peak, of the kernel's RK6 from DOP853 at
-    1e-10 over the exported trace (its Hermite interpolant, as the kernel reads it)."""
+    1e-10 over the exported trace (its Hermite interpolant, as the kernel reads it).
+
+    ``references``: a dict kept across calls on cases that differ only in ``dt``, whose traces
+    and output times are then the same (asserted), so DOP853 runs once per realisation."""
     plan = make_plan(case, n=2, seed=seed, method="rk6", channels=chans)
     inp = worker_inputs(plan)
     Y = integrate(plan, np.arange(2), inp)[0]
     prep = prepare(plan)
     h, hs = inp.sampler.sample(np.arange(2), seed)
+    references = {} if references is None else references
     worst = np.zeros(len(chans))
     for j in range(2):
-        m, q, qd, qdd, road = _independent(case, CubicHermiteSpline(inp.sampler.x, h[j], hs[j]), prep.t)
-        ref = np.stack([output_map(m, t, chans)(q[:, i], qd[:, i], qdd[:, i], *road(t)) for i, t in enumerate(prep.t)], axis=1)
-        # strut.force (up on the fuselage, from static: -(F - W_s)) is the twin's linear force
-        # less the strut's force beyond it
-        oleo = prep.model.oleo
-        s, v = oleo.s_g + q[m.Z2] - q[m.Z1], qd[m.Z2] - qd[m.Z1]
-        K, C = prep.model.strut_stiffness, prep.model.strut_damping
-        ref[chans.index("strut.force")] -= (
-            own_force(case.gear, s, v, oleo.k_stop) - prep.model.strut_load - (K * (s - oleo.s_g) + C * v)
-        )
+        if j not in references:
+            m, q, qd, qdd, road = _independent(case, CubicHermiteSpline(inp.sampler.x, h[j], hs[j]), prep.t)
+            ref = np.stack([output_map(m, t, chans)(q[:, i], qd[:, i], qdd[:, i], *road(t)) for i, t in enumerate(prep.t)], axis=1)
+            # strut.force (up on the fuselage, from static: -(F - W_s)) is the twin's linear force
+            # less the strut's force beyond it
+            oleo = prep.model.oleo
+            s, v = oleo.s_g + q[m.Z2] - q[m.Z1], qd[m.Z2] - qd[m.Z1]
+            K, C = prep.model.strut_stiffness, prep.model.strut_damping
+            ref[chans.index("strut.force")] -= (
+                own_force(case.gear, s, v, oleo.k_stop) - prep.model.strut_load - (K * (s - oleo.s_g) + C * v)
+            )
+            references[j] = (h[j], hs[j], prep.t, dataclasses.replace(case, dt=0.0), ref, v)
+        h_ref, hs_ref, t_ref, case_ref, ref, v = references[j]
+        assert np.array_equal(h_ref, h[j]) and np.array_equal(hs_ref, hs[j]) and np.array_equal(t_ref, prep.t)
+        assert dataclasses.replace(case, dt=0.0) == case_ref  # the reference's case, but for the step
         got = Y[:, :, j].T
         worst = np.maximum(worst, np.max(np.abs(got - ref), axis=1) / np.abs(ref).max(axis=1))
         assert np.max(np.abs(v)) > 0.05  # the orifice worked: s'|s'| is not small
@@ -229,8 +238,9 @@ def test_trajectories_equal_an_independent_integration_over_the_same_trace(name,
     here; on the linear gear the same comparison reaches the reference's own 3e-9)."""
     chans = ["z1.disp", "z2.disp", "z1.vel", "z2.acc", "strut.force", "tyre.force"]
     rough = {"duration": duration, "profile": {"psd": {"A_r": 4e-5}}}  # rough: the orifice works
-    coarse = _kernel_error(load_case(name, rough), chans)
-    fine = _kernel_error(load_case(name, {**rough, "dt": load_case(name).dt / 2}), chans)
+    references: dict = {}  # DOP853 once: the step is not the reference's
+    coarse = _kernel_error(load_case(name, rough), chans, references=references)
+    fine = _kernel_error(load_case(name, {**rough, "dt": load_case(name).dt / 2}), chans, references=references)
     assert np.all(coarse < 1e-4) and np.all(fine < 2e-6), (coarse, fine)
     assert np.all((fine < coarse / 4) | (fine < 1e-8)), (coarse, fine)
 
