@@ -34,7 +34,9 @@ def test_iri_of_a_sinusoid_is_the_golden_cars_steady_state(wavelength):
 
 def _independent_iri(x, h):
     """ASTM E1926 written again from the standard's text, integrated by DOP853: the 250 mm moving
-    average by cumulative sums, the 11 m start-up, the rectified slope summed at every sample."""
+    average by cumulative sums, the 11 m start-up, the rectified slope summed at every sample.
+    The filtered profile is linear between samples, so DOP853 runs from sample to sample, never
+    across a kink (across them it rejected every other step: 8 s a trace instead of 0.6 s)."""
     dx = x[1] - x[0]
     k = max(1, int(round(0.25 / dx)))
     c = np.concatenate([[0.0], np.cumsum(h)])
@@ -42,20 +44,22 @@ def _independent_iri(x, h):
     xs = x[: hs.size]
     V = 80 / 3.6
     k1, k2, cd, mu = GOLDEN_CAR["k1"], GOLDEN_CAR["k2"], GOLDEN_CAR["c"], GOLDEN_CAR["mu"]
-
-    def rhs(t, z):
-        y = np.interp(V * t + xs[0], xs, hs)
-        zs, vs, zu, vu = z
-        f = k2 * (zs - zu) + cd * (vs - vu)
-        return [vs, -f, vu, (f - k1 * (zu - y)) / mu]
-
     i11 = int(round(11.0 / dx))
     s0 = (hs[i11] - hs[0]) / (xs[i11] - xs[0])
     t = (xs - xs[0]) / V
-    sol = solve_ivp(
-        rhs, (0, t[-1]), [hs[0], V * s0, hs[0], V * s0], t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12, max_step=dx / V
-    )
-    return 1000 * np.mean(np.abs(sol.y[1, 1:] - sol.y[3, 1:])) / V
+    z = np.array([hs[0], V * s0, hs[0], V * s0])
+    rectified = np.empty(t.size - 1)
+    for i in range(t.size - 1):
+        t_a, y_a, slope = t[i], hs[i], (hs[i + 1] - hs[i]) / (t[i + 1] - t[i])
+
+        def rhs(tt, zz, t_a=t_a, y_a=y_a, slope=slope):
+            zs, vs, zu, vu = zz
+            f = k2 * (zs - zu) + cd * (vs - vu)
+            return [vs, -f, vu, (f - k1 * (zu - (y_a + slope * (tt - t_a)))) / mu]
+
+        z = solve_ivp(rhs, (t[i], t[i + 1]), z, method="DOP853", rtol=1e-10, atol=1e-12).y[:, -1]
+        rectified[i] = abs(z[1] - z[3])
+    return 1000 * np.mean(rectified) / V
 
 
 def test_iri_of_exported_traces_matches_an_independent_implementation(tmp_path, capsys):
