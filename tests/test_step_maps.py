@@ -203,3 +203,38 @@ def test_runway_maps_equal_the_numpy_reference_step_map(method):
     # not vacuous: a different step gives a different map
     R2, _ = step_map_reference(tab, lambda t: np.array([[0.0, 1.0], [-rk[0], -rc[0]]]), lambda t: np.array([0.0, 1.0]), 0.0, 2 * dt)
     assert np.max(np.abs(R2 - P[0])) > 1e-3
+
+
+def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
+    """The last maps are reused only for bit-equal inputs (a case and its load-free random part:
+    validate's Monte Carlo and its bias pem), handed out as copies; any changed input recomputes."""
+    import dataclasses
+
+    from mcsim.analytic.pem import random_part
+    from mcsim.engine import make_plan, worker_inputs
+    from mcsim.kernels import step_maps
+    from mcsim.model.coupled import build_model
+
+    case = load_case("taxi-60", {"duration": 1.0})
+    model = build_model(case)
+    grid = worker_inputs(make_plan(case, n=16, seed=0)).grid
+    step_maps._maps_kept.clear()
+    R, G, _ = step_maps.interval_maps(model, RK4, grid)
+    calls = []
+    real = step_maps.segment_maps
+    monkeypatch.setattr(step_maps, "segment_maps", lambda *a: calls.append(1) or real(*a))
+    first = R.copy()
+    R[0, 0, 0] += 1.0  # what a caller does to its copy stays there
+    R2, G2, _ = step_maps.interval_maps(build_model(random_part(case, model.x_ref)), RK4, grid)
+    assert not calls and np.array_equal(R2, first) and np.array_equal(G2, G)
+    tyre = 1.01 * case.aircraft.tyre_stiffness
+    stiffer = dataclasses.replace(case, aircraft=dataclasses.replace(case.aircraft, tyre_stiffness=tyre))
+    R3, _, _ = step_maps.interval_maps(build_model(stiffer), RK4, grid)
+    assert calls and not np.array_equal(R3, R2)
+    calls.clear()
+    step_maps.interval_maps(model, RK6, grid)
+    assert calls  # another tableau
+    # and the kept maps are the computed ones
+    fresh = step_maps.interval_maps(model, RK4, grid)
+    step_maps._maps_kept.clear()
+    assert all(np.array_equal(a, b) for a, b in zip(fresh, step_maps.interval_maps(model, RK4, grid)))

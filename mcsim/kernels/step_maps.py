@@ -34,6 +34,8 @@ Kernels are pure array functions (``cache=True``, ``fastmath`` off).
 
 from __future__ import annotations
 
+import hashlib
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -337,12 +339,38 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
             strut,
         )
 
+    key = _maps_key(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut)
+    with _maps_lock:
+        kept = _maps_kept.get(key)
+    if kept is not None:
+        return kept[0].copy(), kept[1].copy(), point_t
     if workers > 1:
         with ThreadPoolExecutor(workers) as pool:
             parts = list(pool.map(part, cuts[:-1], cuts[1:]))
     else:
         parts = [part(0, n_seg)]
-    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), point_t
+    R, G = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    with _maps_lock:
+        _maps_kept.clear()
+        _maps_kept[key] = (R.copy(), G.copy())
+    return R, G, point_t
+
+
+# The last maps made, by a digest of every input of segment_maps (a pure function, so equal
+# inputs give equal maps): validate's Monte Carlo and its integrator-bias pem compose the same
+# rk4 maps of the same system (the case, and its random part without loads), 0.7 s each on
+# taxi-60. One entry, copied in and out: its memory is one plan's maps, and no caller can change it.
+_maps_kept: dict = {}
+_maps_lock = threading.Lock()
+
+
+def _maps_key(*inputs) -> bytes:
+    h = hashlib.sha256()  # with the CPU's SHA instructions twice blake2b's rate: 0.03 s on taxi-60
+    for v in inputs:
+        a = np.ascontiguousarray(v)
+        h.update(f"{a.dtype.str}{a.shape};".encode())
+        h.update(a.data)
+    return h.digest()
 
 
 @njit(cache=True, nogil=True)
