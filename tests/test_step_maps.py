@@ -218,7 +218,7 @@ def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
     case = load_case("taxi-60", {"duration": 1.0})
     model = build_model(case)
     grid = worker_inputs(make_plan(case, n=16, seed=0)).grid
-    step_maps._maps_kept.clear()
+    step_maps.forget_kept_maps()
     R, G, _ = step_maps.interval_maps(model, RK4, grid)
     calls = []
     real = step_maps.segment_maps
@@ -236,5 +236,5 @@ def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
     assert calls  # another tableau
     # and the kept maps are the computed ones
     fresh = step_maps.interval_maps(model, RK4, grid)
-    step_maps._maps_kept.clear()
+    step_maps.forget_kept_maps()
     assert all(np.array_equal(a, b) for a, b in zip(fresh, step_maps.interval_maps(model, RK4, grid)))

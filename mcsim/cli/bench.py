@@ -296,6 +296,7 @@ def preparation_seconds(names=None, workers=None) -> dict:
     (the kernels stay compiled)."""
     from ..case.builtin import builtin_case_names
     from ..engine import preparation
+    from ..kernels.step_maps import forget_kept_maps
     from ..model.wing import _cached_wing_modes
 
     make_plan(load_case("taxi-40", {"duration": 0.5}), n=2, seed=1)  # kernels loaded
@@ -303,6 +304,7 @@ def preparation_seconds(names=None, workers=None) -> dict:
     for name in names or builtin_case_names():
         preparation._prepared.cache_clear()
         _cached_wing_modes.cache_clear()
+        forget_kept_maps()  # landings of other sink speeds compose the same maps
         t0 = time.perf_counter()
         make_plan(load_case(name), n=64, seed=1)
         out[name] = time.perf_counter() - t0
@@ -359,11 +361,13 @@ def path_rates(case, n: int, workers=None, block=64) -> dict:
     ``{"maps", "stages", "maps_with_preparation", "preparation_s"}``; steady state (kernels
     compiled, the plan's maps built) unless stated."""
     from ..engine import preparation
+    from ..kernels.step_maps import forget_kept_maps
 
     out = {}
     for how in ("stages", "maps"):
         run_ensemble(make_plan(case, n=2 * block, seed=2, block=block, propagation=how), workers=workers, progress=False)
         preparation._prepared.cache_clear()  # the preparation once more, timed
+        forget_kept_maps()
         t0 = time.perf_counter()
         plan = make_plan(case, n=n, seed=1, block=block, propagation=how)
         t1 = time.perf_counter()

@@ -364,6 +364,12 @@ _maps_kept: dict = {}
 _maps_lock = threading.Lock()
 
 
+def forget_kept_maps() -> None:
+    """Drop the kept maps (benchmarks timing a preparation as a fresh process pays it)."""
+    with _maps_lock:
+        _maps_kept.clear()
+
+
 def _maps_key(*inputs) -> bytes:
     h = hashlib.sha256()  # with the CPU's SHA instructions twice blake2b's rate: 0.03 s on taxi-60
     for v in inputs:
