@@ -352,14 +352,18 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
     R, G = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     with _maps_lock:
         _maps_kept.clear()
-        _maps_kept[key] = (R.copy(), G.copy())
+        if R.nbytes + G.nbytes <= _KEEP_BYTES:
+            _maps_kept[key] = (R.copy(), G.copy())
     return R, G, point_t
 
 
 # The last maps made, by a digest of every input of segment_maps (a pure function, so equal
 # inputs give equal maps): validate's Monte Carlo and its integrator-bias pem compose the same
-# rk4 maps of the same system (the case, and its random part without loads), 0.7 s each on
-# taxi-60. One entry, copied in and out: its memory is one plan's maps, and no caller can change it.
+# rk4 maps of the same system (the case, and its random part without loads), 0.5-0.7 s each on
+# taxi-60. One entry, copied in and out (no caller can change it), and only maps of at most
+# _KEEP_BYTES (taxi-60's are 18 MiB, a 40-s landing's 37 MiB), so a plan near the engine's 256-MB
+# map budget does not hold them twice.
+_KEEP_BYTES = 128 * 2**20
 _maps_kept: dict = {}
 _maps_lock = threading.Lock()
 
