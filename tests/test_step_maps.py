@@ -240,5 +240,6 @@ def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
     assert all(np.array_equal(a, b) for a, b in zip(fresh, step_maps.interval_maps(model, RK4, grid)))
     # maps beyond the size limit are not held a second time
     monkeypatch.setattr(step_maps, "_KEEP_BYTES", fresh[0].nbytes)
+    step_maps.forget_kept_maps()
     step_maps.interval_maps(model, RK4, grid)
     assert not step_maps._maps_kept
