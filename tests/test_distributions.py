@@ -45,8 +45,10 @@ def test_student_and_chi2_quantiles(df):
     _same(dist.student_ppf(Q, df), stats.t.ppf(Q, df))
     _same(dist.student_isf(Q, df), stats.t.isf(Q, df))
     _same(dist.chi2_ppf(Q, df), stats.chi2.ppf(Q, df))
-    for q in (0.975, 0.025):  # the scalar calls of the intervals
-        assert dist.student_ppf(q, df) == stats.t.ppf(q, df) or np.isnan(stats.t.ppf(q, df))
+    for q in (0.975, 0.025):  # the scalar calls of the intervals: a NumPy scalar, the same bits
+        for ours, theirs in ((dist.student_ppf(q, df), stats.t.ppf(q, df)), (dist.chi2_ppf(q, df), stats.chi2.ppf(q, df))):
+            assert type(ours) is type(theirs)
+            _same(ours, theirs)
 
 
 def test_student_and_chi2_broadcast_over_df():

@@ -339,9 +339,10 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
             strut,
         )
 
-    key = _maps_key(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut)
+    keep = n_seg * 2 * n * (2 * n + P) * 8 <= _KEEP_BYTES  # R and G's size: no digest of maps never kept
+    key = _maps_key(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut) if keep else None
     with _maps_lock:
-        kept = _maps_kept.get(key)
+        kept = _maps_kept.get(key) if keep else None
     if kept is not None:
         return kept[0].copy(), kept[1].copy(), point_t
     if workers > 1:
@@ -352,7 +353,7 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
     R, G = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     with _maps_lock:
         _maps_kept.clear()
-        if R.nbytes + G.nbytes <= _KEEP_BYTES:
+        if keep:
             _maps_kept[key] = (R.copy(), G.copy())
     return R, G, point_t
 
