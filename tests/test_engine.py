@@ -270,6 +270,67 @@ def test_moments_folded_inside_the_maps_equal_the_stored_outputs_moments(monkeyp
     assert np.array_equal(mixed.trajectories, stored_traj.trajectories)
 
 
+def _same_block(a, b) -> None:
+    assert a.block == b.block and np.array_equal(a.status, b.status) and np.array_equal(a.steps, b.steps)
+    assert len(a.chunks) == len(b.chunks) and a.trajectories.shape == b.trajectories.shape
+    for x, y in zip(a.chunks, b.chunks, strict=True):
+        assert x.count == y.count and x.lifted == y.lifted and np.array_equal(x.liftoff, y.liftoff)
+        for name in ("mean", "m2"):
+            u, v = getattr(x, name), getattr(y, name)
+            assert np.array_equal(u, v) and np.array_equal(np.signbit(u), np.signbit(v)), name
+
+
+def test_blocks_folded_in_one_kernel_call_are_each_blocks_own(monkeypatch):
+    """Where the composed maps fold the moments, a thread runs several consecutive blocks in one
+    kernel call (wider passes); each block's result is the one it gets alone, bit for bit,
+    wherever the group starts, with a short last block, and where a non-finite output sends
+    the blocks to the stored path. The threads' executor hands every block its own future."""
+    from concurrent.futures import CancelledError
+
+    import mcsim.engine.preparation as engine
+    from mcsim.engine.executors import ThreadBlocks
+    from mcsim.engine.worker import fold_group, run_block, run_blocks, worker_inputs
+
+    case = load_case("taxi-60", {"duration": 1.5})
+    plan = make_plan(case, n=72, seed=3, block=16)  # blocks of 16, 16, 16, 16 and 8
+    inp = worker_inputs(plan)
+    assert fold_group(plan, inp) == 16 and fold_group(_small(block=16), worker_inputs(_small(block=16))) == 1
+    alone = [run_block(plan, b, inp) for b in range(plan.n_blocks)]
+    for group in ([0, 1, 2, 3, 4], [2, 3, 4], [1, 2]):
+        for got, want in zip(run_blocks(plan, group, inp), [alone[b] for b in group], strict=True):
+            _same_block(got, want)
+    with pytest.raises(ValueError, match="not consecutive"):
+        run_blocks(plan, [0, 2], inp)
+    runner = ThreadBlocks(plan, inp, workers=2)
+    assert runner.group == 16 and runner.window == 64
+    futures = [runner.submit(b) for b in range(plan.n_blocks)]
+    for b, fut in enumerate(futures):
+        _same_block(fut.result(), alone[b])
+    runner.close()
+    # a cancelled call cancels each of its blocks
+    runner = ThreadBlocks(dataclasses.replace(plan, block=16), inp, workers=1)
+    runner.group = 2
+    gate = runner.pool.submit(time.sleep, 0.5)  # holds the one thread while the groups queue
+    queued = [runner.submit(b) for b in range(4)]
+    runner.close()
+    assert gate.done() and all(f.cancelled() for f in queued)
+    with pytest.raises(CancelledError):
+        queued[1].result()
+
+    monkeypatch.setattr(engine, "max_stable_step", lambda tab, lam: np.inf)
+    engine._prepared.cache_clear()
+    try:
+        with pytest.warns(engine.MCSimWarning, match="under-resolves"):
+            bad = make_plan(load_case("taxi-60", {"duration": 4.0, "dt": 2e-2}), n=40, seed=1, block=16)
+        bad_inp = worker_inputs(bad)
+        grouped = run_blocks(bad, [0, 1, 2], bad_inp)
+        for b, got in enumerate(grouped):
+            _same_block(got, run_block(bad, b, bad_inp))
+            assert np.all(got.status == Status.NONFINITE) and all(c.count == 0 for c in got.chunks)
+    finally:
+        engine._prepared.cache_clear()
+
+
 def test_resumed_run_equals_uninterrupted(tmp_path, reference_run):
     ckpt = str(tmp_path / "run.ckpt")
     plan = _small(block=16)

@@ -314,7 +314,8 @@ def preparation_seconds(names=None, workers=None) -> dict:
 def block_profile(case_name: str = "taxi-60", block: int = 64, rounds: int = 7) -> dict:
     """Where a block's time goes on one thread (ms, best of ``rounds``): the runway traces (the
     draws, and their transform), the map kernel with its outputs stored, the moments' pass over
-    them, and the whole block as a plain run makes it (the moments folded in the kernel)."""
+    them, the whole block as a plain run makes it (the moments folded in the kernel), and a block
+    of the kernel calls a thread makes (``fold_group`` blocks at once, up to 4; per block)."""
     from ..engine import worker
     from ..ensemble.stats import block_moments
 
@@ -343,6 +344,9 @@ def block_profile(case_name: str = "taxi-60", block: int = 64, rounds: int = 7) 
     flags = (rec.liftoff, rec.lifted, inp.cov_rows, inp.cov2_rows, inp.coarse, rec.stops, rec.stopped)
     moments = best(lambda: block_moments(Y, ok, *flags))
     whole = best(lambda: worker.run_block(plan, 2, inp))
+    group = worker.fold_group(plan, inp)
+    calls = list(range(4, 4 + min(group, 4)))  # the blocks a thread runs in one kernel call
+    grouped = best(lambda: worker.run_blocks(plan, calls, inp)) / len(calls)
     return {
         "case": case_name,
         "block": block,
@@ -353,6 +357,8 @@ def block_profile(case_name: str = "taxi-60", block: int = 64, rounds: int = 7) 
         "map_kernel_ms": stored - traces,
         "stored_moments_ms": moments,
         "block_ms": whole,
+        "fold_group": group,
+        "grouped_block_ms": grouped,
     }
 
 
@@ -577,7 +583,8 @@ def format_table(res: dict) -> str:
         + ", ".join(f"{k} {v:.2f} s" for k, v in res["preparation_s"].items()),
         "  a block of {block} on one thread (ms): traces {traces_ms:.1f} (draws {draws_ms:.1f}, transform of "
         "length {fft_length} {transform_ms:.1f}), map kernel {map_kernel_ms:.1f}, moments of stored outputs "
-        "{stored_moments_ms:.1f}; the whole block, moments folded in the kernel: {block_ms:.1f}".format(**res["block_profile"]),
+        "{stored_moments_ms:.1f}; the whole block, moments folded in the kernel: {block_ms:.1f}; "
+        "per block in a thread's calls of {fold_group} blocks: {grouped_block_ms:.1f}".format(**res["block_profile"]),
         f"  engine, short run          {res['engine_rate_short']:10.1f} realisations/s",
         f"  (a) solve_ivp RK45 1e-6    {res['solve_ivp_rate']:10.4f} realisations/s   "
         f"engine is {res['speedup_vs_solve_ivp']:9.0f} x faster",

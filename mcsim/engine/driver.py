@@ -210,7 +210,7 @@ class _Run:
                 next_block += 1
                 done_blocks += 1
                 if done_blocks == 1 and notify is not None:
-                    self._estimate(notify, next_block, runner.window)
+                    self._estimate(notify, next_block, runner.workers * runner.group)
                 if interrupts.requested() and next_block < plan.n_blocks:
                     raise self.interrupted(interrupts.requested())
                 b = next(upcoming, None)
@@ -226,9 +226,10 @@ class _Run:
             runner.close()
         return True
 
-    def _estimate(self, notify, next_block: int, window: int) -> None:
-        """Once, after the first block: the time to go, when it is more than a minute."""
+    def _estimate(self, notify, next_block: int, parallel: int) -> None:
+        """Once, after the first block (of the first kernel call, which made ``parallel`` /
+        workers of them): the time to go, when it is more than a minute."""
         elapsed = time.perf_counter() - self.t0
-        left = elapsed * (self.plan.n_blocks - next_block) / max(1, window // 2)  # window = 2 x workers
+        left = elapsed * (self.plan.n_blocks - next_block) / max(1, parallel)
         if left > 60.0:
             notify(f"about {_duration(left)} to go ({self.plan.n_blocks - next_block} blocks; the first took {elapsed:.3g} s)")

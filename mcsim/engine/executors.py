@@ -5,10 +5,10 @@ depend on the executor."""
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 from ..support.errors import MCSimError, check_int
-from .worker import run_block
+from .worker import fold_group, run_block, run_blocks
 
 __all__ = ["ThreadBlocks", "DaskBlocks", "executor", "MAX_WORKERS", "check_dask_address"]
 
@@ -34,19 +34,47 @@ def check_dask_address(address) -> str:
 
 
 class ThreadBlocks:
-    """Blocks on ``workers`` threads (the kernels release the GIL)."""
+    """Blocks on ``workers`` threads (the kernels release the GIL). Where the composed maps fold
+    the moments, a thread takes :func:`~mcsim.engine.worker.fold_group` consecutive blocks in
+    one kernel call and hands each block its own result (the same bits as alone)."""
 
     def __init__(self, plan, inputs, workers: int | None = None):
         workers = (os.cpu_count() or 1) if workers is None else check_int("workers", workers, 1, hi=MAX_WORKERS)
         self.plan, self.inputs = plan, inputs
         self.pool = ThreadPoolExecutor(max_workers=workers)
-        self.window = 2 * workers
+        self.workers = workers
+        self.group = fold_group(plan, inputs)
+        self.window = 2 * workers * self.group  # two kernel calls in flight per thread
+        self._pending: dict[int, Future] = {}  # blocks of groups already submitted
 
     def submit(self, b: int):
-        return self.pool.submit(run_block, self.plan, b, self.inputs)
+        if self.group == 1:
+            return self.pool.submit(run_block, self.plan, b, self.inputs)
+        mine = self._pending.pop(b, None)
+        if mine is not None:
+            return mine
+        group = list(range(b, min(b + self.group, self.plan.n_blocks)))
+        parts = [Future() for _ in group]
+        self.pool.submit(run_blocks, self.plan, group, self.inputs).add_done_callback(lambda whole: _hand_out(whole, parts))
+        self._pending.update(zip(group[1:], parts[1:]))
+        return parts[0]
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+        self._pending.clear()
+
+
+def _hand_out(whole: Future, parts: list) -> None:
+    """Each block's future of a group's call: its result, or the call's error or cancellation."""
+    if whole.cancelled():
+        for part in parts:
+            part.cancel()
+    elif whole.exception() is not None:
+        for part in parts:
+            part.set_exception(whole.exception())
+    else:
+        for part, result in zip(parts, whole.result(), strict=True):
+            part.set_result(result)
 
 
 class DaskBlocks:
@@ -77,6 +105,7 @@ class DaskBlocks:
         self.plan = plan
         self.shared = self.client.scatter(inputs, broadcast=True)
         self.window = max(4, 2 * len(self.client.scheduler_info().get("workers", {})))
+        self.workers, self.group = self.window // 2, 1
 
     def submit(self, b: int):
         return self.client.submit(run_block, self.plan, b, self.shared, pure=False)

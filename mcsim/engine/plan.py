@@ -23,6 +23,7 @@ from ..support.budget import check_memory
 from ..support.errors import MCSimError, check_float, check_int
 from .composed_maps import PROPAGATIONS, choose_propagation, maps_bytes
 from .preparation import model_of, prepare
+from .worker import fold_group
 
 __all__ = ["RunPlan", "make_plan", "CONTACTS", "CONTROL_VARIATES", "RK_METHODS", "RunBudget", "run_budget", "control_applies"]
 
@@ -100,9 +101,16 @@ def run_budget(plan: RunPlan, workers: int | None = None) -> RunBudget:
     fold += 2 * series * n_ch * plan.batches
     chunk = series * (2 * n_ch + n_pairs + 1) + 8.0 * n_pairs2 * n_c * n_c
     traces = 8.0 * 4 * inp.sampler.n * plan.block + 16.0 * inp.sampler.n_fft
-    in_flight = 2 * (workers or os.cpu_count() or 1)
-    block = series * n_ch * plan.block + n_out * plan.block + traces + chunk * (plan.block // CHUNK)
+    threads = workers or os.cpu_count() or 1
+    in_flight = 2 * threads
+    stored = series * n_ch * plan.block  # a block's outputs (one buffer per thread, reused)
+    block = stored + n_out * plan.block + traces + chunk * (plan.block // CHUNK)
     block += 8.0 * min(plan.block, plan.trajectories) * n_ch * n_out
+    group = fold_group(plan, inp)
+    if group > 1:  # folded as they run, in calls of `group` blocks: no block's outputs stored
+        in_flight *= group
+        block -= stored
+        fold += threads * stored  # the stored path's buffer, for a block with a non-finite output
     result = series * n_ch * 6 + 8.0 * n_pairs * n_out + 8.0 * n_pairs2 * n_c * n_c + 8.0 * plan.trajectories * n_ch * n_out
     result += 2 * series * n_ch * plan.batches
     output = result + plan.n + series + 64.0 * n_ch + 8192.0
