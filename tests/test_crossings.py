@@ -177,7 +177,9 @@ def test_memory_budget_counts_the_series_but_not_the_ensemble():
 
     case = load_case("taxi-60", {"duration": 1.0})
     small, large = (run_budget(_barrier_plan(case, n=n)) for n in (32, 32000))
-    plain = run_budget(make_plan(case, n=32, seed=5, channels=["wingL.1.disp", "z1.vel"]))
+    # against the same propagation (barriers take the stage kernel): the composed maps fold
+    # several blocks per call, whose traces in flight would confound the comparison
+    plain = run_budget(make_plan(case, n=32, seed=5, channels=["wingL.1.disp", "z1.vel"], propagation="stages"))
     assert small.memory > plain.memory  # the series are held like channels
     assert large.memory - small.memory < 1e6  # only the per-realisation status grows with N
 
