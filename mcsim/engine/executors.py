@@ -54,7 +54,7 @@ class ThreadBlocks:
         if mine is not None:
             return mine
         group = list(range(b, min(b + self.group, self.plan.n_blocks)))
-        parts = [Future() for _ in group]
+        parts: list[Future] = [Future() for _ in group]
         self.pool.submit(run_blocks, self.plan, group, self.inputs).add_done_callback(lambda whole: _hand_out(whole, parts))
         self._pending.update(zip(group[1:], parts[1:]))
         return parts[0]

@@ -54,7 +54,8 @@ def _road(prep, plan, indices):
 def _folds(plan, prep) -> bool:
     """Whether the composed maps fold ``plan``'s moments as they run: nothing but the moments
     reads the outputs (no covariances, control twin or criteria)."""
-    return prep.composed is not None and not plan.exceedances and prep.control is None and not len(prep.cov_rows) and not len(prep.cov2_rows)
+    reads_outputs = plan.exceedances or prep.control is not None or len(prep.cov_rows) or len(prep.cov2_rows)
+    return prep.composed is not None and not reads_outputs
 
 
 def fold_group(plan, prep) -> int:
@@ -182,9 +183,8 @@ def run_blocks(plan, blocks, inputs: WorkerInputs | None = None) -> list:
     out = []
     for j, b in enumerate(blocks):
         a, z = j * plan.block, min(idx.size, (j + 1) * plan.block)
-        out.append(
-            BlockResult(block=b, chunks=chunks[j * per : (j + 1) * per], status=rec.status[a:z].copy(), trajectories=empty, steps=steps[a:z])
-        )
+        mine = chunks[j * per : (j + 1) * per]
+        out.append(BlockResult(block=b, chunks=mine, status=rec.status[a:z].copy(), trajectories=empty, steps=steps[a:z]))
     return out
 
 
