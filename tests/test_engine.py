@@ -331,6 +331,33 @@ def test_blocks_folded_in_one_kernel_call_are_each_blocks_own(monkeypatch):
         engine._prepared.cache_clear()
 
 
+def test_time_to_go_counts_the_blocks_a_kernel_call_makes(monkeypatch):
+    """The note after the first block: the blocks left at the pace of the first kernel calls,
+    which made ``workers x fold_group`` blocks at once (one each on the stored path). A clock
+    that reads 0 s when the run starts and 100 s after: 4 blocks left take 100 x 4 / 2 = 200 s
+    on the stored path (said), and 100 x 4 / 32 = 12.5 s folded in calls of 16 (not said)."""
+    import mcsim.engine.driver as driver
+
+    class Clock:
+        calls = 0
+
+        @classmethod
+        def perf_counter(cls):
+            cls.calls += 1
+            return 0.0 if cls.calls == 1 else 100.0
+
+    case = load_case("taxi-60", {"duration": 1.5})
+    stored = make_plan(case, n=72, seed=3, block=16, cov_pairs=("z1.disp:tyre.force",))
+    folded = make_plan(case, n=72, seed=3, block=16)
+    for plan, said in ((stored, ["about 3 min to go (4 blocks; the first took 100 s)"]), (folded, [])):
+        notes: list[str] = []
+        Clock.calls = 0
+        monkeypatch.setattr(driver, "time", Clock)
+        run_ensemble(plan, workers=2, progress=False, notify=notes.append)
+        monkeypatch.undo()
+        assert notes == said
+
+
 def test_resumed_run_equals_uninterrupted(tmp_path, reference_run):
     ckpt = str(tmp_path / "run.ckpt")
     plan = _small(block=16)
