@@ -270,6 +270,41 @@ def test_moments_folded_inside_the_maps_equal_the_stored_outputs_moments(monkeyp
     assert np.array_equal(mixed.trajectories, stored_traj.trajectories)
 
 
+def test_a_nonfinite_realisation_sends_its_folded_block_to_the_stored_path(monkeypatch):
+    """The fold checks its chunks' m2 once per block instead of every value: one realisation
+    whose runway trace holds a NaN must still be found (its block then takes the stored path),
+    flagged non-finite and left out, with the numbers of a run that stores every block."""
+    import mcsim.engine.worker as worker
+
+    road, bad = worker._road, 37
+
+    def poisoned(prep, plan, indices):
+        traces = road(prep, plan, indices)
+        hit = np.flatnonzero(indices == bad)
+        if hit.size:
+            traces.height[traces.height.shape[0] // 2, hit[0]] = np.nan
+        return traces
+
+    folded_calls = []
+    folded_block = worker._folded_block
+
+    def counted(plan, idx, prep):
+        out = folded_block(plan, idx, prep)
+        folded_calls.append((int(idx[0]), out is not None))
+        return out
+
+    monkeypatch.setattr(worker, "_road", poisoned)
+    monkeypatch.setattr(worker, "_folded_block", counted)
+    plan = make_plan(load_case("taxi-60", {"duration": 1.5}), n=72, seed=3, block=16)
+    folded = run_ensemble(plan, workers=2, progress=False)
+    assert (0, True) in folded_calls and (bad - bad % 16, False) in folded_calls  # folded, but not the bad block
+    monkeypatch.setattr(worker, "_folded_block", lambda plan, idx, prep: None)
+    stored = run_ensemble(plan, workers=2, progress=False)
+    assert folded.status[bad] == Status.NONFINITE and np.count_nonzero(folded.status == Status.OK) == plan.n - 1
+    for name in ("mean", "var", "mean_lo", "var_hi", "status", "liftoff_fraction"):
+        assert np.array_equal(getattr(folded, name), getattr(stored, name)), name
+
+
 def _same_block(a, b) -> None:
     assert a.block == b.block and np.array_equal(a.status, b.status) and np.array_equal(a.steps, b.steps)
     assert len(a.chunks) == len(b.chunks) and a.trajectories.shape == b.trajectories.shape

@@ -82,9 +82,10 @@ def _folded_block(plan, idx, prep):
     sums = getattr(_local, "sums", None)
     if sums is None or sums.ok.size != B or sums.mean.shape != (-(-B // CHUNK), n_out, prep.n_series):
         sums = _local.sums = kernels.chunk_sums(n_out, prep.n_series, B, CHUNK)
-    sums.finite.fill(0.0)
     kernels.integrate_composed(prep.composed, road, prep.model.gear_load, rec, sums)
-    if np.any(sums.finite != 0.0):
+    # every realisation is summed, so a non-finite output leaves a NaN in its chunk's m2 (a
+    # finite block whose m2 overflows takes the stored path too, which gives the same numbers)
+    if not np.isfinite(sums.m2).all():
         return None
     ok = rec.status == STATUS_OK
     chunks = assemble_chunks(sums.count, sums.mean.copy(), sums.m2.copy(), ok, rec.liftoff, rec.lifted, rec.stops, rec.stopped)

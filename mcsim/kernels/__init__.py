@@ -32,6 +32,7 @@ from .moments import (
     chunk_comoments_kernel,
     chunk_counts,
     control_moments_kernel,
+    folded_slab_moments,
     nonfinite_realisations,
     slab_moments,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "block_moments_kernel",
     "chunk_counts",
     "slab_moments",
+    "folded_slab_moments",
     "chunk_comoments_kernel",
     "control_moments_kernel",
 ]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .moments import chunk_counts, slab_moments
+from .moments import chunk_counts, folded_slab_moments
 
 __all__ = ["integrate_composed"]
 
@@ -56,7 +56,7 @@ def _map_outputs(o, S, p, d, maps, gear_load, F, rec, sums):
             rec.liftoff[o, r] = 1
             rec.lifted[r] = 1
     if sums.count.size:
-        slab_moments(slab, o, sums.ok, sums.chunk, sums.count, sums.mean, sums.m2, sums.finite, sums.T)
+        folded_slab_moments(slab, o, sums.ok, sums.chunk, sums.count, sums.mean, sums.m2, sums.T)
 
 
 @njit(cache=True, nogil=True)

@@ -138,31 +138,30 @@ def recording(Y: np.ndarray, n_out: int | None = None) -> Recording:
 
 
 class ChunkSums(NamedTuple):
-    """The chunk moments a driver folds as it makes each output (:func:`mcsim.kernels.moments.slab_moments`):
-    per chunk of ``chunk`` realisations whose ``ok`` is set ``count`` (n_chunks,), ``mean`` and
-    ``m2`` (n_chunks, n_out, n_ch); ``finite`` (B,) is 0 where every output was finite. With
-    ``count`` empty nothing is folded. ``T`` (B, n_ch) is workspace."""
+    """The chunk moments a driver folds as it makes each output (:func:`mcsim.kernels.moments.folded_slab_moments`):
+    per chunk of ``chunk`` realisations ``count`` (n_chunks,), ``mean`` and ``m2`` (n_chunks,
+    n_out, n_ch), every realisation ``ok``, so that a non-finite output makes its chunk's
+    ``m2`` NaN (the caller's check). With ``count`` empty nothing is folded. ``T`` (B, n_ch)
+    is workspace."""
 
     ok: np.ndarray
     chunk: int
     count: np.ndarray
     mean: np.ndarray
     m2: np.ndarray
-    finite: np.ndarray
     T: np.ndarray
 
 
-def chunk_sums(n_out: int, n_ch: int, B: int, chunk: int, ok: np.ndarray | None = None) -> ChunkSums:
-    """A :class:`ChunkSums` for a block of ``B`` realisations (all ok unless ``ok``); with
-    ``n_out = 0`` an empty one: the driver folds nothing."""
+def chunk_sums(n_out: int, n_ch: int, B: int, chunk: int) -> ChunkSums:
+    """A :class:`ChunkSums` for a block of ``B`` realisations; with ``n_out = 0`` an empty one:
+    the driver folds nothing."""
     n_chunks = -(-B // chunk) if n_out else 0
     return ChunkSums(
-        ok=np.ones(B, dtype=np.bool_) if ok is None else np.asarray(ok, dtype=np.bool_),
+        ok=np.ones(B, dtype=np.bool_),
         chunk=int(chunk),
         count=np.zeros(n_chunks, dtype=np.int64),
         mean=np.empty((n_chunks, n_out, n_ch)),
         m2=np.empty((n_chunks, n_out, n_ch)),
-        finite=np.zeros(B),
         T=np.empty((B, n_ch)),
     )
 

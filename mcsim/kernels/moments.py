@@ -9,6 +9,7 @@ __all__ = [
     "nonfinite_realisations",
     "chunk_counts",
     "slab_moments",
+    "folded_slab_moments",
     "block_moments_kernel",
     "chunk_comoments_kernel",
     "control_moments_kernel",
@@ -47,14 +48,44 @@ def slab_moments(slab, o, ok, chunk, count, mean, m2, finite, T):
     time ``o`` into ``mean[:, o]``, ``m2[:, o]``, and into ``finite`` (B,) the sum of ``v - v``
     over its values (0 where all are finite, NaN otherwise). ``T`` (B, n_ch) is workspace: the
     slab turned so that the channels lie side by side, and the sums of all channels advance
-    together as independent chains. The composed maps call it on each output as they make it
-    (:func:`mcsim.kernels.composed.integrate_composed`): the same numbers, never stored."""
+    together as independent chains."""
     n_ch, B = slab.shape
     for c in range(n_ch):
         for r in range(B):
             v = slab[c, r]
             T[r, c] = v
             finite[r] += v - v
+    _turned_moments(T, o, ok, chunk, count, mean, m2)
+
+
+@njit(cache=True, nogil=True)
+def folded_slab_moments(slab, o, ok, chunk, count, mean, m2, T):
+    """:func:`slab_moments` without the per-value finite check, for a driver that folds each
+    output as it makes it (:func:`mcsim.kernels.composed.integrate_composed`; the same
+    numbers, never stored) with every realisation ``ok``: a non-finite value then makes its
+    chunk's ``m2`` NaN, so the caller checks ``m2`` once per block instead. The slab is turned
+    four channels at a time (fewer passes over its rows, whose stride at B = 256 is 2 KB)."""
+    n_ch, B = slab.shape
+    c4 = n_ch - n_ch % 4
+    for c0 in range(0, c4, 4):
+        s0, s1, s2, s3 = slab[c0], slab[c0 + 1], slab[c0 + 2], slab[c0 + 3]
+        for r in range(B):
+            T[r, c0] = s0[r]
+            T[r, c0 + 1] = s1[r]
+            T[r, c0 + 2] = s2[r]
+            T[r, c0 + 3] = s3[r]
+    for c in range(c4, n_ch):
+        for r in range(B):
+            T[r, c] = slab[c, r]
+    _turned_moments(T, o, ok, chunk, count, mean, m2)
+
+
+@njit(cache=True, nogil=True)
+def _turned_moments(T, o, ok, chunk, count, mean, m2):
+    """The chunks' two-pass moments of one output time from its turned slab ``T`` (B, n_ch)
+    into ``mean[:, o]`` and ``m2[:, o]``: per chunk and channel the sums in the realisation
+    index's order."""
+    B, n_ch = T.shape
     for k in range(count.size):
         a, b = k * chunk, min((k + 1) * chunk, B)
         if count[k] == 0:
