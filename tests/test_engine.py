@@ -547,6 +547,34 @@ def test_block_moments_are_each_chunks_sequential_two_pass_sums():
         assert np.array_equal(ch.co2[0], co2)
 
 
+def test_fused_chan_merge_is_the_numpy_rule_bit_for_bit():
+    """The fold's merge runs in one Numba pass; its numbers are the NumPy expressions of Chan's
+    rule entry by entry (no contraction), over magnitudes from 1e-8 to 1e8, a first chunk
+    (na = 0), NaN and infinities, and the delta the co-moments read."""
+    from mcsim.ensemble.stats import ChunkMoments, _merge
+
+    rng = np.random.default_rng(23)
+    for trial in range(12):
+        shape = (37, 5)
+        mean = rng.standard_normal(shape) * 10.0 ** rng.uniform(-8, 8, shape)
+        m2 = np.abs(rng.standard_normal(shape)) * 10.0 ** rng.uniform(-8, 8, shape)
+        na, nb = (0 if trial == 0 else int(rng.integers(1, 10**6))), int(rng.integers(1, 17))
+        c_mean, c_m2 = rng.standard_normal(shape) * 1e3, np.abs(rng.standard_normal(shape))
+        if trial % 3 == 0:
+            c_mean[3, 4], c_m2[7, 1], c_mean[9, 0] = np.nan, np.inf, -np.inf
+        z = np.zeros(0)
+        ch = ChunkMoments(count=nb, mean=c_mean, m2=c_m2, co=z, co2=z, liftoff=z, lifted=0, stops=z, stopped=z)
+        n = na + nb
+        delta = c_mean - mean
+        want_m2 = m2 + (c_m2 + delta * delta * (na * nb / n))
+        want_mean = mean + delta * (nb / n)
+        got_delta, w = _merge(mean, m2, na, ch, keep_delta=True)
+        assert w == na * nb / n
+        for got, want in ((got_delta, delta), (mean, want_mean), (m2, want_m2)):
+            assert np.array_equal(got, want, equal_nan=True)
+        assert _merge(mean.copy(), m2.copy(), na, ch)[0] is None
+
+
 @pytest.mark.parametrize("runway", [{}, {"n_modes": 30, "residual_flexibility": True}])
 def test_adaptive_max_steps_status_and_agreement_with_rk4(runway):
     case = load_case("landing-0.9", {"duration": 1.0, "runway": runway})

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import math
 import os
 import signal
@@ -861,3 +862,13 @@ def test_unexpected_failures_are_one_line_with_their_exit_status(capsys, monkeyp
         monkeypatch.setenv("MCSIM_DEBUG", "1")
         with pytest.raises(RuntimeError, match="a bug"):
             main(["modes", "taxi-60"])
+
+
+def test_a_benchmark_result_never_writes_over_one_of_the_same_day(tmp_path):
+    """Two benchmarks on one day keep both results: the second takes the next free suffix."""
+    from mcsim.cli.bench import record_results
+
+    first = record_results({"x": 1}, "bench", str(tmp_path))
+    second = record_results({"x": 2}, "bench", str(tmp_path))
+    assert first != second and os.path.basename(second) == os.path.basename(first)[: -len(".json")] + "b.json"
+    assert json.load(open(first))["x"] == 1 and json.load(open(second))["x"] == 2

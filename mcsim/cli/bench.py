@@ -42,6 +42,7 @@ import numpy as np
 from ..case.config import load_case
 from ..engine import make_plan, run_ensemble, worker_inputs
 from ..roughness.sampler import hermite_evaluate
+from ..support.errors import MCSimError
 
 
 def _engine_rate(case, n, workers, block=64, propagation="auto"):
@@ -656,8 +657,9 @@ def residual_cost_lines(cost: dict) -> list[str]:
 
 
 def record_results(res: dict, prefix: str, folder: str) -> str:
-    """Write ``res`` with the machine and date as ``folder/PREFIX-DATE.json``; returns the path
-    (the benchmarks/ scripts keep what they measured this way)."""
+    """Write ``res`` with the machine and date as ``folder/PREFIX-DATE.json``, or as
+    ``PREFIX-DATEb.json``, ``c``, ... when that day already has one (an earlier measurement is
+    never written over); returns the path (the benchmarks/ scripts keep what they measured this way)."""
     import datetime
     import platform
 
@@ -667,11 +669,17 @@ def record_results(res: dict, prefix: str, folder: str) -> str:
         "python": platform.python_version(),
     }
     res["date"] = datetime.date.today().isoformat()
-    out = os.path.join(folder, f"{prefix}-{res['date']}.json")
     os.makedirs(folder, exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump(res, fh, indent=2)
-    return out
+    text = json.dumps(res, indent=2)
+    for suffix in ["", *"bcdefghijklmnopqrstuvwxyz"]:
+        out = os.path.join(folder, f"{prefix}-{res['date']}{suffix}.json")
+        try:
+            with open(out, "x") as fh:  # exclusive: two benchmarks at once take two names
+                fh.write(text)
+            return out
+        except FileExistsError:
+            continue
+    raise MCSimError(f"results folder {folder}: {prefix} already has 26 results dated {res['date']}")
 
 
 def main_json(res: dict) -> str:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..kernels import block_moments_kernel, chunk_comoments_kernel
+from ..kernels import block_moments_kernel, chan_merge_kernel, chunk_comoments_kernel
 from ..model.oleo import BOTTOMING, TOP_OUT
 from ..support.intervals import mean_interval, variance_interval  # noqa: F401  (re-exported: results use them from here)
 from .control import ControlChunk, ControlFold
@@ -122,16 +122,33 @@ def assemble_chunks(count, mean, m2, ok, liftoff, lifted, stops, stopped, n_pair
     return chunks
 
 
-def _merge(mean: np.ndarray, m2: np.ndarray, na: int, ch: ChunkMoments):
+def _flat_view(a: np.ndarray) -> np.ndarray:
+    """``a`` as a flat view: updated in place, so never a copy (the fold's arrays are contiguous)."""
+    if not a.flags.c_contiguous:
+        raise ValueError("the fold's moments must be C-contiguous arrays")
+    return a.reshape(-1)
+
+
+def _merge(mean: np.ndarray, m2: np.ndarray, na: int, ch: ChunkMoments, keep_delta: bool = False):
     """Chan's pairwise rule in place: ``(mean, m2)`` of ``na`` realisations merged with chunk
-    ``ch``; returns ``(delta, w)`` for the co-moments (computed before ``mean`` moves)."""
+    ``ch``; returns ``(delta, w)``, ``delta`` (computed before ``mean`` moves) for the
+    co-moments if ``keep_delta``, else None."""
     nb = ch.count
     n = na + nb
-    delta = ch.mean - mean
     w = na * nb / n
-    m2 += ch.m2 + delta * delta * w
-    mean += delta * (nb / n)
-    return delta, w
+    delta = np.empty_like(mean) if keep_delta else np.empty((0, 0))
+    # one fused pass (the fold runs on the driver's thread, beside the workers): the NumPy
+    # expressions' numbers, a tenth of their time over 40 channels x 2001 times
+    chan_merge_kernel(
+        _flat_view(mean),
+        _flat_view(m2),
+        np.ascontiguousarray(ch.mean).reshape(-1),
+        np.ascontiguousarray(ch.m2).reshape(-1),
+        w,
+        nb / n,
+        delta.reshape(-1),
+    )
+    return (delta if keep_delta else None), w
 
 
 @dataclass
@@ -205,7 +222,7 @@ class EnsembleMoments:
         self.stopped += ch.stopped
         if ch.count == 0:
             return
-        delta, w = _merge(self.mean, self.m2, self.count, ch)
+        delta, w = _merge(self.mean, self.m2, self.count, ch, keep_delta=bool(len(self.cov_rows) or len(self.cov2_rows)))
         if len(self.cov_rows):
             da = delta[:, self.cov_rows[:, 0]].T
             db = delta[:, self.cov_rows[:, 1]].T

@@ -29,6 +29,7 @@ from .inputs import (
 )
 from .moments import (
     block_moments_kernel,
+    chan_merge_kernel,
     chunk_comoments_kernel,
     chunk_counts,
     control_moments_kernel,
@@ -57,6 +58,7 @@ __all__ = [
     "integrate_composed",
     "nonfinite_realisations",
     "block_moments_kernel",
+    "chan_merge_kernel",
     "chunk_counts",
     "slab_moments",
     "folded_slab_moments",

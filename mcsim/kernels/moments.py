@@ -13,6 +13,7 @@ __all__ = [
     "block_moments_kernel",
     "chunk_comoments_kernel",
     "control_moments_kernel",
+    "chan_merge_kernel",
 ]
 
 
@@ -214,3 +215,19 @@ def control_moments_kernel(Y, X, a, b, ok, center, mean, co):
                     co[8, o, c] += d[1] * d[2]
                     co[9, o, c] += d[1] * d[3]
     return cnt
+
+
+@njit(cache=True, nogil=True)
+def chan_merge_kernel(mean, m2, c_mean, c_m2, w, f, delta):
+    """Chan's pairwise rule in place over flat arrays, in one pass: ``delta = c_mean - mean``,
+    ``m2 += c_m2 + delta delta w`` and ``mean += delta f`` (``w = n_a n_b / n``, ``f = n_b / n``).
+    Each entry takes NumPy's operations in NumPy's order (no contraction: fastmath is off), so
+    the numbers are those of the array expressions, without their five temporaries. ``delta``
+    is written only if it has ``mean``'s size (the co-moments need it; pass an empty array)."""
+    keep = delta.size == mean.size
+    for i in range(mean.size):
+        d = c_mean[i] - mean[i]
+        if keep:
+            delta[i] = d
+        m2[i] += c_m2[i] + d * d * w
+        mean[i] += d * f
