@@ -36,7 +36,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from mcsim.ensemble.barriers import derivative_channel
 from mcsim.support.distributions import normal_cdf, normal_pdf
@@ -102,6 +101,8 @@ def _refined(t, m, md, var, vard, cov, q=None):
     not variances, so they stay in range) onto sub-steps of at most a quarter of the narrowest
     peak (up to :data:`_REFINE_MAX` per interval).
     """
+    from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs every command 0.3 s to import
+
     t = np.asarray(t, dtype=float)
     m, md, var, vard, cov = (np.asarray(a, dtype=float) for a in (m, md, var, vard, cov))
     s, sd, rho, live = _moments(m, md, var, vard, cov)

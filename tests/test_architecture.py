@@ -295,3 +295,17 @@ def test_an_unusable_cache_setting_never_puts_the_cache_into_the_package(tmp_pat
     assert not beside, beside
     cached = [f for _, _, fs in os.walk(tmp_path / "tmp") for f in fs]
     assert any(f.startswith("kinematics.contact_kinematics") for f in cached), cached
+
+
+_HEAVY = ("scipy.stats", "scipy.integrate", "scipy.interpolate", "scipy.optimize", "scipy.sparse.linalg", "matplotlib")
+
+
+def test_a_command_starts_without_the_packages_only_some_paths_need():
+    """Every command imports the CLI and the validation module; these scipy packages and
+    matplotlib cost it 0.3-0.6 s (measured with ``python -X importtime``) and serve only some
+    paths (tabulated PSDs, fits, large models, figures), so they are imported where used."""
+    code = "import sys, mcsim.cli.commands, mcsim.validation.validate; print(' '.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], cwd="/", capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    loaded = set(out.stdout.split())
+    assert not [m for m in _HEAVY if m in loaded], [m for m in _HEAVY if m in loaded]

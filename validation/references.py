@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 
 import h5py
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from mcsim.analytic import AnalyticResult
 from mcsim.model.channels import channel_unit, product_unit
@@ -400,6 +399,8 @@ def _interpolate(t_ref, values, t, hit):
     from rest within the first step) neither interpolant nor their difference says what happens
     inside, so run times strictly inside such a step are refused (NaN: not compared) and
     counted in ``refused``."""
+    from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs every command 0.3 s to import
+
     linear = np.interp(t, t_ref, values)
     if t_ref.size < 4:
         value, err = linear, np.zeros(t.size)

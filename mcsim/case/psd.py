@@ -20,8 +20,6 @@ import math
 import warnings
 
 import numpy as np
-from scipy.integrate import quad
-from scipy.interpolate import PchipInterpolator
 from scipy.special import erf, erfinv
 
 from ..support.errors import CaseError, MCSimError
@@ -108,6 +106,8 @@ class RoughnessPSD:
         raise NotImplementedError
 
     def _segment_integral(self, a, b, x):
+        from scipy.integrate import quad  # here: importing scipy.integrate costs every command 0.2-0.4 s
+
         if x == 0.0:
             return quad(self, a, b, limit=400, epsabs=0.0, epsrel=1e-11)[0]
         return quad(self, a, b, weight="cos", wvar=x, limit=400, epsabs=0.0, epsrel=1e-10)[0]
@@ -353,7 +353,11 @@ class Envelope:
         ``None`` is the unmodulated profile, ``e = 1``."""
         self.spec = spec if spec is not None else _UNMODULATED
         s = self.spec
-        self._pchip = PchipInterpolator(np.asarray(s.x), np.asarray(s.e), extrapolate=False) if s.shape == "table" else None
+        self._pchip = None
+        if s.shape == "table":
+            from scipy.interpolate import PchipInterpolator  # here: scipy.interpolate costs every command 0.3 s to import
+
+            self._pchip = PchipInterpolator(np.asarray(s.x), np.asarray(s.e), extrapolate=False)
 
     @property
     def is_uniform(self) -> bool:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.polynomial import polynomial as npoly
-from scipy.interpolate import CubicSpline
 
 from .config import MeanProfileSpec
 
@@ -35,6 +34,8 @@ class MeanProfile:
         # a measured profile: (x0, dx, heights, slopes) on its grid, for the Hermite cubics
         self.table: tuple[float, float, np.ndarray, np.ndarray] | None = None
         if spec.table is not None:
+            from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs every command 0.3 s to import
+
             from .profile_table import read_mean_table
 
             x, h, _ = read_mean_table(spec.table, spec.table_sha256)

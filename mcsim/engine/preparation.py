@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.sparse.linalg import LinearOperator, eigs
 
 from ..case.config import case_to_toml, loads_case
 from ..case.grid import OutputGrid, output_grid
@@ -80,6 +79,8 @@ def stability_eigenvalues(case_toml: str) -> np.ndarray:
     model = model_of(case_toml)
     if model.n <= DENSE_EIGEN_LIMIT:
         return model.frozen_eigenvalues()
+    from scipy.sparse.linalg import LinearOperator, eigs  # large models only (every command would pay 0.06 s)
+
     frozen = frozen_variant(model)
     n = model.n
     base = frozen.acceleration(0.0, np.zeros(n), np.zeros(n))  # the constant loads

@@ -23,8 +23,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.optimize import least_squares, nnls
 
 from ..case.psd import psd_model
 from .residual import moving_harmonic_receptance, residual_at, retained_receptance
@@ -252,6 +250,12 @@ def _fit_data(model, V: float, fit_points: int):
     return omega, (exact - static) / abs(static), weight / weight.max() + 1e-3, static
 
 
+def _nnls(A, y):
+    from scipy.optimize import nnls  # imported by the fit only (every command would pay 0.1 s)
+
+    return nnls(A, y)
+
+
 def _project(data, poles, general: bool, proper: bool, positive: bool):
     """The numerators' weighted least-squares coefficients per speed and the weighted misfit."""
     coefs, misfit = [], []
@@ -259,7 +263,7 @@ def _project(data, poles, general: bool, proper: bool, positive: bool):
         B = _pair_basis(omega, poles, general, proper)
         A, y = B * weight[:, None], target * weight
         Ar, yr = np.concatenate([A.real, A.imag]), np.concatenate([y.real, y.imag])
-        c = nnls(Ar, yr)[0] if positive else np.linalg.lstsq(Ar, yr, rcond=None)[0]
+        c = _nnls(Ar, yr)[0] if positive else np.linalg.lstsq(Ar, yr, rcond=None)[0]
         r = (B @ c - target) * weight
         coefs.append(c)
         misfit += [r.real, r.imag]
@@ -381,6 +385,8 @@ def fit_residual_pairs(
     def unpack(p):
         return np.stack([np.exp(p[0::2]), 1.0 / (1.0 + np.exp(-np.clip(p[1::2], -700.0, 700.0)))], axis=1)
 
+    from scipy.optimize import least_squares  # imported by the fit only (every command would pay 0.1 s)
+
     sp = model.case.runway
     foundation = np.sqrt(sp.foundation_stiffness / sp.mass_per_length)
     p = np.zeros(0)
@@ -426,6 +432,8 @@ def _pair_fit(model, n_pairs: int):
     in the speed), with the fitted speed range; kept per aircraft, runway, motion and coupling
     (the fit reads nothing else: not the roughness, the step or the channels), so the variants
     the methods build (flat, frozen, finer step) share one."""
+    from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs every command 0.3 s to import
+
     case = model.case
     # the receptances are stationary (no contact point) and take no static load: x_ref and the
     # moving weight play no part, so pem's variants share the fit

@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ..case.profile_table import read_profile_csv
 from ..case.psd import ISO8608_CLASSES, iso8608_class_range
@@ -74,6 +73,8 @@ def _whittle(W, P, log_phi, grad, theta0, inflation):
         lp = log_phi(W, theta)
         g = grad(W, theta)  # (k, n)
         return g @ (1.0 - P * np.exp(-lp))
+
+    from scipy.optimize import minimize  # imported by the fit only (every command would pay 0.1 s)
 
     res = minimize(nll, theta0, jac=jac, method="BFGS", options={"gtol": 1e-10, "maxiter": 500})
     g = grad(W, res.x)

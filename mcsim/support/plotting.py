@@ -30,7 +30,9 @@ def pyplot():
 def save_png(fig, path: str, dpi: int = 100, *, close: bool = True) -> None:
     """Write ``fig`` to ``path`` as PNG atomically and close it (unless it is drawn again)."""
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
+        # zlib level 3 instead of PIL's 6: 25 ms instead of 42 ms a 720 x 720 figure (a sixth of
+        # drawing one), for files 1-2 % larger
+        fig.savefig(tmp, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
     if close:
         pyplot().close(fig)
 
