@@ -190,8 +190,10 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
     KU = np.zeros((s, s, N))  # ... of the stage inputs: KU[i, l]
     P = np.empty((N, N))
     Q = np.empty((N, 1))
-    Qo = np.empty((N, 1))
-    T = np.empty((N, N))  # maps from the end of step m to the interval's end
+    QB = np.empty((N, s))  # a stage's input columns, all at once through _apply_A
+    QBo = np.empty((N, s))
+    g = np.empty(N)
+    T = np.empty((N, N))  # the map from the end of step m to the interval's end, transposed
     T2 = np.empty((N, N))
     Rm = np.empty((N, N))
     for k in range(n_seg):
@@ -226,15 +228,17 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
                             for cc in range(N):
                                 P[r, cc] += a * KY[j, r, cc]
                 _apply_A(MK, MC, P, KY[i])
-                for l in range(i):
+                if i > 0:  # the columns l < i side by side: each column's numbers as alone
                     for r in range(N):
-                        acc = 0.0
-                        for j in range(l, i):
-                            acc += dt * A[i, j] * KU[j, l, r]
-                        Q[r, 0] = acc
-                    _apply_A(MK, MC, Q, Qo)
-                    for r in range(N):
-                        KU[i, l, r] = Qo[r, 0]
+                        for l in range(i):
+                            acc = 0.0
+                            for j in range(l, i):
+                                acc += dt * A[i, j] * KU[j, l, r]
+                            QB[r, l] = acc
+                    _apply_A(MK, MC, QB[:, :i], QBo[:, :i])
+                    for l in range(i):
+                        for r in range(N):
+                            KU[i, l, r] = QBo[r, l]
                 for r in range(N):
                     KU[i, i, r] = 0.0
                 for r in range(n):
@@ -257,20 +261,30 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
                     for i in range(l, s):
                         acc += dt * bw[i] * KU[i, l, r]
                     Q[r, 0] = acc
+                # G[k, :, p] += (T Q): each entry's sum over j in order, all entries at once
+                # (a vectorised loop, where a dot product per entry is one serial chain of adds)
                 for r in range(N):
-                    acc = 0.0
-                    for j in range(N):
-                        acc += T[r, j] * Q[j, 0]
-                    G[k, r, p] += acc
-            for r in range(N):
-                for cc in range(N):
-                    T2[r, cc] = 0.0
-                for j in range(N):  # per entry the same order over j (see _apply_A)
-                    w = T[r, j]
-                    for cc in range(N):
-                        T2[r, cc] += w * Rm[j, cc]
+                    g[r] = 0.0
+                for j in range(N):
+                    w = Q[j, 0]
+                    Tj = T[j]
+                    for r in range(N):
+                        g[r] += Tj[r] * w
+                for r in range(N):
+                    G[k, r, p] += g[r]
+            for cc in range(N):  # T <- T R_m, transposed: per entry the same order over j
+                row = T2[cc]
+                for r in range(N):
+                    row[r] = 0.0
+                for j in range(N):
+                    w = Rm[j, cc]
+                    Tj = T[j]
+                    for r in range(N):
+                        row[r] += Tj[r] * w
             T[:, :] = T2
-        R[k] = T
+        for r in range(N):
+            for cc in range(N):
+                R[k, r, cc] = T[cc, r]
     return R, G
 
 
