@@ -220,9 +220,12 @@ class _ComposedNodes:
         """``L[k] = [C, D e + E V e', E V e]`` at each output time: the channels' first-order rows
         (:meth:`~mcsim.model.channels.OutputMap.state_space` on
         :meth:`~mcsim.model.coupled.AircraftRunwayModel.state_space`), with the same products
-        in the same order per time. The pieces that are elementwise in time (contact, tyre,
-        output map) are evaluated for all times at once: a per-time loop through the model's
-        methods spent 1.2 ms a time in Python, 2.5 s of the README main job beside the maps."""
+        per time. Every piece is evaluated for all times at once: the outer products
+        elementwise, and ``M^-1 K``, ``M^-1 C`` and the output rows as stacked matrix products
+        (NumPy makes one BLAS call per time, the call a single product makes: the same numbers,
+        checked on taxi-60, a landing, a take-off and residual flexibility). A per-time loop
+        through the model's methods spent 1.2 ms a time in Python, 2.5 s of the README main job
+        beside the maps; a per-time loop over the products 0.1-0.3 s (2.3 s with 30 runway modes)."""
         case = model.case
         n = model.n
         N = 2 * n
@@ -231,33 +234,33 @@ class _ComposedNodes:
         om = output_map(model, t_out, names)
         b, db = model.contact_vector(t_out)
         d = model.force_vector(t_out)
-        extra = model.tyre_velocity_extra(t_out) if model.residual_pairs is not None else None
-        kt, ct = model.tyre_coefficients(t_out)
         free, Minv = model.contact_free_matrices(), model.mass_inv
         road = np.broadcast_to(om.road, (t_out.size, len(names)))
         road_rate = np.broadcast_to(om.road_rate, (t_out.size, len(names)))
-        scalar_tyre = model.residual is None  # the scalar path's K_us, C_us: Python floats
+        if model.residual is None:  # the scalar path's K_us, C_us: Python floats
+            kk, ck = model.tyre_stiffness, model.tyre_damping
+            k3 = c3 = None
+        else:
+            kk, ck = model.tyre_coefficients(t_out)
+            k3, c3 = kk[:, None, None], ck[:, None, None]
+            kk, ck = kk[:, None], ck[:, None]
+        # AircraftRunwayModel.matrices and _state_space, term by term
+        d_b = d[:, :, None] * b[:, None, :]  # np.outer(d[k], b[k]) at every time
+        C = free.C + (ck if c3 is None else c3) * d_b
+        if model.residual_pairs is not None:
+            C = C + d[:, :, None] * model.tyre_velocity_extra(t_out)[:, None, :]
+        K = free.K + (kk if k3 is None else k3) * d_b + (ck if c3 is None else c3) * (d[:, :, None] * db[:, None, :])
+        A_q, A_v = -(Minv @ K), -(Minv @ C)  # A[n:, :n] and A[n:, n:]
+        tyre_input = d[:, None, :] @ Minv.T  # d[k] @ Minv.T, (n_t, 1, n)
+        # OutputMap.state_space
+        acc = np.broadcast_to(om.acc, (t_out.size,) + np.shape(om.acc)[-2:])
         L = np.zeros((t_out.size, len(names), N + 2))
-        A = np.zeros((N, N))
-        A[:n, n:] = np.eye(n)
-        for k in range(t_out.size):
-            kk, ck = (model.tyre_stiffness, model.tyre_damping) if scalar_tyre else (kt[k], ct[k])
-            # AircraftRunwayModel.matrices and _state_space, term by term
-            C = free.C + ck * np.outer(d[k], b[k])
-            if extra is not None:
-                C = C + np.outer(d[k], extra[k])
-            K = free.K + kk * np.outer(d[k], b[k]) + ck * np.outer(d[k], db[k])
-            A[n:, :n] = -(Minv @ K)
-            A[n:, n:] = -(Minv @ C)
-            tyre_input = d[k] @ Minv.T
-            # OutputMap.state_space
-            acc = om.acc[k]
-            L[k, :, :n] = om.disp[k] + acc @ A[n:, :n]
-            L[k, :, n:N] = om.vel[k] + acc @ A[n:, n:]
-            acc_u = acc @ tyre_input
-            Dk, Ek = kk * acc_u + road[k], ck * acc_u + road_rate[k]
-            L[k, :, N] = Dk * e_o[k] + Ek * V_o[k] * de_o[k]
-            L[k, :, N + 1] = Ek * V_o[k] * e_o[k]
+        L[:, :, :n] = om.disp + acc @ A_q
+        L[:, :, n:N] = om.vel + acc @ A_v
+        acc_u = (acc @ tyre_input.transpose(0, 2, 1))[..., 0]
+        Dk, Ek = kk * acc_u + road, ck * acc_u + road_rate
+        L[:, :, N] = Dk * e_o[:, None] + Ek * V_o[:, None] * de_o[:, None]
+        L[:, :, N + 1] = Ek * V_o[:, None] * e_o[:, None]
         return L
 
     def _block(self, groups, root, S, two):
