@@ -121,16 +121,32 @@ def _apply_A(MK, MC, X, out):
         for j in range(cols):
             out[i, j] = X[n + i, j]
     # each entry's sum runs over k in order; k outside the column loop keeps that order and
-    # makes the innermost loop contiguous (vectorised): the same numbers, a third of the time
-    for i in range(n):
-        row = out[n + i]
+    # makes the innermost loop contiguous (vectorised): the same numbers, a third of the time.
+    # Two rows a pass share the loads of X's rows (a tenth of the step maps' time; four gain no more)
+    i = 0
+    while i < n:
+        two = i + 1 < n
+        row0 = out[n + i]
+        row1 = out[n + i + 1] if two else out[n + i]
         for j in range(cols):
-            row[j] = 0.0
-        for k in range(n):
-            a, c = MK[i, k], MC[i, k]
-            xk, xv = X[k], X[n + k]
+            row0[j] = 0.0
+        if two:
             for j in range(cols):
-                row[j] -= a * xk[j] + c * xv[j]
+                row1[j] = 0.0
+        for k in range(n):
+            a0, c0 = MK[i, k], MC[i, k]
+            xk, xv = X[k], X[n + k]
+            if two:
+                a1, c1 = MK[i + 1, k], MC[i + 1, k]
+                for j in range(cols):
+                    x = xk[j]
+                    v = xv[j]
+                    row0[j] -= a0 * x + c0 * v
+                    row1[j] -= a1 * x + c1 * v
+            else:
+                for j in range(cols):
+                    row0[j] -= a0 * xk[j] + c0 * xv[j]
+        i += 2
 
 
 @njit(cache=True, nogil=True)
