@@ -59,6 +59,7 @@ __all__ = ["pem_statistics", "deterministic_mean", "PseudoExcitation", "MAPS_MAX
 MAPS_MAX_STATE = 160  # beyond, the dense maps cost more than O(n_p) runs
 NODE_PROPAGATIONS = ("auto", "maps", "runs")
 _NODE_BLOCK = 1024  # nodes propagated together by "maps" (memory ~ 40 kB per node)
+_NODE_SHARES = 2  # node shares summed apart and added last: fixed, so pem's numbers do not depend on the threads
 _ROWS_KEPT = 4  # output rows of the last few (model, channels, grid, envelope): validate's
 _rows_cache: dict = {}  # reference and bias runs share them (one output map per time: seconds)
 
@@ -295,7 +296,7 @@ class _ComposedNodes:
     def __call__(self, groups, w):
 
         count = w.size
-        n_blocks = self.workers * -(-count // (self.workers * _NODE_BLOCK))  # equal shares per thread
+        n_blocks = _NODE_SHARES * -(-count // (_NODE_SHARES * _NODE_BLOCK))
         size = -(-count // n_blocks)
         starts = list(range(0, count, size))
         root = np.sqrt(w)
@@ -311,16 +312,27 @@ class _ComposedNodes:
                 first = last
             return np.array(out, dtype=float)
 
-        def share(r):  # thread r takes blocks r, r + workers, ... in order: deterministic sums
+        def block(j0):
             S = np.zeros((self.L.shape[0], self.N + 2, self.N + 2))
             two = np.zeros((len(self.cov2_rows), n_c, n_c))
-            for j0 in starts[r :: self.workers]:
-                j1 = min(count, j0 + size)
-                self._block(part(j0, j1), root[j0:j1], S, two)
+            self._block(part(j0, min(count, j0 + size)), root[j0 : min(count, j0 + size)], S, two)
             return S, two
 
-        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(self.workers) as pool:
-            parts = list(pool.map(share, range(min(self.workers, len(starts)))))
+        # Share r sums blocks r, r + _NODE_SHARES, ... in order, and the shares are added last.
+        # Each block adds one product per time, so a block's own sums added to its share's give
+        # the numbers of adding its products there directly (0 + x never gives -0): any number
+        # of threads, in rounds of one block each, makes the same numbers as two.
+        parts: list = [None] * min(_NODE_SHARES, len(starts))
+        threads = max(1, self.workers)
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(threads) as pool:
+            for a in range(0, len(starts), threads):
+                for b, (S_b, two_b) in enumerate(pool.map(block, starts[a : a + threads]), start=a):
+                    r = b % _NODE_SHARES
+                    if parts[r] is None:
+                        parts[r] = [S_b, two_b]
+                    else:
+                        parts[r][0] += S_b
+                        parts[r][1] += two_b
         S = np.sum([p[0] for p in parts], axis=0)
         self.S = S  # the state's second moments at the output times (the closure reads them)
         two = np.sum([p[1] for p in parts], axis=0)

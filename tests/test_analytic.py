@@ -317,3 +317,25 @@ def test_cli_covariances_match_the_simulator_layout(tmp_path, capsys):
             main(["analytic", str(toml), "-o", str(bad)] + extra)
         err = capsys.readouterr().err
         assert ex.value.code == 2 and err.count("\n") == 1 and not bad.exists(), err
+
+
+def test_pem_numbers_do_not_depend_on_the_thread_count(monkeypatch):
+    """pem's nodes are summed in fixed shares whatever the threads: 1, 2 and 3 threads give the
+    same bits, for variances, covariances and two-time covariances, with blocks small enough
+    that each share sums several and the threads take several rounds."""
+    import mcsim.analytic.pem as pem_module
+    from mcsim.analytic import pem_statistics
+
+    monkeypatch.setattr(pem_module, "_NODE_BLOCK", 24)
+    case = load_case("taxi-60", {"duration": 3.0})
+    runs = {
+        w: pem_statistics(
+            case, channels=["z1.disp", "tyre.force"], cov_pairs=["z1.disp:tyre.force"], cov2_pairs=["z1.disp:z1.disp"], workers=w
+        )
+        for w in (1, 2, 3)
+    }
+    assert runs[2].attrs["wavenumber_nodes"] > 8 * 24  # more blocks than shares and threads
+    for w in (1, 3):
+        assert np.array_equal(runs[w].var, runs[2].var)
+        assert all(np.array_equal(runs[w].cov[k], runs[2].cov[k]) for k in runs[2].cov)
+        assert all(np.array_equal(runs[w].cov2[k], runs[2].cov2[k]) for k in runs[2].cov2)
