@@ -305,3 +305,15 @@ def test_every_oleo_variant_runs_in_monte_carlo_and_eqlin(name):
     late = mc.t > 0.3
     se = np.sqrt(mc.var[i, late] / 64)
     assert np.max(np.abs(e.mean[i, late] - mc.mean[i, late]) / se) < 6
+
+
+def test_eqlin_numbers_do_not_depend_on_the_thread_count(monkeypatch):
+    """The closure's node sums go through pem's fixed node shares: 1 and 3 threads give the
+    same bits on an oleo case, with blocks small enough that each share sums several."""
+    import mcsim.analytic.pem as pem_module
+
+    monkeypatch.setattr(pem_module, "_NODE_BLOCK", 24)
+    case = load_case("taxi-60-oleo", {"duration": 2.0})
+    one, three = (eqlin_statistics(case, channels=["z1.disp", "tyre.force"], workers=w) for w in (1, 3))
+    assert one.attrs["wavenumber_nodes"] > 4 * 24
+    assert np.array_equal(one.var, three.var) and np.array_equal(one.mean, three.mean)
