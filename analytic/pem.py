@@ -312,27 +312,32 @@ class _ComposedNodes:
                 first = last
             return np.array(out, dtype=float)
 
-        def block(j0):
+        def summed(block_starts):  # the blocks' sums, in place in their order
             S = np.zeros((self.L.shape[0], self.N + 2, self.N + 2))
             two = np.zeros((len(self.cov2_rows), n_c, n_c))
-            self._block(part(j0, min(count, j0 + size)), root[j0 : min(count, j0 + size)], S, two)
-            return S, two
+            for j0 in block_starts:
+                self._block(part(j0, min(count, j0 + size)), root[j0 : min(count, j0 + size)], S, two)
+            return [S, two]
 
-        # Share r sums blocks r, r + _NODE_SHARES, ... in order, and the shares are added last.
-        # Each block adds one product per time, so a block's own sums added to its share's give
-        # the numbers of adding its products there directly (0 + x never gives -0): any number
-        # of threads, in rounds of one block each, makes the same numbers as two.
-        parts: list = [None] * min(_NODE_SHARES, len(starts))
+        # The shares are added last. Up to _NODE_SHARES threads take a share each, summed in place
+        # (one sum per share in memory, as before). More threads take the blocks in rounds, each into
+        # its own sums, which are then added to its share's in block order: each block adds one
+        # product per time and 0 + x never gives -0, so these are the numbers of adding in place.
+        n_shares = min(_NODE_SHARES, len(starts))
         threads = max(1, self.workers)
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(threads) as pool:
-            for a in range(0, len(starts), threads):
-                for b, (S_b, two_b) in enumerate(pool.map(block, starts[a : a + threads]), start=a):
-                    r = b % _NODE_SHARES
-                    if parts[r] is None:
-                        parts[r] = [S_b, two_b]
-                    else:
-                        parts[r][0] += S_b
-                        parts[r][1] += two_b
+            if threads <= _NODE_SHARES:
+                parts = list(pool.map(summed, [starts[r::_NODE_SHARES] for r in range(n_shares)]))
+            else:
+                parts = [None] * n_shares
+                for a in range(0, len(starts), threads):
+                    for b, (S_b, two_b) in enumerate(pool.map(summed, [[j0] for j0 in starts[a : a + threads]]), start=a):
+                        r = b % _NODE_SHARES
+                        if parts[r] is None:
+                            parts[r] = [S_b, two_b]
+                        else:
+                            parts[r][0] += S_b
+                            parts[r][1] += two_b
         S = np.sum([p[0] for p in parts], axis=0)
         self.S = S  # the state's second moments at the output times (the closure reads them)
         two = np.sum([p[1] for p in parts], axis=0)
