@@ -93,6 +93,43 @@ def test_segment_maps_reproduce_a_direct_runge_kutta_integration(tab, strut):
         assert np.allclose(ym, y, rtol=1e-12, atol=1e-13 * np.abs(y).max())
 
 
+@pytest.mark.parametrize("method", sorted(FIXED_METHODS))
+def test_segment_maps_are_the_plain_entry_by_entry_kernel_bit_for_bit(method):
+    """The production kernel (padded rows, the first stage's shortcut, its loop layout) gives
+    the numbers of the plain kernel in tests/reference_kernels.py, signs of zeros included, with
+    zeros and negative zeros in the matrices, residual pairs and a strut; a NaN in a matrix takes
+    the general path (the shortcut would miss it), and the plain kernel propagates it too."""
+    from reference_kernels import segment_maps_plain
+
+    tab = FIXED_METHODS[method]
+    rng = np.random.default_rng(11)
+    n, stride, n_seg, dt = 5, 3, 2, 0.004
+    MK0 = rng.standard_normal((n, n)) * 50
+    MC0 = rng.standard_normal((n, n))
+    MK0[0, 1], MC0[2, 3], MK0[3, 3], MC0[1, 0] = 0.0, 0.0, -0.0, -0.0
+    offs, point = segment_points(tab.c, stride)
+    shape = (n_seg, stride, tab.stages)
+    mb, b, db, xv = (rng.standard_normal(shape + (n,)) for _ in range(4))
+    mb[..., 4] = 0.0  # a coordinate the tyre does not load: its rows keep the zeros above
+    args = [tab.A, tab.b, dt, point, offs.size, MK0, MC0, 1e3 * (1 + rng.random(shape)), rng.random(shape), mb, b, db, xv, True]
+    args += [rng.standard_normal(n), rng.standard_normal(n), 10 * rng.standard_normal(shape), rng.standard_normal(shape), True]
+    for variant in ("all", "plain", "nan"):
+        a = list(args)
+        if variant == "plain":
+            a[13], a[18] = False, False  # no residual pairs, no strut
+        if variant == "nan":
+            a[5] = MK0.copy()
+            a[5][2, 2] = np.nan
+        R, G = segment_maps(*a)
+        R0, G0 = segment_maps_plain(*a)
+        for x, y in ((R, R0), (G, G0)):
+            assert np.array_equal(x, y, equal_nan=True) and np.array_equal(np.signbit(x), np.signbit(y))
+        assert (variant == "nan") == bool(np.isnan(R).any())
+        if variant == "all":
+            zeros = G0 == 0.0
+            assert zeros.any() and not zeros.all()  # the signs compared are there to compare
+
+
 def test_pseudo_inputs_against_direct_exponentials():
     x = np.array([100.0, 100.37, 777.7, 1188.0])
     groups = np.array([[0.0021, 0.0047, 3000], [0.5, 0.013, 7], [3.0, 0.002, 130]])  # uniform runs

@@ -150,12 +150,43 @@ def _apply_A(MK, MC, X, out):
 
 
 @njit(cache=True, nogil=True)
-def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, xv, extra, MK, MC):
-    n = MK0.shape[0]
+def _padded(count):
+    return -(-count // 8) * 8
+
+
+@njit(cache=True, nogil=True)
+def _apply_A_to_identity(MK, MC, out) -> bool:
+    """``out = A I``: the numbers :func:`_apply_A` gives for ``X = I``, in O(n^2). Each entry's
+    sum there has one term ``a 1 + c 0`` or ``a 0 + c 1`` that can be nonzero and adds only
+    signed zeros besides, which leave it unchanged, so it is ``-a`` (``-c``), and ``+0`` where
+    that is zero. Infinities and NaNs make the zero terms NaN: then False, out untouched."""
+    n = MK.shape[0]
     for i in range(n):
         for k in range(n):
-            MK[i, k] = MK0[i, k] + mb[i] * (kt * b[k] + ct * db[k])
-            MC[i, k] = MC0[i, k] + ct * mb[i] * b[k]
+            if not (np.isfinite(MK[i, k]) and np.isfinite(MC[i, k])):
+                return False
+    for i in range(n):
+        for j in range(2 * n):
+            out[i, j] = 1.0 if j == n + i else 0.0
+    for i in range(n):
+        row = out[n + i]
+        for j in range(n):
+            a, c = MK[i, j], MC[i, j]
+            row[j] = -a if a != 0.0 else 0.0
+            row[n + j] = -c if c != 0.0 else 0.0
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _stage_matrices(MK0, MC0, kt, ct, mb, b, db, xv, extra, MK, MC, v):
+    n = MK0.shape[0]
+    for k in range(n):  # the row's factors, once (the same products as inside the loop)
+        v[k] = kt * b[k] + ct * db[k]
+    for i in range(n):
+        m, cm = mb[i], ct * mb[i]
+        for k in range(n):
+            MK[i, k] = MK0[i, k] + m * v[k]
+            MC[i, k] = MC0[i, k] + cm * b[k]
     if extra:  # residual pairs: the tyre force's velocity gradient beyond C b
         for i in range(n):
             for k in range(n):
@@ -198,20 +229,24 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
     """
     n_seg, stride, s, n = mb.shape
     N = 2 * n
+    # Rows padded with zeros to a multiple of 8 entries: the vectorised loops over them then
+    # have no scalar remainder (22 entries cost more than 24). Every entry's operations and
+    # their order are as unpadded; the padding never enters a sum.
+    NP = _padded(N)
+    W = _padded(N + s - 1)  # a stage's state columns, then its input columns (l < i)
     R = np.zeros((n_seg, N, N))
     G = np.zeros((n_seg, N, n_points))
     MK = np.empty((n, n))
     MC = np.empty((n, n))
-    KY = np.zeros((s, N, N))  # stage derivative maps of the state (rewritten every stage)
+    KY = np.zeros((s, N, W))  # stage derivative maps: of the state (:N), of the inputs l < i (N + l)
     KU = np.zeros((s, s, N))  # ... of the stage inputs: KU[i, l]
-    P = np.empty((N, N))
-    Q = np.empty((N, 1))
-    QB = np.empty((N, s))  # a stage's input columns, all at once through _apply_A
-    QBo = np.empty((N, s))
-    g = np.empty(N)
-    T = np.empty((N, N))  # the map from the end of step m to the interval's end, transposed
-    T2 = np.empty((N, N))
-    Rm = np.empty((N, N))
+    X = np.zeros((N, W))  # [P | the input columns Q_l, l < i]: a stage's operand, all at once
+    Q = np.empty(N)
+    v = np.empty(n)
+    g = np.zeros(NP)
+    T = np.zeros((N, NP))  # the map from the end of step m to the interval's end, transposed
+    T2 = np.zeros((N, NP))
+    Rm = np.zeros((N, NP))
     for k in range(n_seg):
         T[:, :] = 0.0
         for r in range(N):
@@ -230,31 +265,37 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
                     extra,
                     MK,
                     MC,
+                    v,
                 )
                 if strut:
                     _add_strut(ms, us, dk[k, m, i], dc[k, m, i], MK, MC)
-                # stage state Y_i = P y + sum_l Q_l u_l
-                for r in range(N):
-                    for cc in range(N):
-                        P[r, cc] = 1.0 if r == cc else 0.0
+                # stage state Y_i = P y + sum_l Q_l u_l; P = I at the first stage, which has no
+                # inputs yet (a quarter of rk4's stage products skipped, with the same numbers)
+                identity = True
                 for j in range(i):
-                    a = dt * A[i, j]
-                    if a != 0.0:
-                        for r in range(N):
-                            for cc in range(N):
-                                P[r, cc] += a * KY[j, r, cc]
-                _apply_A(MK, MC, P, KY[i])
-                if i > 0:  # the columns l < i side by side: each column's numbers as alone
+                    if dt * A[i, j] != 0.0:
+                        identity = False
+                if not (i == 0 and identity and _apply_A_to_identity(MK, MC, KY[i])):
+                    for r in range(N):  # (columns N to NP: overwritten below, or never read)
+                        for cc in range(NP):
+                            X[r, cc] = 1.0 if r == cc else 0.0
+                    for j in range(i):
+                        a = dt * A[i, j]
+                        if a != 0.0:
+                            for r in range(N):
+                                for cc in range(NP):
+                                    X[r, cc] += a * KY[j, r, cc]
+                    # the columns l < i beside P: each column's numbers as alone
                     for r in range(N):
                         for l in range(i):
                             acc = 0.0
                             for j in range(l, i):
                                 acc += dt * A[i, j] * KU[j, l, r]
-                            QB[r, l] = acc
-                    _apply_A(MK, MC, QB[:, :i], QBo[:, :i])
+                            X[r, N + l] = acc
+                    _apply_A(MK, MC, X, KY[i])
                     for l in range(i):
                         for r in range(N):
-                            KU[i, l, r] = QBo[r, l]
+                            KU[i, l, r] = KY[i, r, N + l]
                 for r in range(N):
                     KU[i, i, r] = 0.0
                 for r in range(n):
@@ -263,12 +304,12 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
                     for r in range(N):
                         KU[i, l, r] = 0.0
             # the step: R_m = I + dt sum_i b_i KY_i ; g_l = dt sum_i b_i KU[i, l]
-            for r in range(N):
-                for cc in range(N):
+            for r in range(N):  # (columns N to NP never read)
+                for cc in range(NP):
                     Rm[r, cc] = 1.0 if r == cc else 0.0
                 for i in range(s):  # per entry the same order over i (see _apply_A)
                     w = dt * bw[i]
-                    for cc in range(N):
+                    for cc in range(NP):
                         Rm[r, cc] += w * KY[i, r, cc]
             for l in range(s):
                 p = point[m, l]
@@ -276,28 +317,28 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
                     acc = 0.0
                     for i in range(l, s):
                         acc += dt * bw[i] * KU[i, l, r]
-                    Q[r, 0] = acc
+                    Q[r] = acc
                 # G[k, :, p] += (T Q): each entry's sum over j in order, all entries at once
                 # (a vectorised loop, where a dot product per entry is one serial chain of adds)
-                for r in range(N):
+                for r in range(NP):
                     g[r] = 0.0
                 for j in range(N):
-                    w = Q[j, 0]
+                    w = Q[j]
                     Tj = T[j]
-                    for r in range(N):
+                    for r in range(NP):
                         g[r] += Tj[r] * w
                 for r in range(N):
                     G[k, r, p] += g[r]
             for cc in range(N):  # T <- T R_m, transposed: per entry the same order over j
                 row = T2[cc]
-                for r in range(N):
+                for r in range(NP):
                     row[r] = 0.0
                 for j in range(N):
                     w = Rm[j, cc]
                     Tj = T[j]
-                    for r in range(N):
+                    for r in range(NP):
                         row[r] += Tj[r] * w
-            T[:, :] = T2
+            T, T2 = T2, T
         for r in range(N):
             for cc in range(N):
                 R[k, r, cc] = T[cc, r]
