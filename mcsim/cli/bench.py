@@ -304,6 +304,8 @@ def preparation_seconds(names=None, workers=None) -> dict:
     out = {}
     for name in names or builtin_case_names():
         preparation._prepared.cache_clear()
+        preparation.model_of.cache_clear()
+        preparation.stability_eigenvalues.cache_clear()
         _cached_wing_modes.cache_clear()
         forget_kept_maps()  # landings of other sink speeds compose the same maps
         t0 = time.perf_counter()

@@ -24,6 +24,7 @@ The stage kernel stays for unilateral contact, adaptive methods, barriers counte
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from math import comb, factorial
 
 import numpy as np
@@ -191,13 +192,18 @@ def composed_maps(model, names, tab, grid, sampler, response, workers: int = 1) 
     can be computed meanwhile: the tyre force is the maps' last row. Time-invariant cases get
     the exact maps (:func:`exact_interval_maps`), the others the tableau's composed step maps.
     """
-    case = model.case
     exact = bool(model.time_invariant)  # one system matrix: the exact exponential
-    if exact:  # the stage times only locate the trace windows
-        offs, _ = segment_points(tab.c, grid.stride)
-        point_t = (np.arange(grid.n_steps // grid.stride)[:, None] * grid.stride + offs[None, :]) * grid.dt
-    else:
-        R, G, point_t = interval_maps(model, tab, grid, workers)
+    offs, _ = segment_points(tab.c, grid.stride)  # interval_maps' point times, the same numbers
+    point_t = (np.arange(grid.n_steps // grid.stride)[:, None] * grid.stride + offs[None, :]) * grid.dt
+    with ThreadPoolExecutor(1) as side:
+        # the step maps (their own threads, no GIL) while this thread builds everything else
+        # from the grid and the model: only M = G H waits for them
+        maps = None if exact else side.submit(interval_maps, model, tab, grid, workers)
+        return _composed(model, names, grid, sampler, response, exact, point_t, maps)
+
+
+def _composed(model, names, grid, sampler, response, exact, point_t, maps) -> ComposedMaps:
+    case = model.case
     x0, dx, nx = float(sampler.x[0]), float(sampler.dx), int(sampler.n)
     kt, ct = (np.asarray(v)[..., None] for v in model.tyre_coefficients(point_t))  # per point
     # trace points read by each interval's stages, and by each output
@@ -215,7 +221,6 @@ def composed_maps(model, names, tab, grid, sampler, response, workers: int = 1) 
         R, M = exact_interval_maps(model, grid, sampler, first, width)
     else:
         H = _scatter(i_pts, first[1:, None], width, kt * w_pts + ct * dw_pts)  # (n_seg, P, 2 width): u at the points
-        M = np.einsum("kNp,kpq->kNq", G, H)
     hw = _scatter(i_out, first, width, w_out)  # h_c at each output, (n_out, 2 width)
     hdw = _scatter(i_out, first, width, dw_out)  # its rate
     rows_names = list(names) + ["tyre.force"]  # the channels, and the tyre force for lift-off
@@ -231,6 +236,9 @@ def composed_maps(model, names, tab, grid, sampler, response, workers: int = 1) 
         idx = np.flatnonzero(used[c])
         cols[c, : idx.size] = idx
         Cv[:, c, : idx.size] = C[:, c, idx]
+    if not exact:
+        R, G, _ = maps.result()
+        M = np.einsum("kNp,kpq->kNq", G, H)
     mean, tyre_mean = response.result() if hasattr(response, "result") else response
     return ComposedMaps(
         R=np.ascontiguousarray(R),
