@@ -192,3 +192,20 @@ def test_maps_refuse_traces_on_another_grid():
     other = case_sampler(case, x_start=float(x[0]), x_end=float(x[-1]) + 5.0)  # a longer grid
     with pytest.raises(ValueError, match="another trace grid"):
         integrate(plan, np.arange(16), dataclasses.replace(inp, sampler=other))
+
+
+def test_input_maps_are_the_einsum_bit_for_bit():
+    """The sparse product M = G H of the preparation gives np.einsum's numbers (signs of zeros
+    included) with H a quarter full, and with an infinity in G, where a skipped zero of H would
+    have hidden the NaN that 0 x inf makes."""
+    from mcsim.kernels import input_maps
+
+    rng = np.random.default_rng(5)
+    G = rng.standard_normal((7, 6, 9)) * np.exp(rng.uniform(-20, 20, (7, 6, 9)))
+    H = rng.standard_normal((7, 9, 8)) * (rng.random((7, 9, 8)) < 0.25)
+    H[0, :, 0] = -0.0
+    for g in (G, np.where(np.arange(9) == 4, np.inf, G)):
+        ref = np.einsum("kNp,kpq->kNq", g, H)
+        got = input_maps(g, H)
+        assert np.array_equal(got, ref, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(ref))
+    assert np.isnan(ref).any() and (H == 0).mean() > 0.5  # both paths tried

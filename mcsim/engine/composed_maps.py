@@ -30,7 +30,7 @@ from math import comb, factorial
 import numpy as np
 from scipy.linalg import expm
 
-from ..kernels import ComposedMaps
+from ..kernels import ComposedMaps, input_maps
 from ..kernels.step_maps import interval_maps, segment_points
 from ..model.channels import output_map
 
@@ -238,7 +238,7 @@ def _composed(model, names, grid, sampler, response, exact, point_t, maps) -> Co
         Cv[:, c, : idx.size] = C[:, c, idx]
     if not exact:
         R, G, _ = maps.result()
-        M = np.einsum("kNp,kpq->kNq", G, H)
+        M = input_maps(G, H)  # np.einsum("kNp,kpq->kNq", G, H), the same numbers
     mean, tyre_mean = response.result() if hasattr(response, "result") else response
     return ComposedMaps(
         R=np.ascontiguousarray(R),

@@ -14,7 +14,7 @@ by as data.
 """
 
 from .adaptive import integrate_adaptive
-from .composed import integrate_composed
+from .composed import input_maps, integrate_composed
 from .inputs import (
     ChunkSums,
     ComposedMaps,
@@ -56,6 +56,7 @@ __all__ = [
     "integrate_fixed_structured",
     "integrate_adaptive",
     "integrate_composed",
+    "input_maps",
     "nonfinite_realisations",
     "block_moments_kernel",
     "chan_merge_kernel",

@@ -7,7 +7,33 @@ from numba import njit
 
 from .moments import chunk_counts, folded_slab_moments
 
-__all__ = ["integrate_composed"]
+__all__ = ["integrate_composed", "input_maps"]
+
+
+@njit(cache=True, nogil=True)
+def input_maps(G, H):
+    """``M[k] = G[k] @ H[k]`` for stacks ``G (n, N, P)`` and ``H (n, P, Q)``: the numbers of
+    ``np.einsum("kNp,kpq->kNq", G, H)`` (each entry summed over ``p`` in order from +0, no fused
+    multiply-add; checked on the built-in cases), skipping the zeros of ``H`` (the trace weights
+    fill a quarter to a half of it). A skipped product is a signed zero, which leaves a sum that
+    starts at +0 unchanged, unless ``G`` holds an infinity or a NaN: then nothing is skipped."""
+    n, N, P = G.shape
+    Q = H.shape[2]
+    M = np.zeros((n, N, Q))
+    finite = True
+    for k in range(n):
+        for i in range(N):
+            for p in range(P):
+                if not np.isfinite(G[k, i, p]):
+                    finite = False
+    for k in range(n):
+        for p in range(P):
+            for q in range(Q):
+                h = H[k, p, q]
+                if h != 0.0 or not finite:
+                    for i in range(N):
+                        M[k, i, q] += G[k, i, p] * h
+    return M
 
 
 @njit(cache=True, nogil=True)
