@@ -46,7 +46,7 @@ from mcsim.case.config import Case, case_to_toml
 from mcsim.case.psd import Envelope, psd_model
 from mcsim.engine import CONTACTS, worker_inputs
 from mcsim.kernels.closure import closure_mean
-from mcsim.kernels.step_maps import segment_points
+from mcsim.kernels.step_maps import keeping_maps, segment_points
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import default_channels, output_map, parse_pairs
 from mcsim.model.coupled import build_model, linear_twin
@@ -228,6 +228,7 @@ class _Rows:
 
 
 @with_pinned_blas
+@keeping_maps()  # its pem reference and its first closure pass compose the same step maps
 def eqlin_statistics(
     case: Case,
     *,

@@ -243,8 +243,10 @@ def test_runway_maps_equal_the_numpy_reference_step_map(method):
 
 
 def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
-    """The last maps are reused only for bit-equal inputs (a case and its load-free random part:
-    validate's Monte Carlo and its bias pem), handed out as copies; any changed input recomputes."""
+    """The last maps are reused only for equal inputs, handed out as copies: for the same model
+    object, tableau and grid (plans of one case), without a digest; inside keeping_maps() also
+    for an equal system of another model (a case and its load-free random part: validate's
+    Monte Carlo and its bias pem), by a digest of every input. Any changed input recomputes."""
     import dataclasses
 
     from mcsim.analytic.pem import random_part
@@ -255,18 +257,32 @@ def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
     case = load_case("taxi-60", {"duration": 1.0})
     model = build_model(case)
     grid = worker_inputs(make_plan(case, n=16, seed=0)).grid
+    calls, digests = [], []
+    real, real_key = step_maps.segment_maps_into, step_maps._maps_key
+    monkeypatch.setattr(step_maps, "segment_maps_into", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(step_maps, "_maps_key", lambda *a: digests.append(1) or real_key(*a))
     step_maps.forget_kept_maps()
     R, G, _ = step_maps.interval_maps(model, RK4, grid)
-    calls = []
-    real = step_maps.segment_maps
-    monkeypatch.setattr(step_maps, "segment_maps", lambda *a: calls.append(1) or real(*a))
+    assert calls and not digests  # outside keeping_maps(): no digest
+    calls.clear()
     first = R.copy()
     R[0, 0, 0] += 1.0  # what a caller does to its copy stays there
-    R2, G2, _ = step_maps.interval_maps(build_model(random_part(case, model.x_ref)), RK4, grid)
+    R1, G1, _ = step_maps.interval_maps(model, RK4, grid, workers=2)  # the same model: found
+    assert not calls and not digests and np.array_equal(R1, first) and np.array_equal(G1, G)
+    other = build_model(random_part(case, model.x_ref))
+    step_maps.interval_maps(other, RK4, grid)  # an equal system, but no digest to find it by
+    assert calls and not digests
+    calls.clear()
+    with step_maps.keeping_maps():
+        R, G, _ = step_maps.interval_maps(model, RK4, grid)
+        assert calls and digests
+    calls.clear()
+    R2, G2, _ = step_maps.interval_maps(other, RK4, grid)  # after the block too, by the digest
     assert not calls and np.array_equal(R2, first) and np.array_equal(G2, G)
     tyre = 1.01 * case.aircraft.tyre_stiffness
     stiffer = dataclasses.replace(case, aircraft=dataclasses.replace(case.aircraft, tyre_stiffness=tyre))
-    R3, _, _ = step_maps.interval_maps(build_model(stiffer), RK4, grid)
+    with step_maps.keeping_maps():
+        R3, _, _ = step_maps.interval_maps(build_model(stiffer), RK4, grid)
     assert calls and not np.array_equal(R3, R2)
     calls.clear()
     step_maps.interval_maps(model, RK6, grid)
@@ -275,7 +291,14 @@ def test_interval_maps_kept_for_equal_inputs_only(monkeypatch):
     fresh = step_maps.interval_maps(model, RK4, grid)
     step_maps.forget_kept_maps()
     assert all(np.array_equal(a, b) for a, b in zip(fresh, step_maps.interval_maps(model, RK4, grid)))
-    # maps beyond the size limit are not held a second time
+    # a statistical linearisation's maps never repeat: neither kept nor looked up
+    calls.clear()
+    shape = (grid.n_steps // grid.stride, grid.stride, RK4.stages)
+    lin = (np.ones(shape), np.zeros(shape), np.zeros(shape), np.zeros(model.n))
+    kept = list(step_maps._maps_kept)
+    step_maps.interval_maps(model, RK4, grid, linearised=lin)
+    assert calls and len(step_maps._maps_kept) == len(kept) and all(a is b for a, b in zip(step_maps._maps_kept, kept))
+    # maps beyond the size limit are not kept
     monkeypatch.setattr(step_maps, "_KEEP_BYTES", fresh[0].nbytes)
     step_maps.forget_kept_maps()
     step_maps.interval_maps(model, RK4, grid)

@@ -41,6 +41,7 @@ from mcsim.case.grid import output_grid
 from mcsim.engine import CONTACTS, make_plan, run_ensemble
 from mcsim.ensemble.barriers import check_barriers, derivative_channel, parse_levels
 from mcsim.ensemble.exceedance import describe, gaussian_exceedance, parse_exceedances, wilson_interval
+from mcsim.kernels.step_maps import keeping_maps
 from mcsim.kernels.tableaus import FIXED_METHODS
 from mcsim.model.channels import channel_long_name, channel_names, channel_unit, product_unit, select_channels
 from mcsim.model.coupled import build_model
@@ -353,7 +354,9 @@ def validate(
     whose probability per time and over the run the ensemble counts, against the Gaussian
     prediction of every method that gives the channel (:func:`exceedance_rows`).
     """
-    with outputs() as declared:
+    # keeping_maps: the step maps of pem, eqlin and the Monte Carlo are found again by the pem
+    # runs of equal systems (another model of the same case, its random part)
+    with outputs() as declared, keeping_maps():
         declared.folder(out_dir, "output folder")  # checked before any work
         t0 = time.perf_counter()
         model = build_model(case)

@@ -30,7 +30,7 @@ from ..kernels import (
     integrate_fixed_structured,
     recording,
 )
-from ..kernels.step_maps import runway_recursion
+from ..kernels.step_maps import keeping_maps, runway_recursion
 from ..kernels.tableaus import FIXED_METHODS, max_stable_step
 from ..model.channels import output_map
 from ..model.coupled import AircraftRunwayModel, build_model, control_twin, frozen_variant
@@ -315,7 +315,8 @@ def _prepared(plan) -> Prepared:
             ensemble = composed_maps(model, names, tab, grid, sampler, response, workers=os.cpu_count() or 1)
     control = None
     if plan.control_variate == "twin":
-        twin = _prepared(control_twin_plan(plan)).inputs
+        with keeping_maps():  # the twin's maps are its control reference's (pem)
+            twin = _prepared(control_twin_plan(plan)).inputs
         center = np.ascontiguousarray(twin.composed.mean[:, : len(names)])
         control = ControlTwin(maps=twin.composed, gear_load=float(twin.model.gear_load), center=center)
     inputs = WorkerInputs(

@@ -34,14 +34,25 @@ Kernels are pure array functions (``cache=True``, ``fastmath`` off).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-__all__ = ["step_map_reference", "runway_recursion", "segment_points", "segment_maps", "interval_maps", "pseudo_inputs"]
+__all__ = [
+    "step_map_reference",
+    "runway_recursion",
+    "segment_points",
+    "segment_maps",
+    "segment_maps_into",
+    "interval_maps",
+    "keeping_maps",
+    "pseudo_inputs",
+]
 
 
 def step_map_reference(tab, A_of_t, beta_of_t, t0: float, dt: float):
@@ -206,7 +217,17 @@ def _add_strut(ms, us, dk, dc, MK, MC):
 
 @njit(cache=True, nogil=True)
 def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut):
-    """The composed step maps of every output interval.
+    """The composed step maps of every output interval (:func:`segment_maps_into`, new arrays)."""
+    n_seg, _, _, n = mb.shape
+    R = np.empty((n_seg, 2 * n, 2 * n))
+    G = np.empty((n_seg, 2 * n, n_points))
+    segment_maps_into(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut, R, G)
+    return R, G
+
+
+@njit(cache=True, nogil=True)
+def segment_maps_into(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut, R, G):
+    """The composed step maps of every output interval, written into ``R`` and ``G``.
 
     Parameters
     ----------
@@ -224,7 +245,7 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
 
     Returns
     -------
-    R : (n_seg, 2n, 2n), G : (n_seg, 2n, n_points) with
+    R : (n_seg, 2n, 2n), G : (n_seg, 2n, n_points), overwritten with
     ``y(t_{k+1}) = R[k] y(t_k) + G[k] @ u(points of interval k)``.
     """
     n_seg, stride, s, n = mb.shape
@@ -234,8 +255,7 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
     # their order are as unpadded; the padding never enters a sum.
     NP = _padded(N)
     W = _padded(N + s - 1)  # a stage's state columns, then its input columns (l < i)
-    R = np.zeros((n_seg, N, N))
-    G = np.zeros((n_seg, N, n_points))
+    G[:, :, :] = 0.0
     MK = np.empty((n, n))
     MC = np.empty((n, n))
     KY = np.zeros((s, N, W))  # stage derivative maps: of the state (:N), of the inputs l < i (N + l)
@@ -342,7 +362,6 @@ def segment_maps(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, xv, ex
         for r in range(N):
             for cc in range(N):
                 R[k, r, cc] = T[cc, r]
-    return R, G
 
 
 def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
@@ -367,6 +386,14 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
     start = np.arange(n_seg) * stride
     stage_t = (start[:, None, None] + np.arange(stride)[None, :, None] + tab.c[None, None, :]) * dt
     point_t = (start[:, None] + offs[None, :]) * dt
+    # the same model object (mcsim.engine.preparation.model_of holds one per case), tableau and
+    # grid: the same inputs, so the same maps, found without computing them
+    same = (tab.A.tobytes(), tab.b.tobytes(), tab.c.tobytes(), float(dt), int(stride), int(n_steps))
+    keep = linearised is None and n_seg * 2 * n * (2 * n + P) * 8 <= _KEEP_BYTES  # (eqlin's never repeat)
+    with _maps_lock:
+        kept = _maps_kept[0] if _maps_kept and keep else None
+    if kept is not None and kept.model is model and kept.same == same:
+        return kept.R.copy(), kept.G.copy(), point_t
     kt, ct = model.tyre_coefficients(stage_t)  # (n_seg, stride, s): residual flexibility varies them
     b, db = model.contact_vector(stage_t)
     mb = np.ascontiguousarray(model.tyre_input(stage_t))
@@ -387,8 +414,11 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
         ms = model.mass_inv @ us
         dk, dc = np.ascontiguousarray(dk, dtype=float), np.ascontiguousarray(dc, dtype=float)
 
-    def part(a, z):
-        return segment_maps(
+    R = np.empty((n_seg, 2 * n, 2 * n))
+    G = np.empty((n_seg, 2 * n, P))
+
+    def part(a, z):  # intervals [a, z) into their rows of R and G (no parts to join after)
+        segment_maps_into(
             tab.A,
             tab.b,
             dt,
@@ -408,36 +438,65 @@ def interval_maps(model, tab, grid, workers: int = 1, linearised=None):
             dk[a:z] if strut else dk,
             dc[a:z] if strut else dc,
             strut,
+            R[a:z],
+            G[a:z],
         )
 
-    keep = n_seg * 2 * n * (2 * n + P) * 8 <= _KEEP_BYTES  # R and G's size: no digest of maps never kept
-    key = _maps_key(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut) if keep else None
-    with _maps_lock:
-        kept = _maps_kept.get(key) if keep else None
-    if kept is not None:
-        return kept[0].copy(), kept[1].copy(), point_t
+    # an equal system of another model (a case's random part): by a digest of every input, made
+    # inside keeping_maps() and where the kept maps have one to compare
+    digest = None
+    if keep and (_keepers > 0 or (kept is not None and kept.digest is not None)):
+        digest = _maps_key(tab.A, tab.b, dt, point, P, MK0, MC0, kt, ct, mb, b, db, xv, extra, ms, us, dk, dc, strut)
+        if kept is not None and kept.digest == digest:
+            return kept.R.copy(), kept.G.copy(), point_t
     if workers > 1:
         with ThreadPoolExecutor(workers) as pool:
-            parts = list(pool.map(part, cuts[:-1], cuts[1:]))
+            list(pool.map(part, cuts[:-1], cuts[1:]))
     else:
-        parts = [part(0, n_seg)]
-    R, G = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-    with _maps_lock:
-        _maps_kept.clear()
-        if keep:
-            _maps_kept[key] = (R.copy(), G.copy())
+        part(0, n_seg)
+    if keep:
+        entry = _KeptMaps(model, same, digest if _keepers > 0 else None, R.copy(), G.copy())
+        with _maps_lock:
+            _maps_kept[:] = [entry]
     return R, G, point_t
 
 
-# The last maps made, by a digest of every input of segment_maps (a pure function, so equal
-# inputs give equal maps): validate's Monte Carlo and its integrator-bias pem compose the same
-# rk4 maps of the same system (the case, and its random part without loads), 0.5-0.7 s each on
-# taxi-60. One entry, copied in and out (no caller can change it), and only maps of at most
-# _KEEP_BYTES (taxi-60's are 18 MiB, a 40-s landing's 37 MiB), so a plan near the engine's 256-MB
-# map budget does not hold them twice.
+# The last maps made (segment_maps is a pure function: equal inputs give equal maps), found
+# again by their model object, tableau and grid (plans of one case differing in seed or N), and
+# inside keeping_maps() by a digest of every input: validate's Monte Carlo and its
+# integrator-bias pem compose the same rk4 maps of the same system (the case, and its random
+# part without loads, another model), 0.3-0.5 s each on taxi-60, as do a run's control twin and
+# its reference pem. The digest costs 0.05 s on a landing, so it is made only there. One entry,
+# copied in and out (no caller can change it), and only maps of at most _KEEP_BYTES (taxi-60's
+# are 18 MiB, a 40-s landing's 37 MiB), so a plan near the engine's 256-MB map budget does not
+# hold them twice.
 _KEEP_BYTES = 128 * 2**20
-_maps_kept: dict = {}
+_maps_kept: list = []  # [_KeptMaps] or []
 _maps_lock = threading.Lock()
+_keepers = 0  # keeping_maps() blocks open, in any thread (the maps are made on worker threads)
+
+
+class _KeptMaps(NamedTuple):
+    model: object  # held, so no other model takes its id
+    same: tuple  # the tableau and the grid
+    digest: bytes | None
+    R: np.ndarray
+    G: np.ndarray
+
+
+@contextlib.contextmanager
+def keeping_maps():
+    """Maps made inside the block can be found by a later request for an equal system of another
+    model (validate: its Monte Carlo's are its integrator-bias pem's; a run's control twin's are
+    its reference's), inside the block or after it, until other maps are made."""
+    global _keepers
+    with _maps_lock:
+        _keepers += 1
+    try:
+        yield
+    finally:
+        with _maps_lock:
+            _keepers -= 1
 
 
 def forget_kept_maps() -> None:
