@@ -872,3 +872,22 @@ def test_a_benchmark_result_never_writes_over_one_of_the_same_day(tmp_path):
     second = record_results({"x": 2}, "bench", str(tmp_path))
     assert first != second and os.path.basename(second) == os.path.basename(first)[: -len(".json")] + "b.json"
     assert json.load(open(first))["x"] == 1 and json.load(open(second))["x"] == 2
+
+
+def test_a_benchmark_result_that_cannot_be_written_leaves_nothing(tmp_path, monkeypatch):
+    """A full disk while a result is written: an error, and no partial result file, nor its
+    temporary, in the folder; the day's earlier result untouched."""
+    import errno
+
+    from mcsim.cli import bench
+
+    first = bench.record_results({"x": 1}, "bench", str(tmp_path))
+    before = open(first).read()
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(bench.os, "fsync", full)
+    with pytest.raises(OSError, match="No space"):
+        bench.record_results({"x": 2}, "bench", str(tmp_path))
+    assert sorted(os.listdir(tmp_path)) == [os.path.basename(first)] and open(first).read() == before

@@ -671,17 +671,33 @@ def record_results(res: dict, prefix: str, folder: str) -> str:
         "python": platform.python_version(),
     }
     res["date"] = datetime.date.today().isoformat()
+    import tempfile
+
     os.makedirs(folder, exist_ok=True)
     text = json.dumps(res, indent=2)
-    for suffix in ["", *"bcdefghijklmnopqrstuvwxyz"]:
-        out = os.path.join(folder, f"{prefix}-{res['date']}{suffix}.json")
-        try:
-            with open(out, "x") as fh:  # exclusive: two benchmarks at once take two names
-                fh.write(text)
-            return out
-        except FileExistsError:
-            continue
-    raise MCSimError(f"results folder {folder}: {prefix} already has 26 results dated {res['date']}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{prefix}-", suffix=".part", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as fh:  # written whole first: a full disk leaves no partial result
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        for suffix in ["", *"bcdefghijklmnopqrstuvwxyz"]:
+            out = os.path.join(folder, f"{prefix}-{res['date']}{suffix}.json")
+            try:
+                os.link(tmp, out)  # exclusive: two benchmarks at once take two names
+                return out
+            except FileExistsError:
+                continue
+            except OSError:  # a file system without hard links: an exclusive open instead
+                try:
+                    with open(out, "x") as fh:
+                        fh.write(text)
+                    return out
+                except FileExistsError:
+                    continue
+        raise MCSimError(f"results folder {folder}: {prefix} already has 26 results dated {res['date']}")
+    finally:
+        os.remove(tmp)
 
 
 def main_json(res: dict) -> str:
