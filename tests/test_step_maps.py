@@ -106,11 +106,13 @@ def test_segment_maps_are_the_plain_entry_by_entry_kernel_bit_for_bit(method):
     n, stride, n_seg, dt = 5, 3, 2, 0.004
     MK0 = rng.standard_normal((n, n)) * 50
     MC0 = rng.standard_normal((n, n))
-    MK0[0, 1], MC0[2, 3], MK0[3, 3], MC0[1, 0] = 0.0, 0.0, -0.0, -0.0
+    # zeros and negative zeros in the row of a coordinate the tyre does not load (mb = 0): the
+    # stage matrices keep them there, for the first stage's shortcut to read
+    MK0[4, 1], MC0[4, 3], MK0[4, 3], MC0[4, 0] = 0.0, 0.0, -0.0, -0.0
     offs, point = segment_points(tab.c, stride)
     shape = (n_seg, stride, tab.stages)
     mb, b, db, xv = (rng.standard_normal(shape + (n,)) for _ in range(4))
-    mb[..., 4] = 0.0  # a coordinate the tyre does not load: its rows keep the zeros above
+    mb[..., 4] = 0.0
     args = [tab.A, tab.b, dt, point, offs.size, MK0, MC0, 1e3 * (1 + rng.random(shape)), rng.random(shape), mb, b, db, xv, True]
     args += [rng.standard_normal(n), rng.standard_normal(n), 10 * rng.standard_normal(shape), rng.standard_normal(shape), True]
     for variant in ("all", "plain", "nan"):
@@ -128,6 +130,25 @@ def test_segment_maps_are_the_plain_entry_by_entry_kernel_bit_for_bit(method):
         if variant == "all":
             zeros = G0 == 0.0
             assert zeros.any() and not zeros.all()  # the signs compared are there to compare
+
+
+def test_the_first_stage_shortcut_is_apply_A_of_the_identity():
+    """``A I`` written directly is what the general product gives, signs of zeros included (its
+    -0 for a zero entry would be absorbed later, so the plain-kernel test cannot see it); a
+    non-finite entry is refused, since the general product turns its zero terms into NaN."""
+    from mcsim.kernels.step_maps import _apply_A, _apply_A_to_identity
+
+    rng = np.random.default_rng(2)
+    n = 6
+    MK, MC = rng.standard_normal((n, n)), rng.standard_normal((n, n))
+    MK[1, 2], MK[3, 0], MC[2, 5], MC[0, 0] = 0.0, -0.0, 0.0, -0.0
+    want, got = np.empty((2 * n, 2 * n)), np.full((2 * n, 2 * n), 7.0)
+    _apply_A(MK, MC, np.eye(2 * n), want)
+    assert _apply_A_to_identity(MK, MC, got)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    MK[4, 4] = np.inf
+    untouched = np.full((2 * n, 2 * n), 7.0)
+    assert not _apply_A_to_identity(MK, MC, untouched) and np.all(untouched == 7.0)
 
 
 def test_pseudo_inputs_against_direct_exponentials():

@@ -664,6 +664,7 @@ def record_results(res: dict, prefix: str, folder: str) -> str:
     never written over); returns the path (the benchmarks/ scripts keep what they measured this way)."""
     import datetime
     import platform
+    import tempfile
 
     res["machine"] = {
         "processor": platform.processor() or platform.machine(),
@@ -671,8 +672,6 @@ def record_results(res: dict, prefix: str, folder: str) -> str:
         "python": platform.python_version(),
     }
     res["date"] = datetime.date.today().isoformat()
-    import tempfile
-
     os.makedirs(folder, exist_ok=True)
     text = json.dumps(res, indent=2)
     fd, tmp = tempfile.mkstemp(prefix=f".{prefix}-", suffix=".part", dir=folder)

@@ -291,11 +291,7 @@ def segment_maps_into(A, bw, dt, point, n_points, MK0, MC0, kt, ct, mb, b, db, x
                     _add_strut(ms, us, dk[k, m, i], dc[k, m, i], MK, MC)
                 # stage state Y_i = P y + sum_l Q_l u_l; P = I at the first stage, which has no
                 # inputs yet (a quarter of rk4's stage products skipped, with the same numbers)
-                identity = True
-                for j in range(i):
-                    if dt * A[i, j] != 0.0:
-                        identity = False
-                if not (i == 0 and identity and _apply_A_to_identity(MK, MC, KY[i])):
+                if not (i == 0 and _apply_A_to_identity(MK, MC, KY[i])):
                     for r in range(N):  # (columns N to NP: overwritten below, or never read)
                         for cc in range(NP):
                             X[r, cc] = 1.0 if r == cc else 0.0
