@@ -9,6 +9,7 @@ import pytest
 from conftest import assert_figure
 
 from mcsim import MCSimError, load_case
+from mcsim.model.coupled import build_model
 from mcsim.validation.validate import applicable_methods, validate
 
 
@@ -149,6 +150,28 @@ def test_integrator_bias_is_measured_and_removed_where_a_variance_nearly_vanishe
     # the bias is an integrator effect: tiny against each channel's peak
     assert all(r["negligible"] and r["var_bias_of_peak"] < 5e-3 for r in rows)
     assert integrator_bias(case, "dopri54", chans, pem) == (None, [])
+
+
+def test_integrator_bias_of_exact_maps_is_pem_s_mean_bias_whatever_the_reference_s_channels():
+    """Where the random part comes from the exact maps only the mean has a bias, and it is taken
+    from one deterministic run instead of a whole pem: the same numbers as pem's mean, with the
+    reference's channels in another order and more of them than asked."""
+    from mcsim.analytic.pem import pem_statistics
+    from mcsim.validation.validate import integrator_bias
+
+    case = load_case("taxi-60", {"duration": 1.0, "runway": {"coupling": "frozen"}})
+    assert build_model(case).time_invariant
+    chans = ["tyre.force", "z1.disp"]
+    ref = pem_statistics(case, channels=["z2.vel", "z1.disp", "wingL.1.acc", "tyre.force"])
+    (b_mean, b_var), rows = integrator_bias(case, "rk4", chans, ref, n=2000, exact_variance=True)
+    rk4 = pem_statistics(case, channels=chans, integrator="rk4")
+    for k, ch in enumerate(chans):
+        np.testing.assert_array_equal(b_mean[k], rk4.mean[k] - ref.mean[ref.channel(ch)])
+        assert np.any(b_mean[k] != 0.0)
+    assert not np.any(b_var) and [r["variance"] for r in rows] == ["exact maps"] * 2
+    (m2, v2), _ = integrator_bias(case, "rk4", chans, ref, n=2000)  # the variance bias too: pem's
+    np.testing.assert_array_equal(m2, b_mean)
+    np.testing.assert_array_equal(v2[1], rk4.var[1] - ref.var[ref.channel("z1.disp")])
 
 
 @pytest.mark.slow
