@@ -82,7 +82,7 @@ def _map_outputs(o, S, p, d, maps, gear_load, F, rec, sums):
             rec.liftoff[o, r] = 1
             rec.lifted[r] = 1
     if sums.count.size:
-        folded_slab_moments(slab, o, sums.ok, sums.chunk, sums.count, sums.mean, sums.m2, sums.T)
+        folded_slab_moments(slab, o, sums.ok, sums.chunk, sums.count, sums.mean, sums.m2)
 
 
 @njit(cache=True, nogil=True)

@@ -141,15 +141,13 @@ class ChunkSums(NamedTuple):
     """The chunk moments a driver folds as it makes each output (:func:`mcsim.kernels.moments.folded_slab_moments`):
     per chunk of ``chunk`` realisations ``count`` (n_chunks,), ``mean`` and ``m2`` (n_chunks,
     n_out, n_ch), every realisation ``ok``, so that a non-finite output makes its chunk's
-    ``m2`` NaN (the caller's check). With ``count`` empty nothing is folded. ``T`` (B, n_ch)
-    is workspace."""
+    ``m2`` NaN (the caller's check). With ``count`` empty nothing is folded."""
 
     ok: np.ndarray
     chunk: int
     count: np.ndarray
     mean: np.ndarray
     m2: np.ndarray
-    T: np.ndarray
 
 
 def chunk_sums(n_out: int, n_ch: int, B: int, chunk: int) -> ChunkSums:
@@ -162,7 +160,6 @@ def chunk_sums(n_out: int, n_ch: int, B: int, chunk: int) -> ChunkSums:
         count=np.zeros(n_chunks, dtype=np.int64),
         mean=np.empty((n_chunks, n_out, n_ch)),
         m2=np.empty((n_chunks, n_out, n_ch)),
-        T=np.empty((B, n_ch)),
     )
 
 

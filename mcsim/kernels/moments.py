@@ -44,74 +44,79 @@ def chunk_counts(ok, chunk, count):
 
 
 @njit(cache=True, nogil=True)
-def slab_moments(slab, o, ok, chunk, count, mean, m2, finite, T):
+def slab_moments(slab, o, ok, chunk, count, mean, m2, finite):
     """One output time's part of :func:`block_moments_kernel`: the slab ``slab`` (n_ch, B) of
-    time ``o`` into ``mean[:, o]``, ``m2[:, o]``, and into ``finite`` (B,) the sum of ``v - v``
-    over its values (0 where all are finite, NaN otherwise). ``T`` (B, n_ch) is workspace: the
-    slab turned so that the channels lie side by side, and the sums of all channels advance
-    together as independent chains."""
+    time ``o`` into ``mean[:, o]``, ``m2[:, o]`` (:func:`_chunk_moments`), and into ``finite``
+    (B,) the sum of ``v - v`` over its values (0 where all are finite, NaN otherwise)."""
     n_ch, B = slab.shape
     for c in range(n_ch):
+        row = slab[c]
         for r in range(B):
-            v = slab[c, r]
-            T[r, c] = v
+            v = row[r]
             finite[r] += v - v
-    _turned_moments(T, o, ok, chunk, count, mean, m2)
+    _chunk_moments(slab, o, ok, chunk, count, mean, m2)
 
 
 @njit(cache=True, nogil=True)
-def folded_slab_moments(slab, o, ok, chunk, count, mean, m2, T):
+def folded_slab_moments(slab, o, ok, chunk, count, mean, m2):
     """:func:`slab_moments` without the per-value finite check, for a driver that folds each
     output as it makes it (:func:`mcsim.kernels.composed.integrate_composed`; the same
     numbers, never stored) with every realisation ``ok``: a non-finite value then makes its
-    chunk's ``m2`` NaN, so the caller checks ``m2`` once per block instead. The slab is turned
-    four channels at a time (fewer passes over its rows, whose stride at B = 256 is 2 KB)."""
-    n_ch, B = slab.shape
-    c4 = n_ch - n_ch % 4
-    for c0 in range(0, c4, 4):
-        s0, s1, s2, s3 = slab[c0], slab[c0 + 1], slab[c0 + 2], slab[c0 + 3]
-        for r in range(B):
-            T[r, c0] = s0[r]
-            T[r, c0 + 1] = s1[r]
-            T[r, c0 + 2] = s2[r]
-            T[r, c0 + 3] = s3[r]
-    for c in range(c4, n_ch):
-        for r in range(B):
-            T[r, c] = slab[c, r]
-    _turned_moments(T, o, ok, chunk, count, mean, m2)
+    chunk's ``m2`` NaN, so the caller checks ``m2`` once per block instead."""
+    _chunk_moments(slab, o, ok, chunk, count, mean, m2)
 
 
 @njit(cache=True, nogil=True)
-def _turned_moments(T, o, ok, chunk, count, mean, m2):
-    """The chunks' two-pass moments of one output time from its turned slab ``T`` (B, n_ch)
-    into ``mean[:, o]`` and ``m2[:, o]``: per chunk and channel the sums in the realisation
-    index's order."""
-    B, n_ch = T.shape
+def _chunk_moments(slab, o, ok, chunk, count, mean, m2):
+    """The chunks' two-pass moments of one output time's slab (n_ch, B) into ``mean[:, o]`` and
+    ``m2[:, o]``: per chunk and channel the sums in the realisation index's order, from +0.
+
+    A chunk's sum is a chain of dependent additions, each waiting for the last; where every
+    realisation of the chunk is ok, four channels' chains advance side by side in scalars, which
+    hides that latency (1.4-1.5x the turned slab's fold of 2026-12-24, the same numbers)."""
+    n_ch, B = slab.shape
     for k in range(count.size):
         a, b = k * chunk, min((k + 1) * chunk, B)
-        if count[k] == 0:
+        n = count[k]
+        if n == 0:
             for c in range(n_ch):
                 mean[k, o, c] = 0.0
                 m2[k, o, c] = 0.0
             continue
-        mu = mean[k, o]
-        acc = m2[k, o]  # accumulated in place: the same sequence of additions
-        for c in range(n_ch):
-            mu[c] = 0.0
-        for r in range(a, b):
-            if ok[r]:
-                row = T[r]
-                for c in range(n_ch):
-                    mu[c] += row[c]
-        for c in range(n_ch):
-            mu[c] = mu[c] / count[k]
-            acc[c] = 0.0
-        for r in range(a, b):
-            if ok[r]:
-                row = T[r]
-                for c in range(n_ch):
-                    dev = row[c] - mu[c]
-                    acc[c] += dev * dev
+        every = n == b - a
+        c4 = n_ch - n_ch % 4 if every else 0
+        for c0 in range(0, c4, 4):
+            x0, x1, x2, x3 = slab[c0, a:b], slab[c0 + 1, a:b], slab[c0 + 2, a:b], slab[c0 + 3, a:b]
+            s0 = s1 = s2 = s3 = 0.0
+            for r in range(b - a):
+                s0 += x0[r]
+                s1 += x1[r]
+                s2 += x2[r]
+                s3 += x3[r]
+            u0, u1, u2, u3 = s0 / n, s1 / n, s2 / n, s3 / n
+            q0 = q1 = q2 = q3 = 0.0
+            for r in range(b - a):
+                d0, d1, d2, d3 = x0[r] - u0, x1[r] - u1, x2[r] - u2, x3[r] - u3
+                q0 += d0 * d0
+                q1 += d1 * d1
+                q2 += d2 * d2
+                q3 += d3 * d3
+            mean[k, o, c0], mean[k, o, c0 + 1], mean[k, o, c0 + 2], mean[k, o, c0 + 3] = u0, u1, u2, u3
+            m2[k, o, c0], m2[k, o, c0 + 1], m2[k, o, c0 + 2], m2[k, o, c0 + 3] = q0, q1, q2, q3
+        for c in range(c4, n_ch):
+            x = slab[c, a:b]
+            s = 0.0
+            for r in range(b - a):
+                if ok[a + r]:
+                    s += x[r]
+            u = s / n
+            q = 0.0
+            for r in range(b - a):
+                if ok[a + r]:
+                    d = x[r] - u
+                    q += d * d
+            mean[k, o, c] = u
+            m2[k, o, c] = q
 
 
 @njit(cache=True, nogil=True)
@@ -128,10 +133,9 @@ def block_moments_kernel(Y, ok, chunk, count, mean, m2, bad):
     """
     n_out, n_ch, B = Y.shape
     chunk_counts(ok, chunk, count)
-    T = np.empty((B, n_ch))
     finite = np.zeros(B)
     for o in range(n_out):
-        slab_moments(Y[o], o, ok, chunk, count, mean, m2, finite, T)
+        slab_moments(Y[o], o, ok, chunk, count, mean, m2, finite)
     for r in range(B):
         bad[r] = 0 if finite[r] == 0.0 else 1
 
