@@ -1,5 +1,5 @@
 """``python -m mcsim`` runs the command line."""
 
-from .cli.commands import main
+from .cli.commands import run
 
-main()
+run()

@@ -67,6 +67,37 @@ def test_errors_are_one_line_exit_2(capsys, args, fragment):
     assert err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_the_command_leaves_at_once_with_its_status_and_every_line(tmp_path):
+    """The command ends without the interpreter's teardown: its status, and everything it wrote
+    to a pipe, unbuffered text included, arrive; a thread still at work is waited for."""
+    leave = "from mcsim.cli.commands import _leave\n"
+    buffered = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # as a user's shell has it
+    proc = subprocess.run(
+        [sys.executable, "-c", leave + "import sys\nprint('last line', end='')\nsys.stderr.write('err')\n_leave(3)"],
+        capture_output=True,
+        text=True,
+        env=buffered,
+    )
+    assert (proc.returncode, proc.stdout, proc.stderr) == (3, "last line", "err")
+    flag = tmp_path / "done"
+    work = f"(time.sleep(0.5), open({str(flag)!r}, 'w').write('x'))"
+    worker = f"import threading, time\nthreading.Thread(target=lambda: {work}).start()\n"
+    proc = subprocess.run([sys.executable, "-c", leave + worker + "_leave(0)"], capture_output=True, text=True)
+    assert proc.returncode == 0 and flag.read_text() == "x"
+    proc = subprocess.run([sys.executable, "-c", leave + "_leave(None)"], capture_output=True, text=True)
+    assert proc.returncode == 0
+    out = tmp_path / "r.h5"
+    (tmp_path / "short.toml").write_text('base = "taxi-60"\nduration = 0.5\n')
+    proc = subprocess.run(
+        [sys.executable, "-m", "mcsim", "run", "short.toml", "--n", "16", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.rstrip().endswith(str(out)) and out.exists()
+
+
 def test_console_script_bad_file(tmp_path):
     """The installed entry point, as a user runs it: no traceback, exit 2, nothing written."""
     bad = tmp_path / "bad.toml"

@@ -1,5 +1,5 @@
 """The command line: ``mcsim <command>`` (:mod:`.commands`) and ``mcsim bench`` (:mod:`.bench`)."""
 
-from .commands import cli, main
+from .commands import cli, main, run
 
-__all__ = ["cli", "main"]
+__all__ = ["cli", "main", "run"]

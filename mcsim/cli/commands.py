@@ -1131,5 +1131,42 @@ def main(argv=None):
     sys.exit(0)
 
 
+def run() -> None:
+    """The ``mcsim`` command (console script and ``python -m mcsim``): :func:`main`, then leave
+    without the interpreter's teardown where nothing is left to finish.
+
+    Once Numba's kernels are loaded, the teardown (the modules' and LLVM's finalizers) takes
+    0.2-0.4 s on 2 cores, after every output is written and closed: 3-5 % of the README's main
+    job. So when no other thread and no child process is alive, the output streams are flushed
+    and the process ends with :func:`main`'s status at once; otherwise it exits normally and
+    waits for them. A library caller of :func:`main` keeps the ordinary ``SystemExit``."""
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code
+    else:  # pragma: no cover - main always exits
+        code = 0
+    _leave(code)
+
+
+def _leave(code) -> None:
+    import logging
+    import multiprocessing
+    import os
+    import threading
+
+    if code is None:
+        code = 0
+    if not isinstance(code, int) or threading.active_count() > 1 or multiprocessing.active_children():
+        sys.exit(code)
+    logging.shutdown()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed or broken stream: the ordinary exit reports it
+        sys.exit(code)
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    run()
