@@ -209,3 +209,29 @@ def test_input_maps_are_the_einsum_bit_for_bit():
         got = input_maps(g, H)
         assert np.array_equal(got, ref, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(ref))
     assert np.isnan(ref).any() and (H == 0).mean() > 0.5  # both paths tried
+
+
+def test_window_rows_are_np_add_at_bit_for_bit():
+    """The trace-window rows of the preparation are the scatter np.add.at made (the slopes a
+    width further, a negative zero turned +0 as 0 + -0 gives, NaN kept), in the shapes the
+    preparation asks for; a point whose cell leaves its window raises instead of wrapping."""
+    from mcsim.engine.composed_maps import _scatter
+
+    def add_at(i0, first, width, weights):
+        out = np.zeros(weights.shape[:-1] + (2 * width,))
+        j, idx = i0 - first, np.indices(i0.shape)
+        for a, (col, off) in enumerate(((0, 0), (width, 0), (0, 1), (width, 1))):
+            np.add.at(out, (*idx, col + j + off), weights[..., a])
+        return out
+
+    rng = np.random.default_rng(8)
+    i0 = rng.integers(3, 9, (5, 7))
+    first = i0.min(axis=1)[:, None] - rng.integers(0, 2, (5, 1))
+    width = int((i0 - first).max()) + 2
+    w = rng.standard_normal((5, 7, 4))
+    w[0, 0], w[1, 2, 3] = -0.0, np.nan
+    for args in ((i0, first, width, w), (i0[:, 0], first[:, 0], width, w[:, 0])):
+        got, ref = _scatter(*args), add_at(*args)
+        assert got.shape == ref.shape and np.array_equal(got.view(np.uint64), ref.view(np.uint64))
+    with pytest.raises(IndexError):
+        _scatter(i0, first + 1, width, w)

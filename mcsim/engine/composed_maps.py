@@ -30,7 +30,7 @@ from math import comb, factorial
 import numpy as np
 from scipy.linalg import expm
 
-from ..kernels import ComposedMaps, input_maps
+from ..kernels import ComposedMaps, input_maps, window_rows
 from ..kernels.step_maps import interval_maps, segment_points
 from ..model.channels import output_map
 
@@ -95,12 +95,10 @@ def _hermite_rows(x, V, x0: float, dx: float, nx: int):
 def _scatter(i0, first, width, weights):
     """``(..., 2 width)`` rows on the window ``[h[first..first+width), h'[...]]`` from per-point
     Hermite weights (heights at columns ``j``, slopes at ``width + j``)."""
-    out = np.zeros(weights.shape[:-1] + (2 * width,))
-    j = i0 - first
-    idx = np.indices(i0.shape)
-    for a, (col, off) in enumerate(((0, 0), (width, 0), (0, 1), (width, 1))):
-        np.add.at(out, (*idx, col + j + off), weights[..., a])
-    return out
+    lead = weights.shape[:-1]
+    j = np.ascontiguousarray(np.broadcast_to(i0 - first, lead), dtype=np.int64).reshape(-1)
+    rows = window_rows(j, np.ascontiguousarray(weights, dtype=float).reshape(-1, 4), int(width))
+    return rows.reshape(lead + (2 * width,))
 
 
 def _cell_pieces(x_a: float, x_b: float, x0: float, dx: float, nx: int):

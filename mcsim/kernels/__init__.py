@@ -14,7 +14,7 @@ by as data.
 """
 
 from .adaptive import integrate_adaptive
-from .composed import input_maps, integrate_composed
+from .composed import input_maps, integrate_composed, window_rows
 from .inputs import (
     ChunkSums,
     ComposedMaps,
@@ -57,6 +57,7 @@ __all__ = [
     "integrate_adaptive",
     "integrate_composed",
     "input_maps",
+    "window_rows",
     "nonfinite_realisations",
     "block_moments_kernel",
     "chan_merge_kernel",

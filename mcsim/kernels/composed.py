@@ -7,7 +7,7 @@ from numba import njit
 
 from .moments import chunk_counts, folded_slab_moments
 
-__all__ = ["integrate_composed", "input_maps"]
+__all__ = ["integrate_composed", "input_maps", "window_rows"]
 
 
 @njit(cache=True, nogil=True)
@@ -34,6 +34,26 @@ def input_maps(G, H):
                     for i in range(N):
                         M[k, i, q] += G[k, i, p] * h
     return M
+
+
+@njit(cache=True, nogil=True)
+def window_rows(j, weights, width):
+    """Rows ``(M, 2 width)`` on a trace window ``[h[first..first+width), h'[...]]`` from each
+    point's Hermite weights ``(M, 4)`` of ``(h[i0], h'[i0], h[i0+1], h'[i0+1])``, ``j = i0 -
+    first``: heights at columns ``j`` and ``j + 1``, slopes ``width`` further. Each entry is
+    ``+0`` plus at most one weight, the numbers of ``np.add.at`` (80 ms on a landing, this 1 ms);
+    a ``j`` outside ``[0, width - 2]`` raises, where NumPy would raise or wrap."""
+    M = j.size
+    out = np.zeros((M, 2 * width))
+    for m in range(M):
+        c = j[m]
+        if c < 0 or c > width - 2:
+            raise IndexError("a point's trace cell lies outside its window")
+        out[m, c] += weights[m, 0]
+        out[m, width + c] += weights[m, 1]
+        out[m, c + 1] += weights[m, 2]
+        out[m, width + c + 1] += weights[m, 3]
+    return out
 
 
 @njit(cache=True, nogil=True)
