@@ -41,8 +41,9 @@ def window_rows(j, weights, width):
     """Rows ``(M, 2 width)`` on a trace window ``[h[first..first+width), h'[...]]`` from each
     point's Hermite weights ``(M, 4)`` of ``(h[i0], h'[i0], h[i0+1], h'[i0+1])``, ``j = i0 -
     first``: heights at columns ``j`` and ``j + 1``, slopes ``width`` further. Each entry is
-    ``+0`` plus at most one weight, the numbers of ``np.add.at`` (80 ms on a landing, this 1 ms);
-    a ``j`` outside ``[0, width - 2]`` raises, where NumPy would raise or wrap."""
+    ``+0`` plus at most one weight: the numbers of ``np.add.at``, which took 36-90 ms of a
+    landing's preparation (25-32 ms this way, its allocations included). A ``j`` outside
+    ``[0, width - 2]`` raises, where NumPy would raise or wrap."""
     M = j.size
     out = np.zeros((M, 2 * width))
     for m in range(M):
