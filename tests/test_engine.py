@@ -547,6 +547,30 @@ def test_block_moments_are_each_chunks_sequential_two_pass_sums():
         assert np.array_equal(ch.co2[0], co2)
 
 
+def test_full_chunks_moments_keep_the_realisation_order_bit_for_bit():
+    """Full chunks with every realisation ok take the fold's fast path (four channels' chains
+    side by side, the rest alone): each channel's sums are still in realisation order, bit for
+    bit, on data whose sums change with the order of their terms."""
+    from mcsim.ensemble.stats import CHUNK, block_moments
+
+    rng = np.random.default_rng(12)
+    n_out, n_ch, B = 5, 7, 3 * CHUNK
+    Y = rng.standard_normal((n_out, n_ch, B)) * np.exp(rng.uniform(-20, 20, (n_out, n_ch, B)))
+    ok = np.ones(B, dtype=bool)
+    flags = np.zeros((n_out, B), dtype=np.int8)
+    none = np.zeros((0, 2), dtype=np.int64)
+    chunks, finite = block_moments(Y, ok, flags, np.zeros(B, np.int8), none, none, np.zeros(0, np.int64), flags, np.zeros(B, np.int8))
+    assert finite.all() and len(chunks) == 3
+    order_matters = False
+    for k, ch in enumerate(chunks):
+        y = Y[:, :, k * CHUNK : (k + 1) * CHUNK]
+        mean = np.cumsum(y, axis=2)[..., -1] / CHUNK
+        dev = y - mean[..., None]
+        assert np.array_equal(ch.mean, mean) and np.array_equal(ch.m2, np.cumsum(dev * dev, axis=2)[..., -1])
+        order_matters |= not np.array_equal(np.cumsum(y[..., ::-1], axis=2)[..., -1] / CHUNK, mean)
+    assert order_matters  # a fold that summed in another order would fail above
+
+
 def test_fused_chan_merge_is_the_numpy_rule_bit_for_bit():
     """The fold's merge runs in one Numba pass; its numbers are the NumPy expressions of Chan's
     rule entry by entry (no contraction), over magnitudes from 1e-8 to 1e8, a first chunk
