@@ -272,3 +272,25 @@ def test_channel_figures_do_not_depend_on_what_was_drawn_before(tmp_path):
     for ch in chans:
         assert (tmp_path / f"after_{ch}.png").read_bytes() == (tmp_path / f"alone_{ch}.png").read_bytes(), ch
     assert_figure(tmp_path / "after_z1.disp.png")
+
+
+def test_channel_figures_drawn_over_their_kept_time_axes_are_a_full_draw(tmp_path):
+    """Each channel figure draws only what changed over a copy of its time axes' pixels: the
+    file is byte for byte matplotlib's full draw of the same figure, for channels whose
+    tick labels differ in width, a start line, and a run of another length (a new copy)."""
+    import mcsim.validation.validate as V
+    from mcsim.support.plotting import save_png
+
+    rng = np.random.default_rng(9)
+    V._channel_figure.clear()
+    for T, chans in ((3.0, ["z1.disp", "tyre.force"]), (7.5, ["wingL.root_moment"])):
+        t = np.linspace(0.0, T, 301)
+        mc = _Stats(chans, t, rng, n=400, case="taxi-60", seed=2)
+        mc.mean[0] *= 1e5  # wide tick labels
+        analytics = {"pem": _Stats(chans, t, rng, contact="linear")}
+        for ch in chans:
+            kept, full = tmp_path / f"kept_{T}_{ch}.png", tmp_path / f"full_{T}_{ch}.png"
+            V._figure(str(kept), ch, mc, analytics, None, 0.5 if ch == "z1.disp" else 0.0)
+            save_png(V._channel_figure[0], str(full), dpi=90, close=False)
+            assert kept.read_bytes() == full.read_bytes(), (T, ch)
+    assert V._channel_figure[0]._mcsim_still[0][0] == V._channel_figure[1][0].get_xlim()

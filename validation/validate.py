@@ -48,7 +48,7 @@ from mcsim.model.coupled import build_model
 from mcsim.support.distributions import normal_isf, student_isf
 from mcsim.support.errors import MCSimError, check_float
 from mcsim.support.io import atomic_directory, outputs
-from mcsim.support.plotting import draw_all, pyplot, save_png
+from mcsim.support.plotting import draw_all, pyplot, save_png_over
 
 from . import rice_check
 from .references import compared_times, reference_statistics
@@ -247,7 +247,7 @@ def _blank_channel_figure():
     per process (a third of a figure's cost) and every channel's lines drawn on them afresh, so
     a file is byte for byte what a new figure gives (tested), whatever was drawn before."""
     if not _channel_figure:
-        fig, axes = pyplot().subplots(3, 1, figsize=(8, 8), sharex=True)
+        fig, axes = pyplot().subplots(3, 1, figsize=(8, 8), dpi=90, sharex=True)
         # fixed margins: a tight layout measured every text twice and cost as much as the drawing
         fig.subplots_adjust(left=0.11, right=0.975, bottom=0.065, top=0.95, hspace=0.13)
         _channel_figure[:] = [fig, axes]
@@ -306,7 +306,8 @@ def _figure(path, ch, mc, analytics, bias=None, t_from: float = 0.0):
     axes[2].set_ylabel("z of the variance (1)")
     axes[2].set_xlabel("t (s)")
     axes[2].legend(fontsize=7)
-    save_png(fig, path, dpi=90, close=False)
+    # the time axes are the same for every channel of a run: drawn once, kept as pixels
+    save_png_over(fig, path, [ax.xaxis for ax in axes], key=(tuple(axes[0].get_xlim()), axes[2].get_xlabel()))
 
 
 def validate(

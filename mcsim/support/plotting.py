@@ -15,7 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from .io import atomic_path
 
-__all__ = ["pyplot", "save_png", "draw_all"]
+__all__ = ["pyplot", "save_png", "save_png_over", "draw_all"]
 
 _TASKS: list[Callable[[], None]] | None = None  # the figures a forked worker draws, by index
 
@@ -35,6 +35,46 @@ def save_png(fig, path: str, dpi: int = 100, *, close: bool = True) -> None:
         fig.savefig(tmp, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
     if close:
         pyplot().close(fig)
+
+
+def save_png_over(fig, path: str, still, key) -> None:
+    """Write ``fig`` as :func:`save_png` does (at the figure's own dpi), drawing afresh only what
+    changed: a figure drawn again for many channels keeps ``still`` (artists that look the same
+    for each, e.g. the shared time axes; ``key`` says what their look depends on) with the
+    figure's and the axes' backgrounds as a copy of the pixels, made once per ``key``, and each
+    save draws the other artists over that copy in the order a full draw takes them (per axes
+    by z-order, then the figure's own). Nothing drawn afresh may overlap a still part of another
+    axes; then the pixels are those of a full draw."""
+    canvas = fig.canvas
+    for ax in fig.axes:
+        ax.get_xlim()  # brings the autoscaled limits up to date, as a full draw does first
+    still = set(still)
+    moving = []
+    for ax in fig.axes:
+        skip = still | {ax.patch, ax.title, ax._left_title, ax._right_title}
+        moving += sorted((a for a in ax.get_children() if a not in skip), key=lambda a: a.get_zorder())
+    moving += sorted((a for a in fig.get_children() if a is not fig.patch and a not in fig.axes), key=lambda a: a.get_zorder())
+    cached = getattr(fig, "_mcsim_still", None)
+    if cached is None or cached[0] != key:
+        shown = [a for a in moving if a.get_visible()]
+        for a in shown:
+            a.set_visible(False)
+        try:
+            canvas.draw()
+            cached = (key, canvas.copy_from_bbox(fig.bbox))
+        finally:
+            for a in shown:
+                a.set_visible(True)
+        fig._mcsim_still = cached
+    canvas.restore_region(cached[1])
+    renderer = canvas.get_renderer()
+    for a in moving:
+        if a.get_visible():
+            a.draw(renderer)
+    from matplotlib.image import imsave
+
+    with atomic_path(path) as tmp:
+        imsave(tmp, canvas.buffer_rgba(), format="png", origin="upper", dpi=fig.dpi, pil_kwargs={"compress_level": 3})
 
 
 def _draw(i: int) -> None:
