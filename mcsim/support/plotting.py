@@ -46,6 +46,9 @@ def save_png_over(fig, path: str, still, key) -> None:
     by z-order, then the figure's own). Nothing drawn afresh may overlap a still part of another
     axes; then the pixels are those of a full draw."""
     canvas = fig.canvas
+    if not all(hasattr(canvas, m) for m in ("copy_from_bbox", "restore_region", "buffer_rgba")):
+        save_png(fig, path, dpi=fig.dpi, close=False)  # a canvas that keeps no pixels (not Agg)
+        return
     for ax in fig.axes:
         ax.get_xlim()  # brings the autoscaled limits up to date, as a full draw does first
     still = set(still)
