@@ -294,3 +294,9 @@ def test_channel_figures_drawn_over_their_kept_time_axes_are_a_full_draw(tmp_pat
             save_png(V._channel_figure[0], str(full), dpi=90, close=False)
             assert kept.read_bytes() == full.read_bytes(), (T, ch)
     assert V._channel_figure[0]._mcsim_still[0][0] == V._channel_figure[1][0].get_xlim()
+    import matplotlib as mpl
+
+    with mpl.rc_context({"savefig.facecolor": "0.8", "savefig.bbox": "tight"}):  # a user's rc settings
+        V._figure(str(tmp_path / "rc_kept.png"), "wingL.root_moment", mc, analytics, None, 0.0)
+        save_png(V._channel_figure[0], str(tmp_path / "rc_full.png"), dpi=90, close=False)
+    assert (tmp_path / "rc_kept.png").read_bytes() == (tmp_path / "rc_full.png").read_bytes()

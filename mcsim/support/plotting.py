@@ -45,9 +45,20 @@ def save_png_over(fig, path: str, still, key) -> None:
     save draws the other artists over that copy in the order a full draw takes them (per axes
     by z-order, then the figure's own). Nothing drawn afresh may overlap a still part of another
     axes; then the pixels are those of a full draw."""
+    import matplotlib as mpl
+
     canvas = fig.canvas
-    if not all(hasattr(canvas, m) for m in ("copy_from_bbox", "restore_region", "buffer_rgba")):
-        save_png(fig, path, dpi=fig.dpi, close=False)  # a canvas that keeps no pixels (not Agg)
+    rc = mpl.rcParams
+    own_look = (rc["savefig.facecolor"], rc["savefig.edgecolor"], rc["savefig.transparent"], rc["savefig.bbox"]) == (
+        "auto",
+        "auto",
+        False,
+        None,
+    )
+    if not own_look or not all(hasattr(canvas, m) for m in ("copy_from_bbox", "restore_region", "buffer_rgba")):
+        # savefig would dress or crop the canvas (a user's rc settings), or the canvas keeps no
+        # pixels (not Agg): the full draw
+        save_png(fig, path, dpi=fig.dpi, close=False)
         return
     for ax in fig.axes:
         ax.get_xlim()  # brings the autoscaled limits up to date, as a full draw does first
