@@ -49,13 +49,9 @@ def save_png_over(fig, path: str, still, key) -> None:
 
     canvas = fig.canvas
     rc = mpl.rcParams
-    own_look = (rc["savefig.facecolor"], rc["savefig.edgecolor"], rc["savefig.transparent"], rc["savefig.bbox"]) == (
-        "auto",
-        "auto",
-        False,
-        None,
-    )
-    if not own_look or not all(hasattr(canvas, m) for m in ("copy_from_bbox", "restore_region", "buffer_rgba")):
+    own_colours = rc["savefig.facecolor"] == rc["savefig.edgecolor"] == "auto"
+    dressed = not own_colours or rc["savefig.transparent"] or rc["savefig.bbox"] is not None
+    if dressed or not all(hasattr(canvas, m) for m in ("copy_from_bbox", "restore_region", "buffer_rgba")):
         # savefig would dress or crop the canvas (a user's rc settings), or the canvas keeps no
         # pixels (not Agg): the full draw
         save_png(fig, path, dpi=fig.dpi, close=False)
