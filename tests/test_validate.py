@@ -236,6 +236,61 @@ def test_figures_drawn_in_worker_processes_are_the_serial_ones(tmp_path):
         draw_all(tasks, workers=2)
 
 
+_FORK_SCRIPT = """
+import os, sys, threading, time
+from mcsim.support.plotting import draw_all
+
+held = threading.Lock()
+
+def task(path):
+    with held:  # what the allocator or logging does inside a figure
+        with open(path, "w") as fh:
+            fh.write(str(os.getpid()))
+
+def tasks(tag):
+    return [lambda k=k: task(os.path.join(sys.argv[1], f"{tag}{k}")) for k in range(4)]
+
+draw_all(tasks("alone"), workers=2)  # only this thread: forked workers
+ready = threading.Event()
+
+def holder():  # another thread holds the lock when draw_all starts, and lets go a moment later
+    with held:
+        ready.set()
+        time.sleep(0.5)
+
+threading.Thread(target=holder).start()
+ready.wait()
+draw_all(tasks("beside"), workers=2)
+"""
+
+
+def test_figures_are_drawn_in_this_process_while_another_thread_is_alive(tmp_path):
+    """A fork copies only the calling thread: a lock another thread holds at that moment stays
+    held in the child for ever. So with another thread alive (a notebook, a Dask client) the
+    figures are drawn one after the other here, and finish; alone, in forked workers."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "draw.py"
+    script.write_text(_FORK_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # and the forked workers stuck on the copied lock
+        proc.communicate()
+        pytest.fail("draw_all forked beside a thread holding a lock: its workers never finished")
+    assert proc.returncode == 0, err
+    pid = {p.name: int(p.read_text()) for p in tmp_path.iterdir() if p.name != "draw.py"}
+    assert len(pid) == 8
+    beside = {pid[f"beside{k}"] for k in range(4)}
+    alone = {pid[f"alone{k}"] for k in range(4)}
+    assert len(beside) == 1, "with another thread alive, every figure is drawn by the calling process"
+    assert not alone & beside, "alone, the figures are drawn by forked workers"
+
+
 class _Stats:
     """Just what validate's channel figure reads of a result (Monte Carlo or a closed form)."""
 

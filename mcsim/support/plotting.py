@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextvars
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 
@@ -98,10 +99,13 @@ def draw_all(tasks: list[Callable[[], None]], workers: int | None = None) -> Non
     """Run figure-drawing ``tasks`` (each writes its own file), on up to ``workers`` forked
     processes (default: the cores): matplotlib holds the interpreter lock while it draws, so
     threads would take turns. Each figure is drawn alone from the same numbers, so the files
-    do not depend on the count. Where processes cannot be forked, one after the other."""
+    do not depend on the count. Where processes cannot be forked, or where another thread is
+    alive (a notebook's kernel, a Dask client, a caller's pool), one after the other: a fork
+    copies only the calling thread, so a lock another thread holds at that moment (the
+    allocator's, logging's, a library's) stays locked in the child for ever."""
     global _TASKS
     count = min(len(tasks), workers or os.cpu_count() or 1)
-    if count <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+    if count <= 1 or "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
         for task in tasks:
             task()
         return
