@@ -107,3 +107,24 @@ def test_console_script_bad_file(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("mcsim: error: case key 'aircraft.sprung_mass' = -3: accepted a finite number in [1, 1e+07] (kg)")
     assert proc.stdout == "" and set(os.listdir(tmp_path)) == before
+
+
+def test_bench_prints_the_cases_warnings_as_lines_each_once(capsys, monkeypatch):
+    """``mcsim bench`` runs built-in cases whose output grids warn (take-off 1.8's 33.33 s): the
+    warnings reach the user as ``mcsim: warning:`` lines, each once, not as Python's warnings
+    with their source lines, once per run."""
+    import warnings
+
+    import mcsim.cli.bench as bench
+    from mcsim.support.errors import MCSimWarning
+
+    def fake_bench(**kw):
+        for _ in range(3):
+            warnings.warn("output_dt = 0.01 s with dt = 0.000625 s over 33.3333 s", MCSimWarning, stacklevel=1)
+        return {}
+
+    monkeypatch.setattr(bench, "run_bench", fake_bench)
+    monkeypatch.setattr(bench, "format_table", lambda res: "table")
+    code, out, err = run(capsys, "bench")
+    assert code == 0 and out.strip() == "table"
+    assert err.splitlines() == ["mcsim: warning: output_dt = 0.01 s with dt = 0.000625 s over 33.3333 s"]

@@ -958,16 +958,17 @@ def bench_cmd(as_json, n, workers, baseline_duration, no_scaling, memory, pem, n
     check_int("n", n, 16, hi=10**7)
     check_float("baseline-duration", baseline_duration, lo=0.01, hi=3600.0, unit="s")
     _check_workers(workers)
-    res = run_bench(
-        n=n,
-        baseline_duration=baseline_duration,
-        workers=workers,
-        scaling=not no_scaling,
-        memory=memory,
-        pem=pem,
-        paths=not no_paths,
-        residual=not no_residual,
-    )
+    with _warnings_as_lines():  # the built-in cases' own warnings (their output grids), each once
+        res = run_bench(
+            n=n,
+            baseline_duration=baseline_duration,
+            workers=workers,
+            scaling=not no_scaling,
+            memory=memory,
+            pem=pem,
+            paths=not no_paths,
+            residual=not no_residual,
+        )
     click.echo(main_json(res) if as_json else format_table(res))
 
 
