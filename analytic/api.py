@@ -46,12 +46,14 @@ def analytic_statistics(
     cov2_pairs=(),
     cov2_dt: float = 0.1,
     contact: str = "linear",
+    notify=None,
 ) -> AnalyticResult:
     """Mean and variance of ``channels`` (default: the simulator's default channels) on the
     simulator's output grid, by the closed form ``method`` ("exact" or "published"), the
     pseudo-excitation method ("pem") or the Gaussian closure ("eqlin", which alone takes
     ``contact = "unilateral"``; :mod:`mcsim.analytic.eqlin`). On an oleo case the linear methods
-    give the linear twin's statistics (the result's ``linear_twin`` attribute).
+    give the linear twin's statistics (the result's ``linear_twin`` attribute). ``notify``:
+    eqlin's progress where its iterations are slow (:func:`~mcsim.analytic.eqlin.eqlin_statistics`).
 
     Raises :class:`~mcsim.support.errors.MCSimError` when the method does not apply to the case (moving
     coupling, varying speed, a non-Gaussian PSD, a modulated profile) or has no finite value.
@@ -72,7 +74,7 @@ def analytic_statistics(
     if method == "eqlin":
         if cov2_pairs:
             raise MCSimError('method = "eqlin": two-time covariances are not implemented; accepted equal-time --cov pairs')
-        return eqlin_statistics(case, contact=contact, channels=names, output_dt=output_dt, cov_pairs=cov_pairs)
+        return eqlin_statistics(case, contact=contact, channels=names, output_dt=output_dt, cov_pairs=cov_pairs, notify=notify)
     if case.gear.model == "oleo":  # the linear closed form of a nonlinear gear: its twin's
         return twin_result(
             analytic_statistics,

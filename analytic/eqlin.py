@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import time
 
 import numpy as np
 
@@ -76,6 +77,9 @@ class _Closure:
     grid: object
     stage_t: np.ndarray  # (n_seg, stride, s)
     t_out: np.ndarray
+
+
+NOTE_AFTER_S = 5.0  # an iteration this slow or slower is reported to ``notify``
 
 
 def _check(case: Case, contact: str, model) -> None:
@@ -240,12 +244,19 @@ def eqlin_statistics(
     max_iterations: int = 60,
     workers: int | None = None,
     integrator: str = "rk6",
+    notify=None,
 ) -> AnalyticResult:
     """Mean, variance, covariances and the Gaussian probabilities of lift-off, top-out and
     bottoming by Gaussian closure (module docstring). ``contact``: ``"linear"`` or
     ``"unilateral"`` (the tyre cannot pull). Returns an :class:`AnalyticResult` with
     ``method = "eqlin"``, its ``probability`` histories, and attrs recording the iterations and
-    the change at each."""
+    the change at each.
+
+    ``notify``: ``notify(text)`` where the closure is slow (an iteration of :data:`NOTE_AFTER_S`
+    or more: a long landing takes about 40 s an iteration, minutes in all), once when the
+    linear twin's statistics are done and after each iteration with its change, so that a user
+    sees it advance (the CLI prints them as ``mcsim: note:``)."""
+    started = time.perf_counter()
     workers = workers or os.cpu_count() or 1
     oleo_model = build_model(case)
     names = list(channels) if channels else default_channels(oleo_model)
@@ -329,12 +340,21 @@ def eqlin_statistics(
 
     ones = np.ones(cl.t_out.size)
     zeros = np.zeros(cl.t_out.size)
+    t0 = time.perf_counter()
     _, _, sd = moments(None, None, (ones, zeros, zeros))  # the twin's deviations
+    took = time.perf_counter() - t0  # an iteration's moments, its larger part
+    if notify is not None and took >= NOTE_AFTER_S:
+        notify(
+            f"eqlin: the linear twin's statistics took {time.perf_counter() - started:.0f} s; the Gaussian closure "
+            f"iterates until its change is below rtol = {rtol:g} of the peaks (at most {max_iterations}), "
+            f"each iteration taking {took:.0f} s or more"
+        )
     changes, Y = [], None
     mu = np.zeros((3, grid.n_steps, tab.stages))
     scale = np.maximum(sd.max(axis=1, keepdims=True), 1e-300)
     mixer = _Anderson(depth=5, damping=0.5)
     for _ in range(max_iterations):
+        t0 = time.perf_counter()
         Y = np.zeros((cl.t_out.size, 2 * n))
         stages_sd = _at_stages(cl, sd)
         closure_mean(tab.A, tab.b, grid.dt, grid.n_steps, grid.stride, y0, MK0, MC0, *arrays, strut, cl.unilateral, stages_sd, Y, mu)
@@ -344,6 +364,9 @@ def eqlin_statistics(
         var, cross, new = moments((gain, dk, dc, us), _point_gain(cl, gain), out_coeffs)
         peak = np.maximum(new.max(axis=1, keepdims=True), 1e-300)
         changes.append(float(np.max(np.abs(new - sd) / peak)))
+        took = time.perf_counter() - t0
+        if notify is not None and took >= NOTE_AFTER_S:
+            notify(f"eqlin: iteration {len(changes)}: change {changes[-1]:.3g} of the peaks (rtol {rtol:g}; {took:.0f} s)")
         if changes[-1] <= rtol:
             break
         sd = np.maximum(mixer.next(sd / scale, new / scale) * scale, 0.0)

@@ -235,6 +235,48 @@ def test_result_file_holds_the_probabilities_and_the_iterations(tmp_path):
     assert dataclasses.is_dataclass(back)
 
 
+def test_a_slow_closure_reports_each_iteration_and_keeps_its_numbers(monkeypatch):
+    """A long landing's closure takes minutes (about 40 s an iteration): ``notify`` hears once
+    when the twin's statistics are done and then each iteration's change, the ones the result
+    records; the numbers are those of a run without it. Fast iterations say nothing."""
+    import mcsim.analytic.eqlin as eqlin_module
+
+    case = load_case("landing-1.2-oleo", {"duration": 0.5})
+    quiet = eqlin_statistics(case, channels=["z1.disp", "tyre.force"], contact="unilateral")
+    heard: list[str] = []
+    monkeypatch.setattr(eqlin_module, "NOTE_AFTER_S", 0.0)  # every iteration counts as slow
+    e = eqlin_statistics(case, channels=["z1.disp", "tyre.force"], contact="unilateral", notify=heard.append)
+    changes = e.attrs["iteration_changes"]
+    assert len(heard) == 1 + len(changes) >= 3
+    assert heard[0].startswith("eqlin: the linear twin's statistics took") and "rtol = 1e-06" in heard[0]
+    for k, (text, change) in enumerate(zip(heard[1:], changes), start=1):
+        assert text.startswith(f"eqlin: iteration {k}: change {change:.3g} of the peaks (rtol 1e-06; ")
+    for a in ("mean", "var"):
+        assert np.array_equal(getattr(e, a), getattr(quiet, a))
+    monkeypatch.setattr(eqlin_module, "NOTE_AFTER_S", 1e9)
+    heard.clear()
+    eqlin_statistics(case, channels=["z1.disp"], contact="unilateral", notify=heard.append)
+    assert heard == []
+
+
+def test_the_commands_print_a_slow_closure_s_progress_as_notes(capsys, tmp_path, monkeypatch):
+    """``mcsim analytic --method eqlin`` prints a slow closure's progress as ``mcsim: note:``
+    lines on standard error while it runs (validate passes the same through)."""
+    import mcsim.analytic.eqlin as eqlin_module
+
+    monkeypatch.setattr(eqlin_module, "NOTE_AFTER_S", 0.0)
+    toml = tmp_path / "short.toml"
+    toml.write_text('base = "landing-1.2"\nduration = 0.5\n')
+    out = str(tmp_path / "e.h5")
+    args = ("--method", "eqlin", "--contact", "unilateral", "-o", out, "--channels", "z1.disp")
+    code, text, err = run_cli(capsys, "analytic", str(toml), *args)
+    assert code == 0, err
+    notes = [line for line in err.splitlines() if line.startswith("mcsim: note: eqlin: ")]
+    assert len(notes) >= 3 and notes[1].startswith("mcsim: note: eqlin: iteration 1: change ")
+    iterations = int(text.split(" closure iterations")[0].split()[-1])
+    assert len(notes) == 1 + iterations
+
+
 # ---------------------------------------------------------------------------- the command line
 
 

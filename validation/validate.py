@@ -327,8 +327,12 @@ def validate(
     contact: str = "linear",
     control_variate: str = "auto",
     exceedances=(),
+    notify=None,
 ) -> dict:
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``.
+
+    ``notify``: ``notify(text)`` with the progress of a slow Gaussian closure (eqlin on a long
+    nonlinear case: minutes; :func:`mcsim.analytic.eqlin.eqlin_statistics`).
 
     ``contact``: the Monte Carlo's tyre contact. On a nonlinear case (an oleo strut, or
     unilateral contact) the ensemble is compared with the Gaussian closure (eqlin, with the same
@@ -370,7 +374,7 @@ def validate(
         # Rice needs each barrier's and each coordinate criterion's covariance with its derivative
         rice = list(dict.fromkeys([*crossings, *(c for c, _, _ in criteria if derivative_channel(c) in channel_names(model))]))
         chosen += [d for d in (derivative_channel(c) for c in rice) if d and d not in chosen]
-        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in rice], contact)
+        analytics, notes = _analytic_statistics(case, chosen, [(c, derivative_channel(c)) for c in rice], contact, notify)
         barriers, rate_dt = _barriers(case, analytics, crossings, levels, rate_dt)
         plan = make_plan(
             case,
@@ -442,7 +446,7 @@ def _compared_channels(case, model, channels, references, crossings, levels, com
     return chosen, external, crossings
 
 
-def _analytic_statistics(case, chosen, cov_pairs, contact: str = "linear") -> tuple[dict, list]:
+def _analytic_statistics(case, chosen, cov_pairs, contact: str = "linear", notify=None) -> tuple[dict, list]:
     """Every analytical method that applies, by name, and the notes on those that do not; the
     linear ones with bilateral contact, eqlin with the run's."""
     methods = applicable_methods(case, contact)
@@ -451,7 +455,7 @@ def _analytic_statistics(case, chosen, cov_pairs, contact: str = "linear") -> tu
     for m in methods:
         try:
             analytics[m] = analytic_statistics(
-                case, m, channels=chosen, cov_pairs=cov_pairs, contact=contact if m == "eqlin" else "linear"
+                case, m, channels=chosen, cov_pairs=cov_pairs, contact=contact if m == "eqlin" else "linear", notify=notify
             )
         except MCSimError as exc:
             notes.append(f"{m}: {exc}")

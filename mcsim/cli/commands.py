@@ -574,7 +574,7 @@ def run_cmd(
             resume=resume,
             checkpoint_every=checkpoint_every,
             progress=False if quiet else None,
-            notify=lambda text: click.echo(f"mcsim: note: {text}", err=True),
+            notify=_note,
             control_reference=reference,
         )
         problem = result.untrustworthy()
@@ -684,6 +684,7 @@ def analytic_cmd(case, method, contact, output, channels, output_dt, cov, cov2, 
                 cov2_pairs=_split(cov2),
                 cov2_dt=cov2_dt,
                 contact=contact,
+                notify=_note,
             )
         if not (np.all(np.isfinite(res.mean)) and np.all(np.isfinite(res.var))):
             raise RunFailure(f"{method} statistics of {c.name} are not finite; no result was written")
@@ -785,6 +786,7 @@ def validate_cmd(
                 contact=contact,
                 control_variate=control_variate,
                 exceedances=_split(exceedances),
+                notify=_note,
             )
     for r in summary.get("exceedance", []):
         lo, hi = r["over_run_mc_ci"]
@@ -987,6 +989,11 @@ def verify_cmd(files):
         click.echo(f"{path}: " + ("ok" if not problems else "damaged: " + "; ".join(problems)))
     if damaged:
         raise RunFailure(f"{damaged} of {len(files)} files are damaged")
+
+
+def _note(text: str) -> None:
+    """A long computation's progress, as it happens: one ``mcsim: note:`` line on standard error."""
+    click.echo(f"mcsim: note: {text}", err=True)
 
 
 class _warnings_as_lines:
