@@ -128,3 +128,30 @@ def test_bench_prints_the_cases_warnings_as_lines_each_once(capsys, monkeypatch)
     code, out, err = run(capsys, "bench")
     assert code == 0 and out.strip() == "table"
     assert err.splitlines() == ["mcsim: warning: output_dt = 0.01 s with dt = 0.000625 s over 33.3333 s"]
+
+
+def test_the_worst_channel_s_error_carries_an_interval_for_every_channel_at_once():
+    """The headline picks the worst of m channels, so its interval is the one that holds for all
+    m at once (Bonferroni over them, Student's t with the K - 1 batches' degrees of freedom): a
+    channel that is off by chance alone does not read as a significant error."""
+    from scipy.stats import t as student
+
+    from mcsim.cli.commands import _how_far_text
+
+    def row(channel, err, half, K=5):
+        return {"statistic": "var", "channel": channel, "rel_error": err, "rel_error_ci": [err - half, err + half], "batches": K}
+
+    rows = [row("a", 0.01, 0.03), row("b", 0.0739, 0.0384), row("c", -0.02, 0.03)] + [row(f"d{k}", 0.0, 0.02) for k in range(24)]
+    rows.append({"statistic": "mean", "channel": "b", "rel_error": 0.9, "rel_error_ci": [0.8, 1.0], "batches": 5})
+    text = _how_far_text(rows)
+    half = 0.0384 * student.isf(0.025 / 27, 4) / student.isf(0.025, 4)
+    assert half > 0.0739  # the pointwise interval excludes zero, the family's does not
+    band = f"[{100 * (0.0739 - half):+.2f}, {100 * (0.0739 + half):+.2f}]"
+    assert text == f"; variance off by +7.39 % on average (b; {band} at 95 % over the 27 channels)"
+    # one channel, or no batches: its own interval, said to be at 95 %
+    assert _how_far_text([row("b", 0.0739, 0.0384)]) == "; variance off by +7.39 % on average (b; [+3.55, +11.23] at 95 %)"
+    assert (
+        _how_far_text([{"statistic": "var", "channel": "b", "rel_error": 0.05, "rel_error_ci": None}])
+        == "; variance off by +5.00 % on average (b)"
+    )
+    assert _how_far_text([]) == ""

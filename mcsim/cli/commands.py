@@ -837,14 +837,28 @@ def validate_cmd(
 
 def _how_far_text(rows) -> str:
     """The largest time-averaged variance error of a method, with its interval: how wrong, not
-    only whether."""
+    only whether.
+
+    The channel is the worst of ``m``, so its own 95 % interval (the report's, from the K
+    batches) would exclude zero by chance far more often than one time in twenty even where the
+    closed form is exact (pem on a linear landing at N = 256: +7.4 % [+3.6, +11.2] on one
+    channel of 27, then -0.7 % [-1.7, +0.3] at N = 8000). The line gives the interval that holds
+    for all ``m`` at once (Bonferroni: Student's t at 0.025 / m with K - 1 degrees of freedom)."""
+    from ..support.distributions import student_isf
+
     rs = [r for r in rows if r["statistic"] == "var" and r.get("rel_error") is not None]
     if not rs:
         return ""
     r = max(rs, key=lambda r: abs(r["rel_error"]))
-    ci = r.get("rel_error_ci")
-    band = f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else ""
-    return f"; variance off by {100 * r['rel_error']:+.2f} %{band} on average ({r['channel']})"
+    ci, K, m = r.get("rel_error_ci"), r.get("batches"), len(rs)
+    band = ""
+    if ci:
+        lo, hi, over = ci[0], ci[1], ""
+        if K and K >= 2 and m > 1:
+            half = 0.5 * (hi - lo) * float(student_isf(0.025 / m, K - 1)) / float(student_isf(0.025, K - 1))
+            lo, hi, over = r["rel_error"] - half, r["rel_error"] + half, f" over the {m} channels"
+        band = f"; [{100 * lo:+.2f}, {100 * hi:+.2f}] at 95 %{over}"
+    return f"; variance off by {100 * r['rel_error']:+.2f} % on average ({r['channel']}{band})"
 
 
 @cli.command("converge")
