@@ -355,3 +355,21 @@ def test_channel_figures_drawn_over_their_kept_time_axes_are_a_full_draw(tmp_pat
         V._figure(str(tmp_path / "rc_kept.png"), "wingL.root_moment", mc, analytics, None, 0.0)
         save_png(V._channel_figure[0], str(tmp_path / "rc_full.png"), dpi=90, close=False)
     assert (tmp_path / "rc_kept.png").read_bytes() == (tmp_path / "rc_full.png").read_bytes()
+
+
+def test_validate_passes_its_notify_to_the_monte_carlo(tmp_path, monkeypatch):
+    """A long validation's Monte Carlo tells its time to go through validate's ``notify``, as
+    ``mcsim run`` does (the CLI prints it as a note)."""
+    import mcsim.validation.validate as module
+
+    seen = []
+    real = module.run_ensemble
+
+    def spy(plan, **kw):
+        seen.append(kw.get("notify"))
+        return real(plan, **kw)
+
+    monkeypatch.setattr(module, "run_ensemble", spy)
+    heard: list[str] = []
+    validate(load_case("taxi-60", {"duration": 0.5}), n=32, out_dir=str(tmp_path / "v"), channels=["z1.disp"], notify=heard.append)
+    assert seen == [heard.append]

@@ -332,7 +332,8 @@ def validate(
     """Run the validation and write ``summary.json``, ``report.md`` and figures into ``out_dir``.
 
     ``notify``: ``notify(text)`` with the progress of a slow Gaussian closure (eqlin on a long
-    nonlinear case: minutes; :func:`mcsim.analytic.eqlin.eqlin_statistics`).
+    nonlinear case: minutes; :func:`mcsim.analytic.eqlin.eqlin_statistics`) and the Monte
+    Carlo's time to go where it is more than a minute (:func:`mcsim.engine.run_ensemble`).
 
     ``contact``: the Monte Carlo's tyre contact. On a nonlinear case (an oleo strut, or
     unilateral contact) the ensemble is compared with the Gaussian closure (eqlin, with the same
@@ -389,7 +390,7 @@ def validate(
             exceedances=criteria,
         )
         reference = control_reference(plan) if plan.control_variate == "twin" else None
-        mc = run_ensemble(plan, workers=workers, progress=progress, control_reference=reference)
+        mc = run_ensemble(plan, workers=workers, progress=progress, control_reference=reference, notify=notify)
         analytics.update(external)
         exact = plan.propagation == "maps" and model.time_invariant  # the random part by the exact exponential
         bias, integrator = integrator_bias(case, plan.method, chosen, analytics.get("pem"), n, exact_variance=exact)
