@@ -251,16 +251,20 @@ def tasks(tag):
     return [lambda k=k: task(os.path.join(sys.argv[1], f"{tag}{k}")) for k in range(4)]
 
 draw_all(tasks("alone"), workers=2)  # only this thread: forked workers
-ready = threading.Event()
+ready, done = threading.Event(), threading.Event()
 
-def holder():  # another thread holds the lock when draw_all starts, and lets go a moment later
+def holder():  # holds the lock when draw_all starts and lets go a moment later; alive until the end
     with held:
         ready.set()
         time.sleep(0.5)
+    done.wait()
 
-threading.Thread(target=holder).start()
+other = threading.Thread(target=holder)
+other.start()
 ready.wait()
 draw_all(tasks("beside"), workers=2)
+done.set()
+other.join()
 """
 
 
